@@ -1,0 +1,19 @@
+"""The ``emse3`` command line: a thin click group over the library; each command in its own module."""
+from __future__ import annotations
+
+import click
+
+from . import __version__
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="emse3")
+def main() -> None:
+    """emse3: robust stereo visual odometry with EM-SE(3) and RANSAC.
+
+    Turn rectified stereo frames into a trajectory with a covariance on every step, reproduce the
+    paper's synthetic experiments, and compare estimators.
+    """
+
+
+# Commands register here, one module each (emse3_cli/commands/).
