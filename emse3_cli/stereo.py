@@ -1,0 +1,116 @@
+"""Stereo landmarks: triangulation, covariance propagation and projection (METHOD.md section 1).
+
+Image observations are (x_l, y_l, x_r, y_r) in absolute pixels of the rectified pair; points are
+in metres in the left camera frame (x right, y down, z forward). Everything is batched over N.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .types import Landmarks, Matches, StereoCalib
+
+__all__ = ["triangulate", "triangulation_jacobian", "triangulation_bias", "project",
+           "landmarks_from_matches"]
+
+
+def _centred(obs: np.ndarray, calib: StereoCalib):
+    obs = np.asarray(obs, dtype=float)
+    xl = obs[..., 0] - calib.cx
+    yl = obs[..., 1] - calib.cy
+    xr = obs[..., 2] - calib.cx
+    return xl, yl, xr
+
+
+def triangulation_jacobian(obs: np.ndarray, calib: StereoCalib) -> np.ndarray:
+    """Jacobian of eq. 15 with respect to (x_l, y_l, x_r, y_r) (eq. 16), (N, 4) -> (N, 3, 4)."""
+    xl, yl, xr = _centred(obs, calib)
+    b, f = calib.baseline, calib.f
+    d = xl - xr
+    g = b / d
+    g2 = b / (d * d)
+    z = np.zeros_like(d)
+    return np.stack([
+        np.stack([g - xl * g2, z, xl * g2, z], -1),
+        np.stack([-yl * g2, g, yl * g2, z], -1),
+        np.stack([-f * g2, z, f * g2, z], -1),
+    ], -2)
+
+
+def triangulation_bias(obs: np.ndarray, obs_cov: np.ndarray, calib: StereoCalib) -> np.ndarray:
+    """Second-order bias ``E[v(obs + n)] - v(obs)`` of eq. 15 under zero-mean image noise n.
+
+    ``bias_k = 1/2 tr(H_k Σ)`` with H_k the Hessian of component k in (x_l, y_l, x_r, y_r) and
+    Σ = diag(Σ_l, Σ_r). In closed form, with d the disparity and σ_d^2 = σ_xl^2 + σ_xr^2::
+
+        bias_x = x_l b σ_d^2 / d^3 - b σ_xl^2 / d^2
+        bias_y = y_l b σ_d^2 / d^3 - b σ_xl,yl / d^2
+        bias_z = f b σ_d^2 / d^3
+
+    Because 1/d is convex, triangulated depth is too long on average by about z σ_d^2 / d^2; the
+    relative bias grows with z^2 (METHOD.md section 7). Returns (N, 3) metres.
+    """
+    xl, yl, xr = _centred(obs, calib)
+    b, f = calib.baseline, calib.f
+    d = xl - xr
+    c = np.asarray(obs_cov, dtype=float)
+    sxl = c[:, 0, 0, 0]
+    sxyl = c[:, 0, 0, 1]
+    sd2 = sxl + c[:, 1, 0, 0]
+    d2 = d * d
+    d3 = d2 * d
+    return np.stack([
+        xl * b * sd2 / d3 - b * sxl / d2,
+        yl * b * sd2 / d3 - b * sxyl / d2,
+        f * b * sd2 / d3,
+    ], -1)
+
+
+def triangulate(obs: np.ndarray, obs_cov: np.ndarray, calib: StereoCalib,
+                bias_correction: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate stereo observations and propagate their covariance (eq. 15-17).
+
+    Parameters
+    ----------
+    obs : array, shape (N, 4)
+        (x_l, y_l, x_r, y_r), absolute pixels, positive disparity x_l - x_r.
+    obs_cov : array, shape (N, 2, 2, 2)
+        2x2 covariances in px^2 of the left ([:, 0]) and right ([:, 1]) image point.
+    calib : StereoCalib
+    bias_correction : bool
+        Subtract the second-order triangulation bias (:func:`triangulation_bias`).
+
+    Returns
+    -------
+    points : array, shape (N, 3)   metres, left camera frame
+    covs : array, shape (N, 3, 3)  m^2, ``J diag(Σ_l, Σ_r) J^T``
+    """
+    xl, yl, xr = _centred(obs, calib)
+    g = calib.baseline / (xl - xr)
+    pts = np.stack([xl * g, yl * g, np.full_like(g, calib.f) * g], -1)
+    J = triangulation_jacobian(obs, calib)
+    c = np.asarray(obs_cov, dtype=float)
+    # Σ_v = J_l Σ_l J_l^T + J_r Σ_r J_r^T  (J columns 0:2 left, 2:4 right)
+    Jl = J[:, :, 0:2]
+    Jr = J[:, :, 2:4]
+    covs = Jl @ c[:, 0] @ np.swapaxes(Jl, -1, -2) + Jr @ c[:, 1] @ np.swapaxes(Jr, -1, -2)
+    if bias_correction:
+        pts = pts - triangulation_bias(obs, obs_cov, calib)
+    return pts, covs
+
+
+def project(points: np.ndarray, calib: StereoCalib) -> np.ndarray:
+    """Inverse of eq. 15: points (N, 3) in the left camera frame -> (x_l, y_l, x_r, y_r) (N, 4)."""
+    p = np.asarray(points, dtype=float)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    xl = calib.f * x / z + calib.cx
+    yl = calib.f * y / z + calib.cy
+    xr = calib.f * (x - calib.baseline) / z + calib.cx
+    return np.stack([xl, yl, xr, yl], -1)
+
+
+def landmarks_from_matches(matches: Matches, calib: StereoCalib,
+                           bias_correction: bool = False) -> Landmarks:
+    """Triangulate both halves of quad matches into a :class:`Landmarks` pair (prev, curr)."""
+    p_prev, c_prev = triangulate(matches.prev, matches.cov_prev, calib, bias_correction)
+    p_curr, c_curr = triangulate(matches.curr, matches.cov_curr, calib, bias_correction)
+    return Landmarks(p_prev, p_curr, c_prev, c_curr)
