@@ -17,3 +17,5 @@ def main() -> None:
 
 
 # Commands register here, one module each (emse3_cli/commands/).
+from .commands.eval import eval_cmd  # noqa: E402
+main.add_command(eval_cmd, name="eval")

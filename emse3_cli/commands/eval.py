@@ -1,0 +1,103 @@
+"""``emse3 eval``: compare an estimated trajectory with ground truth (thin over ``evaluation``)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from ..errors import UserError
+from ..evaluation import associate_tum, evaluate
+from ..io.trajectory import read_kitti, read_tum
+
+# label, unit, key (order of the printed table)
+_ROWS = (
+    ("frames", "", "frames"),
+    ("ground-truth path length", "m", "gt_distance_m"),
+    ("estimated path length", "m", "est_distance_m"),
+    ("end-point error", "m", "end_point_error_m"),
+    ("end-point error", "% of gt path", "end_point_error_pct"),
+    ("RPE translation RMSE (1 frame)", "m", "rpe_trans_rmse_m"),
+    ("RPE rotation RMSE (1 frame)", "deg", "rpe_rot_rmse_deg"),
+    ("ATE RMSE (no alignment)", "m", "ate_rmse_m"),
+    ("ATE RMSE (SE(3) Umeyama aligned)", "m", "ate_aligned_rmse_m"),
+    ("KITTI translational error", "%", "kitti_t_err_pct"),
+    ("KITTI rotational error", "deg/100 m", "kitti_r_err_deg_per_100m"),
+    ("KITTI segments (100..800 m)", "", "kitti_segments"),
+)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{v:.6f}"
+
+
+def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Read both files and pair their poses; returns (gt (N,4,4), est (N,4,4), extra info)."""
+    if fmt == "kitti":
+        G = read_kitti(gt)
+        E = read_kitti(est)
+        if G.shape[0] != E.shape[0]:
+            raise UserError(f"{gt} has {G.shape[0]} poses but {est} has {E.shape[0]}: KITTI files "
+                            "are compared line by line (use --format tum to match by timestamp)")
+        return G, E, {}
+    t_g, G = read_tum(gt)
+    t_e, E = read_tum(est)
+    i_g, i_e = associate_tum(t_g, t_e, max_diff)
+    if i_g.size < 2:
+        raise UserError(f"only {i_g.size} timestamps of {est} match {gt} within {max_diff} s "
+                        "(check the time base or raise --max-diff)")
+    return G[i_g], E[i_e], {"associated_pairs": int(i_g.size), "gt_poses": int(t_g.size),
+                            "est_poses": int(t_e.size), "max_diff_s": max_diff}
+
+
+@click.command("eval")
+@click.argument("gt", type=click.Path(dir_okay=False))
+@click.argument("est", type=click.Path(dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["kitti", "tum"]), default="kitti",
+              show_default=True,
+              help="File format of GT and EST: kitti (12 numbers a line, compared line by line) "
+                   "or tum (t tx ty tz qx qy qz qw, associated by timestamp).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, writable=True),
+              default=None, help="Also write the metrics to this JSON file (null = undefined).")
+@click.option("--max-diff", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
+              help="TUM only: largest timestamp difference, in seconds, for a matched pair.")
+def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float) -> None:
+    """Compare the estimated trajectory EST with the ground truth GT.
+
+    Prints the end-point error, frame-to-frame RPE (as evo_rpe), ATE without and with SE(3)
+    alignment (as evo_ape) and the official KITTI odometry metric (100..800 m segments).
+    Both trajectories are T_world_cam poses in metres, starting in the same world frame.
+    """
+    try:
+        G, E, extra = _load(gt, est, fmt, max_diff)
+        metrics = evaluate(G, E)
+    except UserError as e:
+        raise click.ClickException(str(e)) from None
+    except ValueError as e:  # shapes the readers let through (kept one-line for the user)
+        raise click.ClickException(f"{gt} vs {est}: {e}") from None
+
+    table = Table(title=f"{Path(est).name} vs {Path(gt).name} ({fmt})")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for label, unit, key in _ROWS:
+        table.add_row(label, _fmt(metrics.get(key)), unit)
+    if extra:
+        table.add_row("associated pairs", str(extra["associated_pairs"]),
+                      f"of {extra['est_poses']} est / {extra['gt_poses']} gt")
+    Console(width=100).print(table)
+
+    if json_path is not None:
+        doc = {"gt": str(gt), "est": str(est), "format": fmt, **extra, "metrics": metrics}
+        try:
+            Path(json_path).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
+                                       encoding="utf-8")
+        except OSError as e:
+            raise click.ClickException(f"{json_path}: cannot write ({e.strerror})") from None

@@ -1,0 +1,414 @@
+"""Trajectory evaluation: drift, RPE, ATE and the official KITTI odometry metric (pure numpy).
+
+All functions take trajectories as homogeneous pose arrays ``T_world_cam`` of shape (N, 4, 4) (or
+(N, 3, 4)): pose k maps points of the camera frame at frame k into the world frame, which is the
+camera frame at frame 0 (METHOD.md section 0; the KITTI pose files use the same convention).
+Translations are in metres. Angles are returned in degrees (report units) where the name says
+``deg``; everything is batched over frames, nothing is mutated.
+
+The definitions follow the reference tools so that figures can be compared one-to-one:
+
+- ``rpe``: evo's default RPE (``evo_rpe --delta 1 --delta_unit f``):
+  ``E_i = (gt_i^-1 gt_{i+d})^-1 (est_i^-1 est_{i+d})``, RMSE of ``|t(E_i)|`` and of ``angle(E_i)``.
+- ``ate_rmse``: evo's ``evo_ape`` translation part, RMSE of ``t(est_k) - t(gt_k)``, optionally
+  after an SE(3) Umeyama alignment of the estimate onto the ground truth (``evo_ape -a``).
+- ``kitti_metrics``: the KITTI odometry devkit (``evaluate_odometry.cpp``), in float64.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .geometry import quaternion as Q
+
+__all__ = [
+    "KITTI_LENGTHS_M", "KITTI_STEP_FRAMES",
+    "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
+    "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
+    "kitti_metrics", "evaluate", "associate_tum",
+]
+
+#: Segment lengths of the KITTI odometry devkit, metres.
+KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+#: The devkit starts a segment every 10 frames (one second at 10 Hz).
+KITTI_STEP_FRAMES = 10
+
+
+# helpers ----------------------------------------------------------------------------------------
+def _as_poses(poses, name: str = "poses") -> np.ndarray:
+    """Validate and return poses as a float (N, 4, 4) array (a new array, never the input)."""
+    T = np.asarray(poses, dtype=float)
+    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"{name}: expected poses of shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    if T.shape[0] == 0:
+        raise ValueError(f"{name}: empty trajectory (0 poses)")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name}: poses contain NaN or infinite values")
+    out = np.zeros((T.shape[0], 4, 4))
+    out[:, :3, :] = T[:, :3, :]
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _pair(gt, est) -> tuple[np.ndarray, np.ndarray]:
+    G = _as_poses(gt, "gt")
+    E = _as_poses(est, "est")
+    if G.shape[0] != E.shape[0]:
+        raise ValueError(f"gt and est differ in length: {G.shape[0]} vs {E.shape[0]} poses "
+                         "(associate them first, e.g. by timestamp)")
+    return G, E
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid motions (..., 4, 4): ``[R^T, -R^T t]``."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _pct(value: float, length: float) -> float | None:
+    return 100.0 * value / length if length > 0 else None
+
+
+def _rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+# drift figures ----------------------------------------------------------------------------------
+def trajectory_distances(poses) -> np.ndarray:
+    """Cumulative distance travelled along a trajectory.
+
+    Parameters
+    ----------
+    poses : array, shape (N, 4, 4)
+        ``T_world_cam`` for every frame; only the positions (translations, metres) are used.
+
+    Returns
+    -------
+    dist : array, shape (N,)
+        ``dist[k]`` = sum of the position steps up to frame k, metres; ``dist[0] = 0``.
+    """
+    p = _as_poses(poses)[:, :3, 3]
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=-1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def path_length(poses) -> float:
+    """Total path length, metres, of ``poses`` (N, 4, 4) ``T_world_cam`` (sum of position steps)."""
+    return float(trajectory_distances(poses)[-1])
+
+
+def end_point_error(gt, est) -> tuple[float, float | None]:
+    """Distance between the final positions of estimate and ground truth.
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of the ground truth and of the estimate, both starting in the same world
+        frame (the camera frame at frame 0); metres.
+
+    Returns
+    -------
+    err_m : float
+        ``|t(est[-1]) - t(gt[-1])|``, metres.
+    err_pct : float or None
+        ``err_m`` as a percentage of the ground-truth path length (None when that is 0).
+    """
+    G, E = _pair(gt, est)
+    err = float(np.linalg.norm(E[-1, :3, 3] - G[-1, :3, 3]))
+    return err, _pct(err, path_length(G))
+
+
+def loop_closure_error(est) -> tuple[float, float | None]:
+    """Distance between the final and the first position of a trajectory (for closed loops).
+
+    Parameters
+    ----------
+    est : array, shape (N, 4, 4)
+        ``T_world_cam`` of the estimate, metres.
+
+    Returns
+    -------
+    err_m : float
+        ``|t(est[-1]) - t(est[0])|``, metres.
+    err_pct : float or None
+        ``err_m`` as a percentage of the estimate's own path length (None when that is 0).
+    """
+    E = _as_poses(est, "est")
+    err = float(np.linalg.norm(E[-1, :3, 3] - E[0, :3, 3]))
+    return err, _pct(err, path_length(E))
+
+
+# relative pose error ----------------------------------------------------------------------------
+def relative_poses(poses, delta: int = 1) -> np.ndarray:
+    """Motions ``T_{k}_{k+d} = T_world_k^-1 T_world_{k+d}``, shape (N - d, 4, 4), from (N, 4, 4)."""
+    T = _as_poses(poses)
+    return _inv(T[:-delta]) @ T[delta:]
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle in radians, [0, pi], of rotation matrices (..., 3, 3).
+
+    Uses the quaternion of the nearest rotation (``matrix_to_q``) and ``2 atan2(|q_v|, q_w)``, which
+    stays accurate for the small angles of frame-to-frame motions even when the matrices are only
+    orthonormal to float32 precision (the arccos of the trace is not).
+    """
+    return Q.q_angle(Q.matrix_to_q(R))
+
+
+def rpe(gt, est, delta: int = 1) -> tuple[float | None, float | None]:
+    """Relative pose error over ``delta`` frames, as evo's default RPE.
+
+    ``E_i = (gt_i^-1 gt_{i+d})^-1 (est_i^-1 est_{i+d})`` for every i (no pose skipped).
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of ground truth and estimate, metres.
+    delta : int
+        Frame offset d >= 1.
+
+    Returns
+    -------
+    trans_rmse_m : float or None
+        RMSE of ``|t(E_i)|``, metres (None when N <= delta).
+    rot_rmse_deg : float or None
+        RMSE of the rotation angle of ``E_i``, degrees (None when N <= delta).
+    """
+    G, E = _pair(gt, est)
+    if int(delta) != delta or delta < 1:
+        raise ValueError(f"delta must be a positive integer, got {delta!r}")
+    delta = int(delta)
+    if G.shape[0] <= delta:
+        return None, None
+    err = _inv(relative_poses(G, delta)) @ relative_poses(E, delta)
+    t = np.linalg.norm(err[:, :3, 3], axis=-1)
+    ang = np.degrees(rotation_angle(err[:, :3, :3]))
+    return _rmse(t), _rmse(ang)
+
+
+# absolute trajectory error ----------------------------------------------------------------------
+def umeyama_se3(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid motion (no scale) mapping points ``src`` onto ``dst`` (Umeyama 1991).
+
+    Parameters
+    ----------
+    src, dst : array, shape (N, 3)
+        Corresponding points, metres (``src`` in frame b, ``dst`` in frame a).
+
+    Returns
+    -------
+    R : array, shape (3, 3)
+    t : array, shape (3,)
+        ``T_a_b``: ``dst ≈ src @ R.T + t``, minimising the sum of squared distances.
+    """
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
+    mu_s = src.mean(axis=0)
+    mu_d = dst.mean(axis=0)
+    cov = (dst - mu_d).T @ (src - mu_s) / src.shape[0]
+    U, _, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    return R, mu_d - R @ mu_s
+
+
+def ate_rmse(gt, est, align: bool = False) -> float:
+    """Absolute trajectory error: RMSE of the position differences, metres (as ``evo_ape``).
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of ground truth and estimate, metres, corresponding frame by frame.
+    align : bool
+        False (default): compare in the common start frame as given. True: first move the
+        estimate by the SE(3) Umeyama fit of its positions onto the ground-truth positions
+        (``evo_ape -a``; no scale).
+
+    Returns
+    -------
+    float
+        ``sqrt(mean_k |t(est_k) - t(gt_k)|^2)``, metres.
+    """
+    G, E = _pair(gt, est)
+    pg = G[:, :3, 3]
+    pe = E[:, :3, 3]
+    if align:
+        R, t = umeyama_se3(pe, pg)
+        pe = pe @ R.T + t
+    return _rmse(np.linalg.norm(pe - pg, axis=-1))
+
+
+# KITTI odometry devkit --------------------------------------------------------------------------
+def kitti_segment_errors(gt, est, lengths=KITTI_LENGTHS_M, step: int = KITTI_STEP_FRAMES) -> dict:
+    """Per-segment errors of the KITTI odometry devkit (``calcSequenceErrors``), vectorised.
+
+    Segments start at frames 0, step, 2 step, ...; for each start frame f and length L the last
+    frame is the first frame l >= f with ``dist[l] > dist[f] + L`` (``dist`` the cumulative
+    ground-truth distance); segments with no such frame are dropped. The error motion is the
+    devkit's ``inv(inv(est_f) est_l) (inv(gt_f) gt_l)`` with general 4x4 inverses (for exact
+    rotations this is the inverse of ``inv(d_gt) d_est``: same |t| and angle). The rotation
+    error is the devkit's ``acos(clamp((tr(R) - 1) / 2, -1, 1))``.
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of ground truth and estimate, metres.
+    lengths : sequence of float
+        Segment lengths, metres.
+    step : int
+        Frames between segment starts.
+
+    Returns
+    -------
+    dict of arrays, each shape (S,)
+        ``first``, ``last`` (frame indices), ``length_m``, ``t_err`` (|t| / length, unitless) and
+        ``r_err`` (angle / length, rad/m), in the devkit's order (start frame, then length).
+    """
+    G, E = _pair(gt, est)
+    dist = trajectory_distances(G)
+    first = np.arange(0, G.shape[0], int(step))
+    L = np.asarray(lengths, dtype=float)
+    ff = np.repeat(first, L.size)
+    ll = np.tile(L, first.size)
+    # dist is non-decreasing: side="right" gives the first index with dist > target.
+    last = np.searchsorted(dist, dist[ff] + ll, side="right")
+    ok = last < G.shape[0]
+    ff, ll, last = ff[ok], ll[ok], last[ok]
+    # The devkit's general matrix inverse (not R^T) and its order inv(d_est) d_gt: the poses in
+    # the files are orthonormal only to float32 precision, and the arccos of the trace is
+    # sensitive enough near 0 that R^T or the other order moves r_err in the 4th digit.
+    inv = np.linalg.inv
+    d_gt = inv(G[ff]) @ G[last]
+    d_est = inv(E[ff]) @ E[last]
+    err = inv(d_est) @ d_gt
+    t_err = np.linalg.norm(err[:, :3, 3], axis=-1) / ll
+    d = 0.5 * (np.trace(err[:, :3, :3], axis1=-2, axis2=-1) - 1.0)
+    r_err = np.arccos(np.clip(d, -1.0, 1.0)) / ll
+    return {"first": ff, "last": last, "length_m": ll, "t_err": t_err, "r_err": r_err}
+
+
+def kitti_metrics(gt, est) -> tuple[float | None, float | None, int]:
+    """The official KITTI odometry metric (devkit ``evaluate_odometry.cpp``, in float64).
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of ground truth and estimate, metres, 10 Hz frames as in KITTI.
+
+    Returns
+    -------
+    t_err_pct : float or None
+        Mean translational error over all segments of 100..800 m, percent.
+    r_err_deg_per_100m : float or None
+        Mean rotational error, degrees per 100 m.
+    n_segments : int
+        Number of segments; (None, None, 0) when the ground-truth path is too short for one.
+    """
+    seg = kitti_segment_errors(gt, est)
+    n = int(seg["t_err"].size)
+    if n == 0:
+        return None, None, 0
+    return (float(100.0 * seg["t_err"].mean()),
+            float(100.0 * np.degrees(seg["r_err"].mean())), n)
+
+
+# all at once ------------------------------------------------------------------------------------
+def evaluate(gt, est, delta: int = 1) -> dict:
+    """Every figure of this module for one estimate, as a JSON-serialisable dict (no NaN).
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)
+        ``T_world_cam`` of ground truth and estimate, corresponding frame by frame, metres.
+    delta : int
+        RPE frame offset.
+
+    Returns
+    -------
+    dict
+        ``end_point_error_m``, ``end_point_error_pct`` (of the gt path), ``rpe_trans_rmse_m``,
+        ``rpe_rot_rmse_deg``, ``ate_rmse_m`` (no alignment), ``ate_aligned_rmse_m`` (SE(3)
+        Umeyama), ``kitti_t_err_pct``, ``kitti_r_err_deg_per_100m``, ``kitti_segments``,
+        ``gt_distance_m``, ``est_distance_m``, ``frames``. Undefined figures are None.
+
+    Raises
+    ------
+    ValueError
+        When the shapes are wrong or the two trajectories differ in length.
+    """
+    G, E = _pair(gt, est)
+    ep_m, ep_pct = end_point_error(G, E)
+    rpe_t, rpe_r = rpe(G, E, delta)
+    kt, kr, kn = kitti_metrics(G, E)
+    out = {
+        "end_point_error_m": ep_m,
+        "end_point_error_pct": ep_pct,
+        "rpe_trans_rmse_m": rpe_t,
+        "rpe_rot_rmse_deg": rpe_r,
+        "ate_rmse_m": ate_rmse(G, E),
+        "ate_aligned_rmse_m": ate_rmse(G, E, align=True) if G.shape[0] >= 3 else None,
+        "kitti_t_err_pct": kt,
+        "kitti_r_err_deg_per_100m": kr,
+        "kitti_segments": kn,
+        "gt_distance_m": path_length(G),
+        "est_distance_m": path_length(E),
+        "frames": int(G.shape[0]),
+    }
+    for k, v in out.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+    return out
+
+
+# timestamp association --------------------------------------------------------------------------
+def associate_tum(t_gt, t_est, max_diff: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Match estimate timestamps to the nearest ground-truth timestamps, one to one.
+
+    Each estimate stamp is paired with the nearest ground-truth stamp (``searchsorted``); pairs
+    further apart than ``max_diff`` are dropped, and when several estimate stamps pick the same
+    ground-truth stamp only the closest one is kept.
+
+    Parameters
+    ----------
+    t_gt : array, shape (N,)
+        Ground-truth timestamps, seconds (any order).
+    t_est : array, shape (M,)
+        Estimate timestamps, seconds (any order).
+    max_diff : float
+        Largest accepted time difference, seconds.
+
+    Returns
+    -------
+    i_gt, i_est : int arrays, shape (K,)
+        Indices into ``t_gt`` and ``t_est`` of the matched pairs, in increasing estimate time.
+    """
+    tg = np.asarray(t_gt, dtype=float).reshape(-1)
+    te = np.asarray(t_est, dtype=float).reshape(-1)
+    if tg.size == 0 or te.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    og = np.argsort(tg, kind="stable")
+    sg = tg[og]
+    oe = np.argsort(te, kind="stable")
+    se = te[oe]
+    right = np.clip(np.searchsorted(sg, se), 0, sg.size - 1)
+    left = np.clip(right - 1, 0, sg.size - 1)
+    use_left = np.abs(se - sg[left]) <= np.abs(sg[right] - se)
+    nearest = np.where(use_left, left, right)
+    diff = np.abs(sg[nearest] - se)
+    keep = diff <= max_diff
+    cand_e = np.nonzero(keep)[0]
+    cand_g = nearest[keep]
+    # one to one: for each gt index keep the estimate with the smallest difference
+    order = np.lexsort((diff[keep], cand_g))
+    _, first = np.unique(cand_g[order], return_index=True)
+    sel = np.sort(order[first])
+    return og[cand_g[sel]], oe[cand_e[sel]]

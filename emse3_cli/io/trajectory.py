@@ -1,0 +1,210 @@
+"""Trajectory files: KITTI odometry poses and TUM RGB-D trajectories.
+
+Both formats hold ``T_world_cam``: pose k maps points of the camera frame at frame k into the
+world frame (METHOD.md section 0; for our own output the world frame is the camera frame at
+frame 0). Translations in metres, timestamps in seconds.
+
+- KITTI: one line per frame, the 12 numbers of the row-major 3x4 matrix ``[R | t]``, single
+  spaces, no header (the devkit and ``evo_ape kitti`` read it unchanged).
+- TUM: ``timestamp tx ty tz qx qy qz qw`` per line (quaternion stored x, y, z, w, Hamilton, unit,
+  written with w >= 0), ``#`` comment lines allowed (we write a header describing the format).
+
+Readers and writers take a path (``str`` / ``os.PathLike``) or an open text file handle, so tests
+can round-trip through ``io.StringIO``. Malformed input raises ``UserError`` naming the file and
+the line.
+"""
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from typing import IO, Iterator, Union
+
+import numpy as np
+
+from ..errors import UserError
+from ..geometry import quaternion as Q
+
+__all__ = ["read_kitti", "write_kitti", "read_tum", "write_tum", "TUM_HEADER"]
+
+PathOrFile = Union[str, "os.PathLike[str]", IO[str]]
+
+#: Header written at the top of TUM files by default (each line gets a leading ``# ``).
+TUM_HEADER = (
+    "TUM trajectory: timestamp tx ty tz qx qy qz qw\n"
+    "T_world_cam: pose k maps camera-frame points at time k into the world frame "
+    "(camera x right, y down, z forward)\n"
+    "timestamp in seconds; translation t_world_cam in metres; unit quaternion (x, y, z, w) "
+    "of R_world_cam, Hamilton, w >= 0"
+)
+
+_FMT = "%.9e"
+
+
+def _name(src: PathOrFile) -> str:
+    if isinstance(src, (str, os.PathLike)):
+        return os.fspath(src)
+    return str(getattr(src, "name", "<stream>"))
+
+
+@contextmanager
+def _open(src: PathOrFile, mode: str) -> Iterator[IO[str]]:
+    if hasattr(src, "read" if mode == "r" else "write"):
+        yield src  # a handle: the caller owns it, never close it
+        return
+    path = os.fspath(src)
+    try:
+        f = open(path, mode, encoding="utf-8", newline="\n" if mode == "w" else None)
+    except FileNotFoundError:
+        raise UserError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise UserError(f"{path}: is a directory, expected a trajectory file") from None
+    except OSError as e:
+        raise UserError(f"{path}: cannot open ({e.strerror})") from None
+    with f:
+        yield f
+
+
+def _read_rows(src: PathOrFile, ncols: int, fmt: str) -> tuple[np.ndarray, list[int]]:
+    """Numbers of every non-blank, non-comment line, (N, ncols), and their 1-based line numbers."""
+    name = _name(src)
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    with _open(src, "r") as f:
+        try:
+            for lineno, line in enumerate(f, start=1):
+                s = line.strip()
+                if not s or s.startswith("#"):
+                    continue
+                parts = s.replace(",", " ").split()
+                if len(parts) != ncols:
+                    raise UserError(f"{name}, line {lineno}: expected {ncols} numbers ({fmt}), "
+                                    f"found {len(parts)}")
+                try:
+                    vals = [float(p) for p in parts]
+                except ValueError:
+                    raise UserError(f"{name}, line {lineno}: not a number in {s[:60]!r} "
+                                    f"(expected {fmt})") from None
+                if not all(np.isfinite(vals)):
+                    raise UserError(f"{name}, line {lineno}: NaN or infinite value")
+                rows.append(vals)
+                lines.append(lineno)
+        except UnicodeDecodeError:
+            raise UserError(f"{name}: not a text file (expected {fmt})") from None
+    if not rows:
+        raise UserError(f"{name}: no poses found (expected lines of {fmt})")
+    return np.array(rows, dtype=float), lines
+
+
+def read_kitti(src: PathOrFile) -> np.ndarray:
+    """Read a KITTI odometry pose file.
+
+    Parameters
+    ----------
+    src : path or text file handle
+        12 numbers a line (row-major 3x4 ``[R | t]`` of ``T_world_cam``, metres); blank lines and
+        ``#`` lines are skipped.
+
+    Returns
+    -------
+    poses : array, shape (N, 4, 4)
+        ``T_world_cam`` for every line, bottom row ``[0, 0, 0, 1]``.
+
+    Raises
+    ------
+    UserError
+        Missing file, no poses, or a line without exactly 12 finite numbers (names file and line).
+    """
+    rows, _ = _read_rows(src, 12, "KITTI: 12 numbers, row-major 3x4 [R|t]")
+    poses = np.zeros((rows.shape[0], 4, 4))
+    poses[:, :3, :] = rows.reshape(-1, 3, 4)
+    poses[:, 3, 3] = 1.0
+    return poses
+
+
+def _check_poses(poses, what: str) -> np.ndarray:
+    T = np.asarray(poses, dtype=float)
+    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"{what}: expected poses of shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    return T
+
+
+def write_kitti(dst: PathOrFile, poses) -> None:
+    """Write poses as a KITTI odometry pose file (no header, single spaces, ``%.9e``).
+
+    Parameters
+    ----------
+    dst : path or text file handle
+        Output; a path is created or overwritten.
+    poses : array, shape (N, 4, 4) or (N, 3, 4)
+        ``T_world_cam``, metres.
+    """
+    T = _check_poses(poses, "write_kitti")
+    rows = T[:, :3, :].reshape(-1, 12)
+    with _open(dst, "w") as f:
+        np.savetxt(f, rows, fmt=_FMT, delimiter=" ")
+
+
+def read_tum(src: PathOrFile) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory file.
+
+    Parameters
+    ----------
+    src : path or text file handle
+        Lines ``timestamp tx ty tz qx qy qz qw``; ``#`` lines and blank lines are skipped. The
+        quaternions are normalised (they need not be exactly unit in the file).
+
+    Returns
+    -------
+    timestamps : array, shape (N,)
+        Seconds, in file order.
+    poses : array, shape (N, 4, 4)
+        ``T_world_cam``, metres.
+
+    Raises
+    ------
+    UserError
+        Missing file, no poses, a line without exactly 8 finite numbers, or a zero quaternion.
+    """
+    name = _name(src)
+    rows, lines = _read_rows(src, 8, "TUM: timestamp tx ty tz qx qy qz qw")
+    q_xyzw = rows[:, 4:8]
+    norm = np.linalg.norm(q_xyzw, axis=-1)
+    bad = np.nonzero(norm < 1e-9)[0]
+    if bad.size:
+        raise UserError(f"{name}, line {lines[bad[0]]}: zero quaternion (qx qy qz qw all 0)")
+    q_wxyz = np.concatenate([q_xyzw[:, 3:4], q_xyzw[:, :3]], axis=-1) / norm[:, None]
+    poses = np.zeros((rows.shape[0], 4, 4))
+    poses[:, :3, :3] = Q.q_to_matrix(q_wxyz)
+    poses[:, :3, 3] = rows[:, 1:4]
+    poses[:, 3, 3] = 1.0
+    return rows[:, 0].copy(), poses
+
+
+def write_tum(dst: PathOrFile, timestamps, poses, header: str | None = TUM_HEADER) -> None:
+    """Write a TUM trajectory file: ``timestamp tx ty tz qx qy qz qw`` per line.
+
+    Parameters
+    ----------
+    dst : path or text file handle
+        Output; a path is created or overwritten.
+    timestamps : array, shape (N,)
+        Seconds.
+    poses : array, shape (N, 4, 4) or (N, 3, 4)
+        ``T_world_cam``, metres; rotations are converted to unit quaternions with w >= 0
+        (nearest rotation if not exactly orthonormal).
+    header : str or None
+        Comment written first, each of its lines prefixed with ``# `` (default: ``TUM_HEADER``,
+        the format and frame convention). None writes no header.
+    """
+    T = _check_poses(poses, "write_tum")
+    t = np.asarray(timestamps, dtype=float).reshape(-1)
+    if t.shape[0] != T.shape[0]:
+        raise ValueError(f"write_tum: {t.shape[0]} timestamps for {T.shape[0]} poses")
+    q = Q.matrix_to_q(T[:, :3, :3])  # (w, x, y, z), w >= 0
+    rows = np.column_stack([t, T[:, :3, 3], q[:, 1:4], q[:, 0]])
+    with _open(dst, "w") as f:
+        if header:
+            for line in header.splitlines():
+                f.write(f"# {line}".rstrip() + "\n")
+        # timestamps get fixed-point digits (microseconds survive at 1e9 s epochs)
+        np.savetxt(f, rows, fmt=["%.9f"] + [_FMT] * 7, delimiter=" ")
