@@ -162,10 +162,11 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
     return Q.q_angle(Q.matrix_to_q(R))
 
 
-def rpe(gt, est, delta: int = 1) -> tuple[float | None, float | None]:
-    """Relative pose error over ``delta`` frames, as evo's default RPE.
+def rpe(gt, est, delta: int = 1, all_pairs: bool = False) -> tuple[float | None, float | None]:
+    """Relative pose error over ``delta`` frames, as evo's default RPE (``--delta_unit f``).
 
-    ``E_i = (gt_i^-1 gt_{i+d})^-1 (est_i^-1 est_{i+d})`` for every i (no pose skipped).
+    ``E_i = (gt_i^-1 gt_{i+d})^-1 (est_i^-1 est_{i+d})``. As in evo, the start frames i are
+    0, d, 2d, ... (non-overlapping pairs) unless ``all_pairs``; for d = 1 both are every frame.
 
     Parameters
     ----------
@@ -173,6 +174,8 @@ def rpe(gt, est, delta: int = 1) -> tuple[float | None, float | None]:
         ``T_world_cam`` of ground truth and estimate, metres.
     delta : int
         Frame offset d >= 1.
+    all_pairs : bool
+        Use every start frame i = 0, 1, ..., N - 1 - d (evo's ``--all_pairs``).
 
     Returns
     -------
@@ -187,7 +190,10 @@ def rpe(gt, est, delta: int = 1) -> tuple[float | None, float | None]:
     delta = int(delta)
     if G.shape[0] <= delta:
         return None, None
-    err = _inv(relative_poses(G, delta)) @ relative_poses(E, delta)
+    start = np.arange(0, G.shape[0] - delta, 1 if all_pairs else delta)
+    rel_g = _inv(G[start]) @ G[start + delta]
+    rel_e = _inv(E[start]) @ E[start + delta]
+    err = _inv(rel_g) @ rel_e
     t = np.linalg.norm(err[:, :3, 3], axis=-1)
     ang = np.degrees(rotation_angle(err[:, :3, :3]))
     return _rmse(t), _rmse(ang)
