@@ -1,0 +1,103 @@
+"""``emse3 eval``: figures on the reference pair, JSON output, TUM association, and one-line errors
+with a non-zero exit code for bad input."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from emse3_cli.cli import main
+from emse3_cli.io.trajectory import read_kitti, write_tum
+
+
+@pytest.fixture(scope="module")
+def ref(shared_data):
+    d = shared_data / "reference_trajectories"
+    return d / "KITTI_00_gt.txt", d / "KITTI_00_ORB.txt", d / "KITTI_00_gt_times.txt"
+
+
+def _run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_eval_reference_pair_prints_figures_and_writes_json(ref, tmp_path):
+    gt, est, _ = ref
+    out = tmp_path / "m.json"
+    res = _run("eval", gt, est, "--json", out)
+    assert res.exit_code == 0, res.output
+    for figure in ("0.699729", "0.253330", "3283", "7.790289", "1.303450", "0.028120",
+                   "0.114974", "4541"):
+        assert figure in res.stdout
+    doc = json.loads(out.read_text())
+    m = doc["metrics"]
+    assert doc["format"] == "kitti" and m["frames"] == 4541 and m["kitti_segments"] == 3283
+    assert m["kitti_t_err_pct"] == pytest.approx(0.699729, abs=1e-5)
+    assert m["ate_rmse_m"] == pytest.approx(7.790289, abs=1e-6)
+
+
+def test_eval_tum_associates_by_timestamp(ref, tmp_path):
+    gt_k, est_k, times = ref
+    t = np.loadtxt(times)[:600]
+    G, E = read_kitti(gt_k)[:600], read_kitti(est_k)[:600]
+    write_tum(tmp_path / "gt.tum", t, G)
+    # estimate: every second frame, stamps jittered by 2 ms
+    write_tum(tmp_path / "est.tum", t[::2] + 0.002, E[::2])
+    out = tmp_path / "m.json"
+    res = _run("eval", tmp_path / "gt.tum", tmp_path / "est.tum", "--format", "tum",
+               "--json", out)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    assert doc["associated_pairs"] == 300 and doc["metrics"]["frames"] == 300
+    pe, pg = E[::2, :3, 3], G[::2, :3, 3]
+    ate = np.sqrt(np.mean(np.sum((pe - pg) ** 2, axis=1)))
+    assert doc["metrics"]["ate_rmse_m"] == pytest.approx(ate, rel=1e-6)
+    assert "associated pairs" in res.stdout
+
+
+def _assert_one_line_error(res, name):
+    assert res.exit_code != 0
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1, res.output
+    assert lines[0].startswith("Error:") and name in lines[0]
+    assert "Traceback" not in res.output
+
+
+def test_missing_file(ref, tmp_path):
+    gt, _, _ = ref
+    _assert_one_line_error(_run("eval", gt, tmp_path / "missing_est.txt"), "missing_est.txt")
+
+
+def test_malformed_file(ref, tmp_path):
+    gt, _, _ = ref
+    bad = tmp_path / "broken.txt"
+    bad.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 zero 0 0 0 1 0\n")
+    res = _run("eval", gt, bad)
+    _assert_one_line_error(res, "broken.txt")
+    assert "line 2" in res.output
+
+
+def test_wrong_format_and_length_mismatch(ref, tmp_path):
+    gt, est, _ = ref
+    _assert_one_line_error(_run("eval", gt, est, "--format", "tum"), "KITTI_00_gt.txt")
+    short = tmp_path / "short.txt"
+    short.write_text("".join(gt.read_text().splitlines(keepends=True)[:10]))
+    res = _run("eval", gt, short)
+    _assert_one_line_error(res, "short.txt")
+    assert "4541" in res.output and "10" in res.output
+    res = _run("eval", gt, est, "--format", "csv")
+    assert res.exit_code != 0 and "Traceback" not in res.output
+
+
+def test_help_texts():
+    res = _run("eval", "--help")
+    assert res.exit_code == 0
+    assert "Compare the estimated trajectory" in res.output
+    from emse3_cli.commands.eval import eval_cmd
+    assert eval_cmd.help
+    for p in eval_cmd.params:
+        if p.param_type_name == "option":
+            assert p.help, f"option {p.name} has no help text"
+    assert "eval" in _run("--help").output
