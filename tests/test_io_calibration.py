@@ -1,0 +1,140 @@
+"""emse3 calibration YAML, KITTI calib parsing and the stereo rectifier."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from emse3_cli.errors import UserError
+from emse3_cli.io import load_calibration, open_sequence, stereo_rectify
+from emse3_cli.io.calibration import calib_from_projections, kitti_calib_matrix, read_kitti_calib_file
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"
+
+# (file, f, cx, cy, baseline from -P1[0,3]/P1[0,0] of the official calib.txt, width, height)
+KITTI_GROUPS = [
+    ("calib_kitti_00-02.yaml", 718.856, 607.1928, 185.2157, 386.1448 / 718.856, 1241, 376),
+    ("calib_kitti_03.yaml", 721.5377, 609.5593, 172.854, 387.5744 / 721.5377, 1242, 375),
+    ("calib_kitti_04-12.yaml", 707.0912, 601.8873, 183.1104, 0.53716, 1226, 370),
+]
+
+
+@pytest.mark.parametrize("name,f,cx,cy,b,w,h", KITTI_GROUPS)
+def test_kitti_config_files(name, f, cx, cy, b, w, h):
+    calib, rect = load_calibration(CONFIGS / name)
+    assert rect is None
+    assert (calib.f, calib.cx, calib.cy, calib.width, calib.height) == (f, cx, cy, w, h)
+    assert calib.baseline == pytest.approx(b, abs=2e-5)
+
+
+def test_euroc_config_matches_sensor_yaml(shared_data):
+    calib, rect = load_calibration(CONFIGS / "calib_euroc.yaml")
+    assert rect is not None and rect.size == (752, 480)
+    assert (calib.width, calib.height) == (752, 480)
+    # T_cam1_cam0 translation in the PROVENANCE: about (-0.110, 0.0004, -0.0009) m
+    assert calib.baseline == pytest.approx(0.110, abs=1e-3)
+    seq = open_sequence(shared_data / "euroc" / "V1_01_easy_first95")
+    assert calib.f == pytest.approx(seq.calib.f, rel=1e-6)
+    assert calib.baseline == pytest.approx(seq.calib.baseline, rel=1e-6)
+    assert (calib.cx, calib.cy) == pytest.approx((seq.calib.cx, seq.calib.cy), abs=1e-6)
+
+
+def _write(tmp_path: Path, text: str, name: str = "calib.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+RECT = "cx: 10\ncy: 8\nbaseline: 0.5\nwidth: 20\nheight: 16\n"
+
+
+def test_fx_fy_form(tmp_path):
+    calib, _ = load_calibration(_write(tmp_path, "fx: 100\nfy: 100\n" + RECT))
+    assert calib.f == 100.0
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("f: 100\nfoo: 1\n" + RECT, "foo"),
+    ("fx: 100\nfy: 101\n" + RECT, "fy"),
+    ("f: 100\nfx: 100\n" + RECT, "fx"),
+    ("f: 100\ncx: 10\ncy: 8\nwidth: 20\nheight: 16\n", "baseline"),
+    ("f: 100\ncx: 10\ncy: 8\nbaseline: -0.5\nwidth: 20\nheight: 16\n", "baseline"),
+    ("f: 100\n" + RECT + "left: {intrinsics: [1, 1, 1, 1]}\n", "unrectified"),
+    ("width: 20\nheight: 16\nleft: {intrinsics: [100, 100, 10, 8]}\n", "right"),
+    ("f: [1, 2\n", "YAML"),
+    ("f: abc\n" + RECT, "f"),
+])
+def test_bad_yaml_names_file_and_key(tmp_path, text, needle):
+    p = _write(tmp_path, text)
+    with pytest.raises(UserError) as e:
+        load_calibration(p)
+    msg = str(e.value)
+    assert str(p) in msg and needle in msg and "\n" not in msg
+
+
+def test_missing_calibration_file(tmp_path):
+    with pytest.raises(UserError, match="nothere.yaml"):
+        load_calibration(tmp_path / "nothere.yaml")
+
+
+def test_kitti_calib_parsing(tmp_path):
+    p = _write(tmp_path, "P0: 700 0 600 0 0 700 180 0 0 0 1 0\n"
+                         "P1: 700 0 600 -350 0 700 180 0 0 0 1 0\nTr: x\n", "calib.txt")
+    e = read_kitti_calib_file(p)
+    c = calib_from_projections(kitti_calib_matrix(e, "P0", (3, 4), str(p)),
+                               kitti_calib_matrix(e, "P1", (3, 4), str(p)), 1200, 360, str(p))
+    assert (c.f, c.cx, c.cy, c.baseline) == (700.0, 600.0, 180.0, 0.5)
+    with pytest.raises(UserError, match="Tr is not numeric"):
+        kitti_calib_matrix(e, "Tr", (3, 4), str(p))
+    with pytest.raises(UserError, match="missing P2"):
+        kitti_calib_matrix(e, "P2", (3, 4), str(p))
+
+
+def _rig(rng):
+    K0 = np.array([[450.0, 0, 330], [0, 452, 245], [0, 0, 1]])
+    K1 = np.array([[455.0, 0, 320], [0, 451, 250], [0, 0, 1]])
+    D0 = np.array([-0.28, 0.07, 2e-4, 1e-5])
+    D1 = np.array([-0.27, 0.075, -1e-4, -3e-5])
+    R = cv2.Rodrigues(np.array([0.01, -0.02, 0.005]))[0]
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = [0.12, 0.002, -0.001]        # right camera at +x in the left frame
+    return K0, D0, K1, D1, T
+
+
+def test_rectifier_maps_agree_with_raw_projection():
+    """Independent check of the maps: a point placed in the rectified pair (same row, disparity
+    f b / Z) must map back to where the raw cameras (K, distortion, extrinsics) project it."""
+    K0, D0, K1, D1, T_lr = _rig(np.random.default_rng(0))
+    w, h = 640, 480
+    calib, rect = stereo_rectify(K0, D0, K1, D1, T_lr, (w, h))
+    assert calib.baseline == pytest.approx(np.linalg.norm(T_lr[:3, 3]), rel=1e-9)
+    rng = np.random.default_rng(1)
+    u = rng.integers(150, 490, 200)
+    v = rng.integers(120, 360, 200)
+    d = rng.integers(5, 40, 200)
+    b, f = calib.baseline, calib.f
+    X_rect = np.stack([(u - calib.cx) * b / d, (v - calib.cy) * b / d, f * b / d], 1)
+    X_left = X_rect @ rect.R1                       # R1^T p_rect, row vectors
+    T_rl = np.linalg.inv(T_lr)
+    X_right = X_left @ T_rl[:3, :3].T + T_rl[:3, 3]
+    pl = cv2.projectPoints(X_left, np.zeros(3), np.zeros(3), K0, D0)[0][:, 0]
+    pr = cv2.projectPoints(X_right, np.zeros(3), np.zeros(3), K1, D1)[0][:, 0]
+    m = rect.maps
+    np.testing.assert_allclose(np.stack([m[0][v, u], m[1][v, u]], 1), pl, atol=0.02)
+    np.testing.assert_allclose(np.stack([m[2][v, u - d], m[3][v, u - d]], 1), pr, atol=0.02)
+
+
+def test_rectifier_rejects_vertical_rig_and_swapped_cameras():
+    K0, D0, K1, D1, T = _rig(None)
+    T_v = T.copy()
+    T_v[:3, 3] = [0.0, 0.12, 0.0]
+    with pytest.raises(UserError, match="side by side"):
+        stereo_rectify(K0, D0, K1, D1, T_v, (640, 480), "rig.yaml")
+    T_s = T.copy()
+    T_s[:3, 3] = [-0.12, 0.0, 0.0]
+    with pytest.raises(UserError, match="swap"):
+        stereo_rectify(K0, D0, K1, D1, T_s, (640, 480), "rig.yaml")
