@@ -66,6 +66,7 @@ def test_fx_fy_form(tmp_path):
     ("width: 20\nheight: 16\nleft: {intrinsics: [100, 100, 10, 8]}\n", "right"),
     ("f: [1, 2\n", "YAML"),
     ("f: abc\n" + RECT, "f"),
+    ("f: 100\ncx: 10\ncy: 8\nbaseline: 0.5\nheight: 16\n", "width"),
 ])
 def test_bad_yaml_names_file_and_key(tmp_path, text, needle):
     p = _write(tmp_path, text)

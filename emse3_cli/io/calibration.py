@@ -260,6 +260,9 @@ def read_calibration(path: str | Path) -> CalibrationFile:
         raise UserError(f"{p}: calibration file not found; pass an emse3 calibration YAML "
                         "(see configs/calib_*.yaml)")
     data = read_yaml_mapping(p)
+    missing = [k for k in ("width", "height") if k not in data]
+    if missing:
+        raise UserError(f"{where}: missing {', '.join(missing)} (the image size in px)")
     cfg = from_dict(_CalibYaml, data, where=where)
     if cfg.width <= 0 or cfg.height <= 0:
         raise UserError(f"{where}: width and height must be > 0 px")

@@ -255,7 +255,7 @@ def _associate(t_frames: np.ndarray, t_gt: np.ndarray, T_gt: np.ndarray, where: 
         raise UserError(f"{where}: {bad.size} of {len(t_frames)} frames have no ground truth "
                         f"(first frame {bad[0]} at t={t_frames[bad[0]]:.6f} s, samples cover "
                         f"{t_gt[0]:.3f}..{t_gt[-1]:.3f} s); give a ground truth that covers "
-                        "the sequence")
+                        "the sequence, or pass gt_path")
     out = T_gt[nearest].copy()
     interp = ~exact
     if interp.any():
