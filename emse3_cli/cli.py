@@ -19,3 +19,5 @@ def main() -> None:
 # Commands register here, one module each (emse3_cli/commands/).
 from .commands.eval import eval_cmd  # noqa: E402
 main.add_command(eval_cmd, name="eval")
+from .commands.synth import synth_cmd  # noqa: E402
+main.add_command(synth_cmd, name="synth")
