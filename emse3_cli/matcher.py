@@ -23,11 +23,11 @@ Matching rules
   the best neighbour's group, and quads are made unique per group (see :func:`match_frames`).
 
 Sub-pixel disparity [ours]: x_r is re-estimated by zero-mean normalised cross-correlation (ZNCC)
-of a (2h+1)^2 left patch around (x_l, y_l) against right patches on the same rectified row y_l,
-at integer shifts around the current x_r, with a 1-D parabola through the cost 1 - ZNCC at the
-best shift and its neighbours; the search is re-centred and repeated ``subpixel_iterations``
-times, which removes most of the pull towards the sampling grid ("pixel locking"). All patches of
-all features are sampled in one bilinear ``cv2.remap`` call per image and iteration.
+of a (2h+1)^2 left patch around (x_l, y_l) against right patches on the same rectified row y_l:
+integer shifts around the keypoint's x_r, a 1-D parabola through the cost 1 - ZNCC at the best
+shift and its neighbours, then a few 1-D Gauss-Newton (Lucas-Kanade) steps on the normalised
+patches (:func:`refine_disparity`). All patches of all features are sampled in one bilinear
+``cv2.remap`` call per image and step; no Python loop over features.
 
 Covariance (eq. 18) [ours normalisation]: Σ_i = c s_i G_i^-1, s_i the keypoint size (diameter in
 px, OpenCV ``KeyPoint.size``), G_i the gradient Grammian sum_w ∇I ∇I^T over a
@@ -77,7 +77,7 @@ class MatcherConfig:
     subpixel: bool = True                # refine x_r by ZNCC + parabola along the row
     subpixel_patch_radius_px: int = 4    # px, correlation patch is (2h+1) x (2h+1)
     subpixel_search_px: int = 2          # px, integer shifts +-S searched in the first iteration
-    subpixel_iterations: int = 3         # re-centred parabola fits (>= 1)
+    subpixel_iterations: int = 3         # Gauss-Newton steps after the parabola (>= 0)
     subpixel_min_zncc: float = 0.5       # 1, drop stereo matches whose best ZNCC is below this
     feature_sigma_px: float = 0.3        # px, σ of a median-size feature with isotropic
                                          # median-strength G (METHOD.md section 1, eq. 18)
@@ -104,8 +104,8 @@ class MatcherConfig:
             raise ValueError(f"epipolar_band_px must be >= 0, got {self.epipolar_band_px}")
         if self.subpixel_patch_radius_px < 1 or self.subpixel_search_px < 1:
             raise ValueError("subpixel_patch_radius_px and subpixel_search_px must be >= 1")
-        if self.subpixel_iterations < 1:
-            raise ValueError(f"subpixel_iterations must be >= 1, got {self.subpixel_iterations}")
+        if self.subpixel_iterations < 0:
+            raise ValueError(f"subpixel_iterations must be >= 0, got {self.subpixel_iterations}")
         if self.feature_sigma_px <= 0:
             raise ValueError(f"feature_sigma_px must be > 0, got {self.feature_sigma_px}")
         if self.grammian_radius_px < 1:
@@ -406,8 +406,14 @@ def _patches(image: np.ndarray, x: np.ndarray, y: np.ndarray, h: int) -> np.ndar
     return out.reshape(*shape, p, p)
 
 
+def _normalised(p: np.ndarray) -> np.ndarray:
+    """Zero-mean, unit-norm patches (..., P, P) (flat patches stay ~0)."""
+    p = p - p.mean(axis=(-1, -2), keepdims=True)
+    return p / np.maximum(np.sqrt((p * p).sum(axis=(-1, -2), keepdims=True)), 1e-6)
+
+
 def _zncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """ZNCC of patches a (N, 1, P, P) and b (N, S, P, P) -> (N, S)."""
+    """ZNCC of patches a (N, 1, P, P) and b (N, S, P, P) -> (N, S), -1 for flat patches."""
     a = a - a.mean(axis=(-1, -2), keepdims=True)
     b = b - b.mean(axis=(-1, -2), keepdims=True)
     num = (a * b).sum(axis=(-1, -2))
@@ -417,50 +423,61 @@ def _zncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def refine_disparity(left: np.ndarray, right: np.ndarray, obs: np.ndarray, patch_radius: int,
                      search: int, iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sub-pixel x_r by ZNCC along the rectified row and a 1-D parabola fit [ours].
+    """Sub-pixel x_r along the rectified row: ZNCC search + parabola, then Gauss-Newton [ours].
+
+    1. Integer shifts -S..S around the starting x_r; the cost 1 - ZNCC gets a 1-D parabola
+       through the best shift and its two neighbours (needs an interior minimum).
+    2. ``iterations`` Gauss-Newton (1-D Lucas-Kanade) steps on the zero-mean, unit-norm patches:
+       ``δ = Σ g (a - b) / Σ g^2`` with a the left patch, b the right patch at x_r and g its
+       x-derivative (difference of the normalised patches at x_r ± 0.5). This removes the
+       parabola's model error (about 0.03 px median, 0.3 px worst on random texture, against
+       0.01 / 0.08 px after three steps; see tests).
 
     Parameters
     ----------
     left, right : array of float32, shape (H, W)   rectified grey images
     obs : array, shape (N, 4)   (x_l, y_l, x_r, y_r) px; x_r is the starting estimate
-    patch_radius : int   h, px: patches are (2h+1)^2
-    search : int         S, px: integer shifts -S..S in the first iteration, -1..1 after
-    iterations : int     number of re-centred fits
+    patch_radius : int   h, px: patches are (2h+1)^2, sampled bilinearly on the row y_l
+    search : int         S, px: integer shifts of step 1
+    iterations : int     Gauss-Newton steps (0 = parabola only)
 
     Returns
     -------
-    x_r : array, shape (N,)     refined right x, px (the start where a fit was not possible)
-    zncc : array, shape (N,)    correlation at the final centre, in [-1, 1]
-    ok : array of bool, (N,)    the last fit had an interior minimum
+    x_r : array, shape (N,)     refined right x, px
+    zncc : array, shape (N,)    correlation at the final x_r, in [-1, 1]
+    ok : array of bool, (N,)    interior minimum in step 1 and Gauss-Newton moved < 1 px
     """
     obs = np.asarray(obs, dtype=np.float64)
     n = len(obs)
     if n == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool)
     xl, yl, xr = obs[:, 0], obs[:, 1], obs[:, 2].copy()
-    pl = _patches(left, xl, yl, patch_radius)[:, None]
-    ok = np.ones(n, dtype=bool)
-    for it in range(iterations):
-        S = search if it == 0 else 1
-        sh = np.arange(-S, S + 1, dtype=np.float64)
-        xs = xr[:, None] + sh[None, :]
-        pr = _patches(right, xs, np.broadcast_to(yl[:, None], xs.shape), patch_radius)
-        cost = 1.0 - _zncc(pl, pr)                        # (N, 2S+1)
-        k = np.argmin(cost, axis=1)
-        interior = (k > 0) & (k < 2 * S)
-        kc = np.clip(k, 1, 2 * S - 1)
-        rows = np.arange(n)
-        cm, c0, cp = cost[rows, kc - 1], cost[rows, kc], cost[rows, kc + 1]
-        den = cm - 2.0 * c0 + cp
-        delta = np.where(den > 1e-12, 0.5 * (cm - cp) / np.where(den > 1e-12, den, 1.0), 0.0)
-        delta = np.clip(delta, -0.5, 0.5)
-        step = np.where(interior, sh[kc] + delta, sh[k])
-        if it > 0:
-            step = np.where(interior, step, 0.0)  # later fits only accept interior minima
-        xr = xr + step
-        ok = interior
-    pr = _patches(right, xr, yl, patch_radius)[:, None]
-    z = _zncc(pl, pr)[:, 0]
+    pl = _patches(left, xl, yl, patch_radius)[:, None]            # (N, 1, P, P)
+    sh = np.arange(-search, search + 1, dtype=np.float64)
+    xs = xr[:, None] + sh[None, :]
+    pr = _patches(right, xs, np.broadcast_to(yl[:, None], xs.shape), patch_radius)
+    cost = 1.0 - _zncc(pl, pr)                                    # (N, 2S+1)
+    k = np.argmin(cost, axis=1)
+    ok = (k > 0) & (k < 2 * search)
+    kc = np.clip(k, 1, 2 * search - 1)
+    rows = np.arange(n)
+    cm, c0, cp = cost[rows, kc - 1], cost[rows, kc], cost[rows, kc + 1]
+    den = cm - 2.0 * c0 + cp
+    delta = np.where(den > 1e-12, 0.5 * (cm - cp) / np.where(den > 1e-12, den, 1.0), 0.0)
+    xr = xr + np.where(ok, sh[kc] + np.clip(delta, -0.5, 0.5), sh[k])
+    an = _normalised(pl[:, 0])
+    x_gn = xr.copy()
+    half = np.array([-0.5, 0.0, 0.5])
+    for _ in range(iterations):
+        xs = x_gn[:, None] + half[None, :]
+        b = _normalised(_patches(right, xs, np.broadcast_to(yl[:, None], xs.shape),
+                                 patch_radius))                   # (N, 3, P, P)
+        g = b[:, 2] - b[:, 0]
+        step = ((an - b[:, 1]) * g).sum(axis=(1, 2)) / np.maximum((g * g).sum(axis=(1, 2)), 1e-9)
+        x_gn = x_gn + np.clip(step, -0.5, 0.5)
+    ok &= np.abs(x_gn - xr) < 1.0
+    xr = np.where(ok, x_gn, xr)
+    z = _zncc(pl, _patches(right, xr, yl, patch_radius)[:, None])[:, 0]
     return xr, z, ok
 
 

@@ -1,0 +1,337 @@
+"""Feature matcher (METHOD.md section 1, issue 4), checked against independent truths.
+
+* Stereo disparities on KITTI 06 against OpenCV's semi-global block matcher (a different method).
+* Quad matches on KITTI 06 frames 0 -> 1 against the ground-truth motion T_prev_curr = inv(P0) P1.
+* Sub-pixel disparity against a synthetic pair with a known fractional shift.
+* Eq. 18 covariances against their definition, a synthetic edge and the full-image reference.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from emse3_cli.errors import UserError
+from emse3_cli.matcher import (FrameFeatures, MatcherConfig, extract_frame, grammian_at,
+                               grammian_covariance, match_frames, refine_disparity,
+                               sample_grammian, structure_tensor)
+from emse3_cli.stereo import triangulate
+from emse3_cli.types import Matches, StereoCalib
+
+DETECTORS = ["sift", "orb"]
+
+
+# ---------------------------------------------------------------------------------------------
+# KITTI 06 fixtures (read once per module)
+# ---------------------------------------------------------------------------------------------
+
+def _kitti_calib(seq) -> StereoCalib:
+    rows = {}
+    for line in (seq / "calib.txt").read_text().splitlines():
+        key, _, vals = line.partition(":")
+        if vals.strip():
+            rows[key.strip()] = np.array(vals.split(), dtype=float).reshape(3, 4)
+    p0, p1 = rows["P0"], rows["P1"]
+    img = cv2.imread(str(seq / "image_0" / "000000.png"), cv2.IMREAD_GRAYSCALE)
+    return StereoCalib(f=p0[0, 0], cx=p0[0, 2], cy=p0[1, 2], baseline=-p1[0, 3] / p1[0, 0],
+                       width=img.shape[1], height=img.shape[0])
+
+
+@pytest.fixture(scope="module")
+def kitti(shared_data):
+    seq = shared_data / "kitti_odometry" / "sequences" / "06"
+    calib = _kitti_calib(seq)
+    imgs = [(cv2.imread(str(seq / "image_0" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE),
+             cv2.imread(str(seq / "image_1" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE))
+            for i in (0, 1)]
+    poses = np.loadtxt(shared_data / "kitti_odometry" / "poses" / "06.txt").reshape(-1, 3, 4)
+    T = [np.vstack([p, [0, 0, 0, 1]]) for p in poses[:2]]
+    return {"calib": calib, "imgs": imgs, "T_prev_curr": np.linalg.inv(T[0]) @ T[1]}
+
+
+@pytest.fixture(scope="module", params=DETECTORS)
+def kitti_frames(request, kitti):
+    cfg = MatcherConfig(detector=request.param)
+    frames = [extract_frame(left, right, kitti["calib"], cfg) for left, right in kitti["imgs"]]
+    return cfg, frames
+
+
+# ---------------------------------------------------------------------------------------------
+# stereo matches on real data
+# ---------------------------------------------------------------------------------------------
+
+def test_kitti_stereo_matches_obey_the_constraints(kitti_frames):
+    cfg, (f0, _) = kitti_frames
+    assert isinstance(f0, FrameFeatures)
+    assert len(f0) >= 300, f"only {len(f0)} stereo matches"
+    assert f0.n_left >= len(f0) and f0.n_right >= len(f0)
+    o = f0.obs
+    assert np.all(np.abs(o[:, 1] - o[:, 3]) <= cfg.epipolar_band_px)
+    d = o[:, 0] - o[:, 2]
+    assert np.all(d >= cfg.min_disparity_px) and np.all(d <= cfg.max_disparity_px)
+    assert f0.desc.shape[0] == len(f0)
+    assert f0.cov.shape == (len(f0), 2, 2, 2)
+    assert np.all(np.linalg.eigvalsh(f0.cov.reshape(-1, 2, 2)) > 0)
+    for key in ("detect", "stereo", "subpixel", "covariance", "total"):
+        assert f0.timings_ms[key] >= 0
+
+
+def test_kitti_disparities_agree_with_semi_global_matching(kitti, kitti_frames):
+    """An independent dense matcher (SGBM, 1/16 px) agrees with our sparse sub-pixel disparity."""
+    _, (f0, _) = kitti_frames
+    left, right = kitti["imgs"][0]
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=128, blockSize=5, P1=200,
+                                 P2=800, uniquenessRatio=10, mode=cv2.STEREO_SGBM_MODE_HH)
+    dense = sgbm.compute(left, right).astype(float) / 16.0
+    o = f0.obs
+    ref = dense[np.rint(o[:, 1]).astype(int), np.rint(o[:, 0]).astype(int)]
+    valid = ref > 0
+    assert valid.mean() > 0.8
+    err = (o[:, 0] - o[:, 2])[valid] - ref[valid]
+    assert np.median(np.abs(err)) < 0.3
+    assert np.mean(np.abs(err) < 1.0) > 0.9
+
+
+# ---------------------------------------------------------------------------------------------
+# quad matches on real data
+# ---------------------------------------------------------------------------------------------
+
+def _gt_mahalanobis(m: Matches, calib: StereoCalib, T: np.ndarray) -> np.ndarray:
+    """Squared 3D Mahalanobis distance of R p_curr + t - p_prev under the ground-truth motion.
+
+    The covariance is the stereo one (eq. 16, 17) plus the ground truth's own frame-to-frame
+    error, which is not negligible at the pixel level: σ_t = 5 cm per axis and σ_θ = 0.1 deg per
+    axis (on 06 frames 0 -> 1 a visual fit differs from it by 0.14 deg in yaw, i.e. ~1.7 px).
+    """
+    p_prev, c_prev = triangulate(m.prev, m.cov_prev, calib)
+    p_curr, c_curr = triangulate(m.curr, m.cov_curr, calib)
+    R, t = T[:3, :3], T[:3, 3]
+    q = p_curr @ R.T + t
+    r = q - p_prev
+    sig_t, sig_th = 0.05, np.radians(0.1)
+    qx = np.zeros((len(q), 3, 3))
+    qx[:, 0, 1], qx[:, 0, 2], qx[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
+    qx = qx - np.swapaxes(qx, 1, 2)
+    C = (c_prev + R @ c_curr @ R.T + sig_t ** 2 * np.eye(3)
+         + sig_th ** 2 * qx @ np.swapaxes(qx, 1, 2))
+    return np.einsum("ni,nij,nj->n", r, np.linalg.inv(C), r)
+
+
+def test_kitti_quads_agree_with_ground_truth_motion(kitti, kitti_frames):
+    cfg, (f0, f1) = kitti_frames
+    m = match_frames(f0, f1, cfg)
+    assert isinstance(m, Matches)
+    assert len(m) >= 100, f"only {len(m)} quad matches"
+    m2 = _gt_mahalanobis(m, kitti["calib"], kitti["T_prev_curr"])
+    chi2_3dof_99 = 11.345
+    assert np.mean(m2 < chi2_3dof_99) > 0.8, np.percentile(m2, [50, 80, 90])
+
+
+def test_the_ground_truth_check_has_teeth(kitti, kitti_frames):
+    """A 1 deg yaw error, or shuffled quads, make most quads inconsistent under the same check."""
+    cfg, (f0, f1) = kitti_frames
+    m = match_frames(f0, f1, cfg)
+    a = np.radians(1.0)
+    Ry = np.array([[np.cos(a), 0, np.sin(a), 0], [0, 1, 0, 0], [-np.sin(a), 0, np.cos(a), 0],
+                   [0, 0, 0, 1]])
+    assert np.mean(_gt_mahalanobis(m, kitti["calib"], Ry @ kitti["T_prev_curr"]) < 11.345) < 0.25
+    perm = np.random.default_rng(0).permutation(len(m))
+    shuffled = Matches(m.prev, m.curr[perm], m.cov_prev, m.cov_curr[perm])
+    assert np.mean(_gt_mahalanobis(shuffled, kitti["calib"], kitti["T_prev_curr"]) < 11.345) < 0.2
+
+
+def test_temporal_matching_is_symmetric(kitti_frames):
+    cfg, (f0, f1) = kitti_frames
+    fwd = match_frames(f0, f1, cfg)
+    bwd = match_frames(f1, f0, cfg)
+    key = lambda a, b: {tuple(r) for r in np.round(np.concatenate([a, b], 1), 6)}
+    assert len(fwd) == len(bwd)
+    assert key(fwd.prev, fwd.curr) == key(bwd.curr, bwd.prev)
+
+
+def test_quads_are_unique_and_take_the_frames_rows(kitti_frames):
+    cfg, (f0, f1) = kitti_frames
+    m = match_frames(f0, f1, cfg)
+    assert len(np.unique(np.round(m.prev[:, :2], 3), axis=0)) == len(m)
+    assert len(np.unique(np.round(m.curr[:, :2], 3), axis=0)) == len(m)
+    rows0 = {tuple(r) for r in f0.obs}
+    assert all(tuple(r) in rows0 for r in m.prev)
+
+
+def test_temporal_gate_limits_the_displacement(kitti_frames):
+    cfg, (f0, f1) = kitti_frames
+    gated = MatcherConfig(detector=cfg.detector, max_temporal_motion_px=20.0)
+    m = match_frames(f0, f1, gated)
+    assert len(m) > 0
+    assert np.all(np.hypot(*(m.prev[:, :2] - m.curr[:, :2]).T) <= 20.0 + 1e-9)
+
+
+def test_match_frames_rejects_descriptors_of_another_detector(kitti_frames):
+    cfg, (f0, f1) = kitti_frames
+    other = MatcherConfig(detector="orb" if cfg.detector == "sift" else "sift")
+    with pytest.raises(ValueError, match="desc"):
+        match_frames(f0, f1, other)
+
+
+# ---------------------------------------------------------------------------------------------
+# sub-pixel disparity on a synthetic pair
+# ---------------------------------------------------------------------------------------------
+
+def _shifted_pair(d: float, seed: int = 3, size=(240, 480), blur: float = 1.5):
+    """A smoothed random texture and a copy with right(x, y) = left(x + d, y)."""
+    rng = np.random.default_rng(seed)
+    h, w = size
+    left = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32) * 255.0, (0, 0), blur)
+    A = np.float32([[1, 0, d], [0, 1, 0]])
+    right = cv2.warpAffine(left, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REFLECT)
+    return left, right
+
+
+@pytest.mark.parametrize("d_true", [6.5, 9.25, 12.8])
+def test_refine_disparity_recovers_a_fractional_shift(d_true):
+    left, right = _shifted_pair(d_true)
+    rng = np.random.default_rng(0)
+    n = 400
+    xl = rng.uniform(30, 450, n)
+    yl = rng.uniform(20, 220, n)
+    x0 = xl - d_true + rng.uniform(-1.5, 1.5, n)          # integer-level starting error
+    obs = np.stack([xl, yl, x0, yl], 1)
+    xr, zncc, ok = refine_disparity(left, right, obs, 4, 2, 3)
+    assert ok.mean() > 0.98
+    err = np.abs((xl - xr) - d_true)[ok]
+    assert np.all(err < 0.1), err.max()
+    assert np.median(err) < 0.03
+    assert np.all(zncc[ok] > 0.95)
+
+
+def test_subpixel_refinement_reduces_the_disparity_error_end_to_end():
+    """SIFT on a pair with independent sensor noise (σ = 2 levels), with and without refinement."""
+    d_true = 8.37
+    left, right = _shifted_pair(d_true, blur=1.2)
+    rng = np.random.default_rng(5)
+    left8 = np.clip(left + rng.normal(0, 2.0, left.shape), 0, 255).astype(np.uint8)
+    right8 = np.clip(right + rng.normal(0, 2.0, left.shape), 0, 255).astype(np.uint8)
+    calib = StereoCalib(500.0, 240.0, 120.0, 0.5, 480, 240)
+    errs = {}
+    for sub in (False, True):
+        f = extract_frame(left8, right8, calib, MatcherConfig(subpixel=sub))
+        inner = (f.obs[:, 0] > 30) & (f.obs[:, 0] < 450)
+        assert inner.sum() > 50
+        errs[sub] = np.abs((f.obs[:, 0] - f.obs[:, 2])[inner] - d_true)
+    assert np.median(errs[True]) < 0.6 * np.median(errs[False])
+    assert np.mean(errs[True] < 0.1) > 0.95, np.percentile(errs[True], [50, 90, 99])
+
+
+# ---------------------------------------------------------------------------------------------
+# eq. 18 covariances
+# ---------------------------------------------------------------------------------------------
+
+def test_covariance_normalisation_scale_and_anisotropy():
+    rng = np.random.default_rng(1)
+    n = 101
+    g = rng.uniform(50, 150, n)
+    sizes = rng.uniform(2, 20, n)
+    G = g[:, None, None] * np.eye(2)
+    cov = grammian_covariance(G, sizes, 0.3, 0.05)
+    # the feature with median size and median strength: isotropic with σ = 0.3 px
+    s_ref, g_ref = np.median(sizes), np.median(g)
+    probe = grammian_covariance(np.array([g_ref * np.eye(2)]), [s_ref], 0.3, 0.05,
+                                size_ref=s_ref, strength_ref=g_ref)[0]
+    np.testing.assert_allclose(probe, 0.09 * np.eye(2), rtol=1e-12)
+    # Σ = c s G^-1: proportional to the size and inversely to the strength
+    np.testing.assert_allclose(cov[:, 0, 0] * g / sizes, cov[0, 0, 0] * g[0] / sizes[0])
+    two = grammian_covariance(np.array([G[0], G[0]]), [5.0, 10.0], 0.3, 0.05, 5.0, g_ref)
+    np.testing.assert_allclose(two[1], 2 * two[0])
+    # anisotropic G: the weak direction gets the large variance; a singular G stays finite
+    A = np.array([[[100.0, 0.0], [0.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]])
+    c = grammian_covariance(A, [5.0, 5.0], 0.3, 0.05, 5.0, 100.0)
+    assert c[0, 1, 1] > 10 * c[0, 0, 0]
+    assert np.all(np.isfinite(c)) and np.all(np.linalg.eigvalsh(c) > 0)
+    np.testing.assert_allclose(c[0, 1, 1], 0.09 / 0.05)           # clamped at 5 % of g_ref
+
+
+def test_covariance_is_long_along_an_edge():
+    """A vertical step edge: x is well located, y (along the edge) is not."""
+    img = np.zeros((60, 60), np.float32)
+    img[:, 30:] = 200.0
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)
+    G = grammian_at(img, np.array([[30.0, 30.0], [10.0, 30.0]]), 3)
+    assert G[0, 0, 0] > 100 * max(G[0, 1, 1], 1e-9)
+    c = grammian_covariance(G[:1], [4.0], 0.3, 0.05, size_ref=4.0, strength_ref=G[0, 0, 0] / 2)
+    assert c[0, 1, 1] > 10 * c[0, 0, 0]
+    assert np.allclose(G[1], 0)                     # flat region: zero Grammian, no exception
+
+
+def test_grammian_at_matches_the_full_image_reference():
+    rng = np.random.default_rng(2)
+    img = cv2.GaussianBlur(rng.random((50, 70)).astype(np.float32) * 255, (0, 0), 1.0)
+    pts = np.column_stack([rng.uniform(0, 69, 200), rng.uniform(0, 49, 200)])
+    pts[:4] = [[0, 0], [69, 49], [0, 49], [69, 0]]
+    for r in (1, 3):
+        ref = sample_grammian(structure_tensor(img, r), pts)
+        fast = grammian_at(img, pts, r)
+        # the two treat the border differently (reflected image vs reflected gradient products)
+        inner = np.all((pts >= r + 1) & (pts <= np.array([69, 49]) - r - 1), axis=1)
+        assert inner.sum() > 100
+        np.testing.assert_allclose(fast[inner], ref[inner], rtol=1e-4, atol=1e-2)
+        assert np.all(np.isfinite(fast)) and np.all(fast[:, [0, 1], [0, 1]] >= 0)
+
+
+def test_kitti_covariances_are_normalised_per_frame(kitti_frames):
+    cfg, (f0, _) = kitti_frames
+    sig = np.sqrt(f0.cov[:, :, [0, 1], [0, 1]])              # (K, 2, 2) σ_x, σ_y per image
+    med = np.median(sig)
+    assert 0.5 * cfg.feature_sigma_px < med < 2.0 * cfg.feature_sigma_px
+    assert np.all(np.isfinite(f0.cov))
+
+
+# ---------------------------------------------------------------------------------------------
+# degenerate input and validation
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("detector", DETECTORS)
+@pytest.mark.parametrize("shape", [(370, 1226), (40, 60), (8, 8), (1, 1)])
+def test_blank_and_tiny_images_give_no_matches(detector, shape):
+    cfg = MatcherConfig(detector=detector)
+    calib = StereoCalib(500.0, shape[1] / 2, shape[0] / 2, 0.5, shape[1], shape[0])
+    black = np.zeros(shape, np.uint8)
+    f = extract_frame(black, black, calib, cfg)
+    assert len(f) == 0 and f.obs.shape == (0, 4) and f.cov.shape == (0, 2, 2, 2)
+    m = match_frames(f, f, cfg)
+    assert len(m) == 0
+    noise = np.random.default_rng(0).integers(0, 255, shape, dtype=np.uint8)
+    f2 = extract_frame(noise, noise, calib, cfg)       # tiny textured images: no exception
+    assert len(match_frames(f2, f, cfg)) == 0
+
+
+def test_black_frame_against_a_real_frame(kitti_frames, kitti):
+    cfg, (f0, _) = kitti_frames
+    black = np.zeros_like(kitti["imgs"][0][0])
+    fb = extract_frame(black, black, kitti["calib"], cfg)
+    assert len(fb) == 0
+    assert len(match_frames(f0, fb, cfg)) == 0 and len(match_frames(fb, f0, cfg)) == 0
+
+
+def test_image_size_must_match_the_calibration(kitti):
+    left, right = kitti["imgs"][0]
+    with pytest.raises(UserError, match="calibration"):
+        extract_frame(left[:100], right[:100], kitti["calib"])
+    with pytest.raises(UserError, match="differ"):
+        extract_frame(left, right[:, :100], kitti["calib"])
+
+
+@pytest.mark.parametrize("bad", [{"detector": "akaze"}, {"ratio": 0.0},
+                                 {"min_disparity_px": 0.0}, {"feature_sigma_px": -1.0},
+                                 {"max_temporal_motion_px": 0.0}])
+def test_config_validation(bad):
+    with pytest.raises(ValueError):
+        MatcherConfig(**bad)
+
+
+def test_config_loads_from_yaml_mapping():
+    from emse3_cli.config import from_dict, to_dict
+    cfg = from_dict(MatcherConfig, {"detector": "orb", "max_temporal_motion_px": None})
+    assert cfg.detector == "orb" and cfg.max_temporal_motion_px is None
+    assert from_dict(MatcherConfig, to_dict(cfg)) == cfg
+    assert cfg.descriptor_threshold == 64.0
