@@ -54,6 +54,7 @@ import numpy as np
 
 from .geometry import SE3, convert_cov
 from .geometry import quaternion as Q
+from .select import SelectConfig
 from .stereo import project, triangulate
 from .types import Landmarks, MotionEstimate, StereoCalib
 
@@ -62,7 +63,7 @@ __all__ = [
     "SynthTrial", "CHI2_6DOF_95", "REFERENCES", "true_motion", "generate_trial", "trial_seed",
     "selector_names", "default_selector", "motion_errors", "nees", "estimate_metrics",
     "run_trial", "run_sweep", "summarize", "run_timing", "TRIAL_COLUMNS", "SUMMARY_COLUMNS",
-    "TIMING_COLUMNS",
+    "TIMING_COLUMNS", "n_workers",
 ]
 
 #: chi-square 95 % quantile with 6 degrees of freedom (scipy.stats.chi2.ppf(0.95, 6)).
@@ -156,6 +157,7 @@ class SynthConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)   # the core's selector settings
     pixel_sigma_px: float = 0.5          # image noise σ on x_l, y_l, x_r, y_r, px
     bias_correction: bool = False        # stereo.triangulate(bias_correction=...)
     ratios: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)   # outlier ratios
@@ -479,12 +481,11 @@ def run_trial(cfg: SynthConfig, outlier_ratio: float, trial: int,
     hyps, hyp_ms = None, 0.0
     if registry:
         from .hypotheses import generate_hypotheses
-        from .select import SelectConfig, run_selector
+        from .select import run_selector
         t0 = time.perf_counter()
         hyps = generate_hypotheses(lms, cfg.hypotheses, np.random.default_rng(ss_hyp),
                                    k=cfg.sample_size)
         hyp_ms = 1e3 * (time.perf_counter() - t0)
-        select_cfg = SelectConfig()
     n_true = int(data.inlier.sum())
     rows = []
     for name in selectors:
@@ -496,7 +497,7 @@ def run_trial(cfg: SynthConfig, outlier_ratio: float, trial: int,
             if name in REFERENCES:
                 est = REFERENCES[name](data, cfg, rng)
             else:
-                est = run_selector(name, hyps, lms, config=select_cfg, prior=None, rng=rng)
+                est = run_selector(name, hyps, lms, config=cfg.select, prior=None, rng=rng)
         except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
             est, error = _failed_estimate(name, e), f"{type(e).__name__}: {e}"
         ms = 1e3 * (time.perf_counter() - t0) + (0.0 if name in REFERENCES else hyp_ms)
@@ -680,7 +681,7 @@ def run_timing(cfg: SynthConfig, selectors: Sequence[str],
     ``hypgen_ms`` the shared hypothesis generation; ``total_ms`` their sum.
     """
     from .hypotheses import generate_hypotheses
-    from .select import SelectConfig, run_selector
+    from .select import run_selector
     tc = cfg.timing
     calib = cfg.camera.calib()
     T = true_motion(cfg.motion, min(tc.trial, cfg.trials - 1), cfg.trials)
@@ -701,7 +702,7 @@ def run_timing(cfg: SynthConfig, selectors: Sequence[str],
             for name in selectors:
                 rng = np.random.default_rng(s_sel)
                 t0 = time.perf_counter()
-                run_selector(name, hyps, data.landmarks, config=SelectConfig(), prior=None, rng=rng)
+                run_selector(name, hyps, data.landmarks, config=cfg.select, prior=None, rng=rng)
                 ms = 1e3 * (time.perf_counter() - t0)
                 rows.append({"sweep": sweep, "selector": name, "n_hypotheses": len(hyps),
                              "n_landmarks": n_l, "trial": k, "select_ms": ms, "hypgen_ms": hyp_ms,

@@ -21,7 +21,7 @@ from rich.table import Table
 
 from .. import __version__
 from .. import synth as S
-from ..config import load_yaml, override, to_dict
+from ..config import from_dict, override, read_yaml_mapping, to_dict
 from ..errors import UserError
 from ..geometry import FILE_CONVENTION_TEXT
 
@@ -55,6 +55,16 @@ def _parse_list(ctx, param, value: str | None):
     if not names:
         raise click.BadParameter("give at least one name, e.g. em,ransac")
     return names
+
+
+def _load_config(path: str | None) -> S.SynthConfig:
+    """Code defaults, or a YAML of SynthConfig keys (``default_selector`` of a
+    config_resolved.yaml is informational and skipped)."""
+    if path is None:
+        return S.SynthConfig()
+    data = read_yaml_mapping(path)
+    data.pop("default_selector", None)
+    return from_dict(S.SynthConfig, data, where=str(path))
 
 
 def _fmt(v: Any) -> Any:
@@ -173,7 +183,7 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
     the resolved config and figures to --out, and prints the summary table.
     """
     try:
-        cfg = load_yaml(S.SynthConfig, config_path) if config_path else S.SynthConfig()
+        cfg = _load_config(config_path)
         cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
                        hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
                        workers=workers, seed=seed)
@@ -197,15 +207,10 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
 
     resolved = {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
                 "workers": n_proc}
-    try:
-        from ..select import SelectConfig
-        resolved["select"] = to_dict(SelectConfig())
-    except ImportError:  # pragma: no cover - the core always has it
-        pass
-    header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth.py).\n"
-              f"# emse3 {__version__}. Lengths m, angles deg, image noise px. 'select' is the\n"
-              "# selector config used (SelectConfig defaults) for information; it is not a\n"
-              "# SynthConfig key: drop it and default_selector to reuse this file with --config.\n")
+    header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth.py; 'select' is\n"
+              f"# emse3_cli.select.SelectConfig). emse3 {__version__}. Lengths m, angles deg, image\n"
+              "# noise px. default_selector is informational (the core's DEFAULT_SELECTOR).\n"
+              "# Reproduce: emse3 synth --config config_resolved.yaml --out DIR\n")
     (outdir / "config_resolved.yaml").write_text(
         header + yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None))
 
@@ -250,7 +255,10 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
 
     wall = time.perf_counter() - t_start
     (outdir / "README.md").write_text(_readme(cfg, chosen, default, wall, timing))
-    Console().print(_table(summary, default))
+    out_console = Console()
+    if not out_console.is_terminal:   # files and pipes: wide enough for the whole table
+        out_console = Console(width=150)
+    out_console.print(_table(summary, default))
     n_err = sum(r["n_errors"] for r in summary)
     err.print(f"wrote {outdir} in {wall:.1f} s ({n_proc} worker{'s' if n_proc > 1 else ''})"
               + (f"; {n_err} trial(s) with errors, see the 'error' column" if n_err else ""))
