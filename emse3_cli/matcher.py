@@ -155,7 +155,9 @@ class FrameFeatures:
     Attributes
     ----------
     obs : array, shape (K, 4)
-        (x_l, y_l, x_r, y_r) absolute px; x_r is sub-pixel refined when ``config.subpixel``.
+        (x_l, y_l, x_r, y_r) absolute px; x_r is sub-pixel refined when ``config.subpixel``
+        (y_r stays the right keypoint's y). A SIFT location detected with two orientations can
+        appear twice, with different descriptors; :func:`match_frames` makes quads unique.
     cov : array, shape (K, 2, 2, 2)
         2x2 image covariances in px^2, [:, 0] left and [:, 1] right feature (eq. 18).
     desc : array, shape (K, D)
@@ -311,7 +313,9 @@ def grammian_at(image: np.ndarray, pts: np.ndarray, radius: int) -> np.ndarray:
     """The gradient Grammian (eq. 18) at the nearest pixel of each point, from gathered patches.
 
     Same numbers as ``sample_grammian(structure_tensor(image, radius), pts)`` (the full-image
-    reference) but only (2r+3)^2 pixels per point are touched: the patches are gathered with
+    reference) for points at least r + 1 px inside the image (at the border this reflects the
+    image, the reference reflects the gradient products), but only (2r+3)^2 pixels per point are
+    touched: the patches are gathered with
     one fancy index from the reflect-padded image and differentiated with the 3x3 Sobel kernel.
 
     Parameters
