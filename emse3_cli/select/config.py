@@ -1,0 +1,76 @@
+"""Selector configuration: frozen dataclasses with documented defaults (YAML key ``select``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import SE3
+
+__all__ = ["EMConfig", "RansacConfig", "RefineConfig", "SelectConfig", "Prior"]
+
+
+@dataclass(frozen=True)
+class EMConfig:
+    """EM-SE(3) (METHOD.md section 3). Defaults marked [ours] where the paper is silent."""
+
+    max_iter: int = 100              # E/M iterations at most [ours: the digit was lost]
+    tol: float = 1e-9                # stop when the mean moves less (tangent norm, m / half-rad)
+    mean_iter: int = 5               # inner iterations of the weighted mean (eq. 7, 8) per M-step
+    outlier_density: str = "robust_box"  # "robust_box" (default) | "hull_box" (box over all hypotheses)
+    box_sigmas: float = 16.0         # robust_box: box side = box_sigmas x robust sigma (1.4826 MAD) per axis
+    box_floor_trans_m: float = 1e-3  # floor on each translation side of the box, metres
+    box_floor_rot: float = 1e-4      # floor on each rotation side, half-angle radians
+    p_inlier_start: float = 0.5      # mixing weight p_I at the start
+    seed_radius: float = 2.0         # robust seed: neighbourhood radius in robust sigmas
+    prior_min_support: int = 5       # use the prediction as start only if this many hypotheses are
+    #                                  within its 99 % ellipsoid; else the robust seed
+    cov_floor_trans_m: float = 1e-5  # floor on the inlier Gaussian's sigma (translation), metres
+    cov_floor_rot: float = 1e-6      # floor on its sigma (rotation), half-angle radians
+
+    def __post_init__(self) -> None:
+        if self.outlier_density not in ("robust_box", "hull_box"):
+            raise ValueError(f"outlier_density must be 'robust_box' or 'hull_box', "
+                             f"got {self.outlier_density!r}")
+        if not (0.0 < self.p_inlier_start < 1.0):
+            raise ValueError("p_inlier_start must be in (0, 1)")
+
+
+@dataclass(frozen=True)
+class RansacConfig:
+    """RANSAC baseline (METHOD.md section 5)."""
+
+    bhattacharyya_threshold: float = 1.5  # inlier if D < threshold (eq. 20)
+    chunk: int = 512                      # hypotheses scored per batch (bounds memory to ~40 MB at 1000 landmarks)
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Refit on consistent landmarks, and adaptive hypothesis counts [ours]."""
+
+    gate_chi2: float = 11.345     # landmark inlier if r^T (Σy + R Σx R^T)^-1 r < this (χ²_3, 99 %)
+    max_rounds: int = 5           # gate -> HEIV refit rounds, until the inlier set is stable
+    adaptive: bool = True         # draw more hypotheses when the data say too few are clean
+    min_clean: float = 8.0        # wanted expected number of outlier-free hypotheses, n (1-ε)^k
+    max_hypotheses: int = 12000   # cap on the adaptive total
+    min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
+
+
+@dataclass(frozen=True)
+class SelectConfig:
+    em: EMConfig = field(default_factory=EMConfig)
+    ransac: RansacConfig = field(default_factory=RansacConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+
+
+@dataclass(frozen=True)
+class Prior:
+    """A prediction of the motion (Algorithm 1, step 2: M_t = M_{t-1}, Σ_t = Σ_{t-1} + Σ_Δ).
+
+    motion : SE3 ()   predicted T_prev_curr
+    cov : (6, 6)      its covariance in ``convention`` (the EM start covariance)
+    """
+
+    motion: SE3
+    cov: np.ndarray
+    convention: str = "half_angle_right"
