@@ -16,9 +16,9 @@ class EMConfig:
 
     max_iter: int = 100              # E/M iterations at most [ours: the digit was lost]
     tol: float = 1e-9                # stop when the mean moves less (tangent norm, m / half-rad)
-    mean_iter: int = 5               # inner iterations of the weighted mean (eq. 7, 8) per M-step
-    outlier_density: str = "robust_box"  # "robust_box" (default) | "hull_box" (box over all hypotheses)
-    box_sigmas: float = 16.0         # robust_box: box side = box_sigmas x robust sigma (1.4826 MAD) per axis
+    mean_iter: int = 1               # inner steps of the weighted mean (eq. 7, 8) per M-step
+    outlier_density: str = "inlier_box"  # "inlier_box" | "robust_box" | "hull_box": see em.outlier_density
+    box_sigmas: float = 8.0          # box side in sigmas per axis: of Σ_m (inlier_box) or 1.4826 MAD (robust_box)
     box_floor_trans_m: float = 1e-3  # floor on each translation side of the box, metres
     box_floor_rot: float = 1e-4      # floor on each rotation side, half-angle radians
     p_inlier_start: float = 0.5      # mixing weight p_I at the start
@@ -29,8 +29,8 @@ class EMConfig:
     cov_floor_rot: float = 1e-6      # floor on its sigma (rotation), half-angle radians
 
     def __post_init__(self) -> None:
-        if self.outlier_density not in ("robust_box", "hull_box"):
-            raise ValueError(f"outlier_density must be 'robust_box' or 'hull_box', "
+        if self.outlier_density not in ("robust_box", "hull_box", "inlier_box"):
+            raise ValueError(f"outlier_density must be 'robust_box', 'hull_box' or 'inlier_box', "
                              f"got {self.outlier_density!r}")
         if not (0.0 < self.p_inlier_start < 1.0):
             raise ValueError("p_inlier_start must be in (0, 1)")
@@ -46,12 +46,14 @@ class RansacConfig:
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Refit on consistent landmarks, and adaptive hypothesis counts [ours]."""
+    """``em-refine`` / ``ransac-refine`` [ours]: consistent hypotheses, adaptive count, refit."""
 
     gate_chi2: float = 11.345     # landmark inlier if r^T (Σy + R Σx R^T)^-1 r < this (χ²_3, 99 %)
     max_rounds: int = 5           # gate -> HEIV refit rounds, until the inlier set is stable
-    adaptive: bool = True         # draw more hypotheses when the data say too few are clean
-    min_clean: float = 8.0        # wanted expected number of outlier-free hypotheses, n (1-ε)^k
+    consistency_p: float = 0.999  # a k-point hypothesis is self-consistent if its ML cost J is
+    #                               below the χ²_(3k-6) quantile at this level (METHOD.md 4)
+    adaptive: bool = True         # draw more hypotheses until min_consistent are self-consistent
+    min_consistent: int = 8       # wanted number of self-consistent hypotheses
     max_hypotheses: int = 12000   # cap on the adaptive total
     min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
 

@@ -6,11 +6,12 @@ that is why EM-SE(3) stays flat as the number of landmarks grows (the paper's Fi
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import SE3, convert_cov, log_at, weighted_mean
+from ..geometry import SE3, convert_cov, log_at
 from ..geometry import quaternion as Q
 from .config import EMConfig, Prior
 
@@ -37,9 +38,28 @@ class EMResult:
 
 def _chart(mean: SE3, motions: SE3) -> np.ndarray:
     """Tangent coordinates of the hypotheses relative to the mean: (v_i - v̄, log(q̄* q_i)), (n, 6)."""
-    m = log_at(mean, motions)
-    m[:, :3] -= mean.trans
-    return m
+    return _chart_raw(mean.quat_wxyz, mean.trans, motions.quat_wxyz, motions.trans)
+
+
+def _chart_raw(qbar: np.ndarray, vbar: np.ndarray, quats: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """:func:`_chart` on raw arrays: one (n, 4) @ (4, 4) product for all relative quaternions
+    ``q̄* ⊗ q_i``, the short-way sign, then the half-angle log (eq. 3, 5)."""
+    w, x, y, z = (float(c) for c in qbar)
+    # rows: components of q̄* ⊗ q as a linear map of q (L(q̄*))
+    Lc = np.array([[w, x, y, z], [-x, w, y, -z], [-y, -z, w, x], [-z, y, -x, w]])
+    Lc[1, 2], Lc[1, 3] = z, -y
+    Lc[2, 1], Lc[2, 3] = -z, x
+    Lc[3, 1], Lc[3, 2] = y, -x
+    rel = quats @ Lc.T
+    sgn = np.where(rel[:, 0] < 0.0, -1.0, 1.0)
+    vec = rel[:, 1:] * sgn[:, None]
+    sn = np.sqrt(np.einsum("ni,ni->n", vec, vec))
+    theta = np.arctan2(sn, rel[:, 0] * sgn)
+    factor = np.where(sn > 1e-8, theta / np.maximum(sn, 1e-300), 1.0 + sn * sn / 6.0)
+    out = np.empty((quats.shape[0], 6))
+    out[:, :3] = trans - vbar
+    out[:, 3:] = vec * factor[:, None]
+    return out
 
 
 def _robust_scale(z: np.ndarray, floor: np.ndarray) -> np.ndarray:
@@ -79,7 +99,7 @@ def outlier_density(chart: np.ndarray, cfg: EMConfig) -> float:
     hypotheses cannot make p_O vanish. Each side is floored.
     """
     floor = np.array([cfg.box_floor_trans_m] * 3 + [cfg.box_floor_rot] * 3)
-    if cfg.outlier_density == "hull_box":
+    if cfg.outlier_density in ("hull_box", "inlier_box"):
         sides = chart.max(axis=0) - chart.min(axis=0)
     else:
         sides = cfg.box_sigmas * _robust_scale(chart, np.zeros(6))
@@ -96,12 +116,26 @@ def _block_cov(d: np.ndarray, w: np.ndarray, floor2: np.ndarray) -> np.ndarray:
     return C + np.diag(floor2)
 
 
-def _block_inv_logdet(C: np.ndarray) -> tuple[np.ndarray, float]:
-    Ci = np.zeros((6, 6))
-    Ci[:3, :3] = np.linalg.inv(C[:3, :3])
-    Ci[3:, 3:] = np.linalg.inv(C[3:, 3:])
-    logdet = np.linalg.slogdet(C[:3, :3])[1] + np.linalg.slogdet(C[3:, 3:])[1]
-    return Ci, float(logdet)
+def _block_inv_logdet(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Inverses of the two 3x3 blocks of a block-diagonal Σ_m and log|Σ_m|."""
+    B = np.stack([C[:3, :3], C[3:, 3:]])
+    Bi = np.linalg.inv(B)
+    return Bi[0], Bi[1], float(np.log(np.linalg.det(B)).sum())
+
+
+def _qmul_exp(q: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``q ⊗ exp(u)`` for a single quaternion (4,) and half-angle vector (3,), in scalar math."""
+    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+    n = math.sqrt(ux * ux + uy * uy + uz * uz)
+    c = math.cos(n)
+    f = math.sin(n) / n if n > 1e-8 else 1.0 - n * n / 6.0
+    bw, bx, by, bz = c, ux * f, uy * f, uz * f
+    aw, ax, ay, az = (float(v) for v in q)
+    r = np.array([aw * bw - ax * bx - ay * by - az * bz,
+                  aw * bx + ax * bw + ay * bz - az * by,
+                  aw * by - ax * bz + ay * bw + az * bx,
+                  aw * bz + ax * by - ay * bx + az * bw])
+    return r / math.sqrt(float(r @ r))
 
 
 def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
@@ -138,32 +172,43 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
         i0, scale = robust_seed(motions, cfg.seed_radius, floor, rng=rng)
         mean = motions[i0]
         cov = np.diag(scale ** 2)
-    chart0 = _chart(mean, motions)
-    p_o = outlier_density(chart0, cfg)
+    quats, trans = motions.quat_wxyz, motions.trans
+    qbar, vbar = mean.quat_wxyz, mean.trans
+    d = _chart_raw(qbar, vbar, quats, trans)
+    p_o = outlier_density(d, cfg)
     log_po = np.log(p_o)
+    adaptive_po = cfg.outlier_density == "inlier_box"
     p_i = cfg.p_inlier_start
     w = np.full(n, p_i)
     converged = False
     it = 0
     for it in range(1, cfg.max_iter + 1):
-        # E-step (eq. 9-11), in log space
-        d = _chart(mean, motions)
-        Ci, logdet = _block_inv_logdet(cov)
-        maha = np.einsum("ni,ij,nj->n", d, Ci, d)
-        log_g = -3.0 * np.log(2.0 * np.pi) - 0.5 * logdet - 0.5 * maha
-        a = np.log(p_i) + log_g
+        # E-step (eq. 9-11) in log space; d is the chart at the current mean
+        Ct, Cr, logdet = _block_inv_logdet(cov)
+        if adaptive_po:  # box of box_sigmas inlier sigmas per axis, tied to the current Σ_m
+            log_po = -np.sum(np.log(np.maximum(cfg.box_sigmas * np.sqrt(np.diag(cov)), floor)))
+            p_o = float(np.exp(log_po))
+        dt, dr = d[:, :3], d[:, 3:]
+        maha = ((dt @ Ct) * dt).sum(1) + ((dr @ Cr) * dr).sum(1)
+        a = np.log(p_i) + (-3.0 * np.log(2.0 * np.pi) - 0.5 * logdet - 0.5 * maha)
         b = np.log1p(-p_i) + log_po
         w = np.exp(a - np.logaddexp(a, b))
-        if not w.sum() > 0:
+        wsum = w.sum()
+        if not wsum > 0:
             break
-        # M-step: weighted mean on SE(3) (eq. 7, 8), covariance (eq. 13), mixing weight (eq. 14)
-        new_mean, _ = weighted_mean(motions, w, start=mean, max_iter=cfg.mean_iter, tol=1e-13)
-        step = np.linalg.norm(np.concatenate([new_mean.trans - mean.trans,
-                                              Q.qlog_at(mean.quat_wxyz, new_mean.quat_wxyz)]))
-        mean = new_mean
-        cov = _block_cov(_chart(mean, motions), w, floor2)
-        p_i = float(np.clip(w.sum() / n, 1e-6, 1.0 - 1e-9))
-        if step < cfg.tol:
+        # M-step: weighted mean on SE(3) (eq. 7, 8; the E/M loop iterates it to its fixed point,
+        # mean_iter inner steps per M-step), covariance (eq. 13), mixing weight (eq. 14)
+        step = np.zeros(6)
+        for _ in range(cfg.mean_iter):
+            du = (w @ d) / wsum
+            qbar = _qmul_exp(qbar, du[3:])
+            vbar = vbar + du[:3]
+            step += du
+            d = _chart_raw(qbar, vbar, quats, trans)
+        cov = _block_cov(d, w, floor2)
+        p_i = min(max(float(wsum) / n, 1e-6), 1.0 - 1e-9)
+        if math.sqrt(float(step @ step)) < cfg.tol:
             converged = True
             break
+    mean = SE3(qbar, vbar)
     return EMResult(mean, cov, w, p_i, p_o, it, converged, start)

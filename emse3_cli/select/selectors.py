@@ -10,10 +10,13 @@ Every selector has the signature ``(hyps, lms, *, config, prior, rng) -> MotionE
   of the winning 6-point set.
 - ``em-refine`` / ``ransac-refine`` [ours]: gate all landmarks against the selected motion,
   refit with HEIV on the consistent ones, repeat until the inlier set is stable; the covariance
-  is the refit's first-order covariance (``rotvec_left``). ``em-refine`` also adapts the number
-  of hypotheses to the outlier ratio the refit reveals (eq. 19 with ε from the data).
+  is the refit's first-order covariance (``rotvec_left``). ``em-refine`` runs EM on the
+  self-consistent hypotheses only and draws more hypotheses while too few are (the share that
+  pass estimates the outlier ratio: eq. 19 with ε from the data).
 """
 from __future__ import annotations
+
+from statistics import NormalDist
 
 import numpy as np
 
@@ -114,39 +117,69 @@ def select_ransac_refine(hyps: Hypotheses, lms: Landmarks, *, config: SelectConf
     return _refined(select_ransac(hyps, lms, config=config), lms, config, "ransac-refine")
 
 
+def chi2_quantile(p: float, dof: int) -> float:
+    """χ² quantile by the Wilson-Hilferty cube-root normal approximation (within 0.5 % for
+    dof >= 3 at p in [0.9, 0.9999]; no scipy at run time)."""
+    z = NormalDist().inv_cdf(p)
+    h = 2.0 / (9.0 * dof)
+    return float(dof * (1.0 - h + z * np.sqrt(h)) ** 3)
+
+
+def _concat(a: Hypotheses, b: Hypotheses) -> Hypotheses:
+    return Hypotheses(SE3(np.concatenate([a.motions.quat_wxyz, b.motions.quat_wxyz]),
+                          np.concatenate([a.motions.trans, b.motions.trans])),
+                      np.concatenate([a.samples, b.samples]), np.concatenate([a.covs, b.covs]),
+                      np.concatenate([a.cost, b.cost]))
+
+
+def consistent_hypotheses(hyps: Hypotheses, lms: Landmarks, config: SelectConfig,
+                          rng: np.random.Generator) -> tuple[Hypotheses, np.ndarray, int]:
+    """Self-consistent hypotheses, drawing more while too few are [ours].
+
+    A k-point HEIV fit of an outlier-free set has ML cost J ~ χ²(3k - 6) (METHOD.md section 4);
+    a set with an outlier almost never does. The share of sets that pass estimates (1 - ε)^k
+    directly, so the number of hypotheses adapts to the outlier ratio in the data (eq. 19 in
+    spirit): batches of doubling size are drawn until ``min_consistent`` pass or
+    ``max_hypotheses`` are spent. Returns (all hypotheses, consistent mask, total drawn).
+    """
+    rc = config.refine
+    k = hyps.samples.shape[1] if len(hyps) else 6
+    thr = chi2_quantile(rc.consistency_p, 3 * k - 6)
+    allh = hyps
+    ok = hyps.cost < thr
+    batch = max(len(hyps), 64)
+    while (rc.adaptive and ok.sum() < rc.min_consistent and len(allh) < rc.max_hypotheses
+           and len(lms) >= k):
+        n_more = int(min(batch, rc.max_hypotheses - len(allh)))
+        extra = generate_hypotheses(lms, n_more, rng, k=k)
+        if len(extra) == 0:
+            break
+        allh = _concat(allh, extra)
+        ok = allh.cost < thr
+        batch *= 2
+    return allh, ok, len(allh)
+
+
 def select_em_refine(hyps: Hypotheses, lms: Landmarks, *, config: SelectConfig = SelectConfig(),
                      prior: Prior | None = None,
                      rng: np.random.Generator | None = None) -> MotionEstimate:
-    """EM-SE(3), then refit on the consistent landmarks; adaptive hypothesis count [ours].
+    """EM-SE(3) on the self-consistent hypotheses, then a HEIV refit on consistent landmarks.
 
-    After the refit the inlier share 1 - ε̂ of the landmarks is known. If the hypotheses drawn
-    hold fewer than ``refine.min_clean`` outlier-free sets in expectation, n (1 - ε̂)^k, more are
-    drawn (eq. 19 solved for that expectation, capped at ``refine.max_hypotheses``), EM is run on
-    all of them and refined again, and the estimate with more inlier landmarks is kept.
+    1. Keep the hypotheses whose own ML cost passes the χ² test (:func:`consistent_hypotheses`),
+       drawing more while fewer than ``refine.min_consistent`` pass (adaptive count).
+    2. EM-SE(3) (the paper's algorithm, section 3) on those, from the prediction or the robust seed.
+    3. Gate every landmark on its ML residual and refit with HEIV until the inlier set is stable;
+       the covariance is the refit's first-order covariance (``rotvec_left``).
+    With no consistent hypothesis at all, EM runs on all of them.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
-    est = _refined(select_em(hyps, lms, config=config, prior=prior, rng=rng), lms, config,
-                   "em-refine")
-    rc = config.refine
-    k = hyps.samples.shape[1] if len(hyps) else 6
-    N = len(lms)
-    if not rc.adaptive or N < k:
-        return est
-    inlier_share = max(est.inliers.sum() / N, 1.0 / N)
-    clean = inlier_share ** k
-    n_have = len(hyps)
-    n_want = int(min(rc.max_hypotheses, np.ceil(rc.min_clean / clean)))
-    if n_have * clean >= rc.min_clean or n_want <= n_have:
-        est.diagnostics["adaptive_hypotheses"] = n_have
-        return est
-    extra = generate_hypotheses(lms, n_want - n_have, rng, k=k)
-    allh = Hypotheses(SE3(np.concatenate([hyps.motions.quat_wxyz, extra.motions.quat_wxyz]),
-                          np.concatenate([hyps.motions.trans, extra.motions.trans])),
-                      np.concatenate([hyps.samples, extra.samples]),
-                      np.concatenate([hyps.covs, extra.covs]),
-                      np.concatenate([hyps.cost, extra.cost]))
-    est2 = _refined(select_em(allh, lms, config=config, prior=None, rng=rng), lms, config,
-                    "em-refine")
-    best = est2 if est2.inliers.sum() > est.inliers.sum() else est
-    best.diagnostics["adaptive_hypotheses"] = len(allh)
-    return best
+    allh, ok, n_total = consistent_hypotheses(hyps, lms, config, rng)
+    use = allh if ok.sum() < 2 else Hypotheses(allh.motions[ok], allh.samples[ok],
+                                                 allh.covs[ok], allh.cost[ok])
+    base = select_em(use, lms, config=config, prior=prior, rng=rng)
+    est = _refined(base, lms, config, "em-refine")
+    w = np.zeros(len(allh))
+    w[np.flatnonzero(ok) if ok.sum() >= 2 else slice(None)] = base.weights
+    est.diagnostics.update({"n_hypotheses": n_total, "n_consistent": int(ok.sum())})
+    return MotionEstimate(est.motion, est.cov, est.cov_convention, w, est.inliers, est.iterations,
+                          est.converged, est.method, est.diagnostics)
