@@ -1,0 +1,60 @@
+"""Triangulation (eq. 15), its covariance (eq. 16-17) and bias, against Monte-Carlo pixel noise."""
+import numpy as np
+
+from emse3_cli.stereo import project, triangulate, triangulation_bias, triangulation_jacobian
+from scene import KITTI
+
+
+def _points():
+    return np.array([[2.0, -1.0, 8.0], [-6.0, 1.5, 25.0], [10.0, 0.5, 45.0]])
+
+
+def test_project_triangulate_round_trip():
+    P = _points()
+    obs = project(P, KITTI)
+    pts, _ = triangulate(obs, np.tile(np.eye(2) * 0.09, (3, 2, 1, 1)), KITTI)
+    np.testing.assert_allclose(pts, P, atol=1e-10)
+    assert np.allclose(obs[:, 0] - obs[:, 2], KITTI.f * KITTI.baseline / P[:, 2])
+
+
+def test_jacobian_against_numerical_derivative():
+    obs = project(_points(), KITTI)
+    J = triangulation_jacobian(obs, KITTI)
+    eps = 1e-5
+    c = np.tile(np.eye(2), (3, 2, 1, 1))
+    for j in range(3):  # y_r does not enter eq. 15
+        d = np.zeros(4)
+        d[j] = eps
+        num = (triangulate(obs + d, c, KITTI)[0] - triangulate(obs - d, c, KITTI)[0]) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, j], num, rtol=1e-6, atol=1e-9)
+
+
+def test_covariance_and_bias_match_monte_carlo():
+    rng = np.random.default_rng(0)
+    P = _points()
+    obs = project(P, KITTI)
+    sig = np.array([[0.3, 0.05], [0.05, 0.2]])
+    sigr = np.array([[0.25, -0.03], [-0.03, 0.3]])
+    cov2 = np.tile(np.stack([sig, sigr]), (3, 1, 1, 1))
+    n = 200000
+    nl = rng.multivariate_normal([0, 0], sig, (n, 3))
+    nr = rng.multivariate_normal([0, 0], sigr, (n, 3))
+    noisy = obs + np.concatenate([nl, nr], -1)
+    pts, _ = triangulate(noisy.reshape(-1, 4), np.tile(cov2, (n, 1, 1, 1)), KITTI)
+    pts = pts.reshape(n, 3, 3)
+    _, cov = triangulate(obs, cov2, KITTI)
+    for i in range(3):
+        emp = np.cov(pts[:, i].T)
+        # first order: exact up to the O(σ_d²/d²) terms, which grow with depth
+        np.testing.assert_allclose(emp, cov[i], rtol=0.06 + 0.1 * (P[i, 2] / 45) ** 2,
+                                   atol=1e-12)
+    bias = triangulation_bias(obs, cov2, KITTI)
+    emp_bias = pts.mean(axis=0) - P
+    se = pts.std(axis=0) / np.sqrt(n)
+    # the second-order bias explains the Monte-Carlo mean shift (z: +1 % at 45 m)
+    np.testing.assert_allclose(emp_bias[:, 2], bias[:, 2], rtol=0.15, atol=4 * se[:, 2].max())
+    assert emp_bias[2, 2] > 10 * se[2, 2]  # and the bias at 45 m is real
+    corrected, _ = triangulate(noisy.reshape(-1, 4), np.tile(cov2, (n, 1, 1, 1)), KITTI,
+                               bias_correction=True)
+    resid = corrected.reshape(n, 3, 3).mean(axis=0) - P
+    assert np.all(np.abs(resid[:, 2]) < np.abs(emp_bias[:, 2]) * 0.3 + 4 * se[:, 2])
