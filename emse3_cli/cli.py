@@ -21,3 +21,7 @@ from .commands.eval import eval_cmd  # noqa: E402
 main.add_command(eval_cmd, name="eval")
 from .commands.synth import synth_cmd  # noqa: E402
 main.add_command(synth_cmd, name="synth")
+from .commands.run import run_cmd  # noqa: E402
+main.add_command(run_cmd, name="run")
+from .commands.demo import demo_cmd  # noqa: E402
+main.add_command(demo_cmd, name="demo")

@@ -1,0 +1,58 @@
+# emse3 run: default configuration (RunConfig, emse3_cli/run_config.py). The defaults in code are
+# these values; an omitted key keeps its default; unknown keys are errors.
+# Units: m, rad, px, s. Use: emse3 run SEQUENCE --config configs/run.yaml
+# Per-frame quantities refer to one frame-to-frame step of the sequence.
+
+selector: em-refine          # motion selector: em-refine | em | ransac | ransac-refine | pnp
+hypotheses: 293              # 1, 6-point HEIV hypotheses per frame (eq. 19: p = 0.99, eps = 0.5)
+hypothesis_k: 6              # 1, landmarks per minimal set
+seed: 0                      # 1, seed of the numpy Generator (and of OpenCV's RNG for pnp)
+bias_correction: false       # subtract the second-order triangulation bias (stereo.py)
+disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
+                             # 0 trusts the calibration (see README: disparity bias)
+max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
+process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
+process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
+prior_trans_floor_m: 0.01    # m, sigma floor added to the prior's translation, per axis
+prior_rot_floor_rad: 0.001   # rad, sigma floor added to the prior's rotation, per axis
+min_landmarks: 12            # 1, fewer landmarks than this: the frame is bridged
+min_inliers: 12              # 1, fewer inlier landmarks in the estimate: bridged
+max_trans_m: 5.0             # m, longer frame-to-frame translations are rejected (bridged)
+max_rot_rad: 0.5             # rad, larger frame-to-frame rotations are rejected (bridged)
+bridge_cov_inflation: 100.0  # 1, a bridged motion's covariance = this x (last covariance + Sigma_Delta)
+bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
+bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
+
+matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
+  detector: sift             # sift | orb (fast mode)
+  n_features: 2000           # 1, features kept per image
+  ratio: 0.8                 # 1, Lowe ratio test (both directions)
+  max_descriptor_distance: null  # descriptor units (SIFT L2 / ORB Hamming bits); null = detector default
+  epipolar_band_px: 2.0      # px, max |y_l - y_r| of a stereo match
+  min_disparity_px: 0.5      # px, smallest accepted disparity
+  max_disparity_px: 300.0    # px, largest accepted disparity
+  subpixel: true             # ZNCC + parabola + Gauss-Newton refinement of x_r
+  subpixel_patch_radius_px: 4  # px, correlation patch (2h+1)^2
+  subpixel_search_px: 2      # px, integer shifts searched
+  subpixel_iterations: 3     # 1, Gauss-Newton steps
+  subpixel_min_zncc: 0.5     # 1, minimum ZNCC of a stereo match
+  feature_sigma_px: 0.3      # px, sigma of a median feature (eq. 18 normalisation)
+  grammian_radius_px: 3      # px, Grammian window (2r+1)^2
+  grammian_min_eig_ratio: 0.05  # 1, eigenvalue floor of G relative to the median strength
+  max_temporal_motion_px: 300.0  # px, max image displacement of a temporal match; null = no gate
+  sift_contrast_threshold: 0.04  # 1, OpenCV SIFT contrastThreshold
+  orb_fast_threshold: 20     # intensity levels, OpenCV ORB fastThreshold
+  parallel_detect: true      # detect left and right in two threads
+  min_image_size_px: 16      # px, smaller images yield no features
+
+pnp:                         # the pnp selector (OpenCV solvePnPRansac on the same quads)
+  method: magsac             # magsac (cv2.USAC_MAGSAC) | default (RANSAC + EPnP)
+  threshold_px: 2.0          # px, reprojection threshold
+  iterations: 2000           # 1, robust iterations at most
+  confidence: 0.999          # 1, RANSAC confidence
+  sigma_px: 0.5              # px, image noise for its covariance
+
+# select: the selectors' own parameters (SelectConfig, emse3_cli/select/config.py: em, ransac,
+# refine). They are owned by the selector code and keep its defaults unless given here, e.g.
+#   select: {refine: {gate_chi2: 11.345}}
+# config_resolved.yaml of every run lists all of them with their values.

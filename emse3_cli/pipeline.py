@@ -1,0 +1,388 @@
+"""The image pipeline of ``emse3 run``: a stereo sequence in, chained motions with covariances out.
+
+Per frame k (METHOD.md sections 1-3, Algorithm 1):
+
+1. ``load``: rectified gray images (:meth:`Sequence.load`).
+2. ``extract``: features, stereo matches, sub-pixel disparity, eq. 18 covariances
+   (:func:`matcher.extract_frame`); frame k-1's features are reused, so every image is processed
+   once.
+3. ``match``: quad matches k-1 -> k (:func:`matcher.match_frames`); the configured disparity
+   offset is applied (``RunConfig.disparity_offset_px``).
+4. ``landmarks``: triangulation with covariances (eq. 15-17, :func:`stereo.landmarks_from_matches`).
+5. ``hypotheses``: ``RunConfig.hypotheses`` 6-point HEIV hypotheses (eq. 19 default 293).
+6. ``select``: the configured selector with the constant-velocity prior
+   ``M_t = M_{t-1}``, ``Σ_t = Σ_{t-1} + Σ_Δ`` (Algorithm 1 step 2); or ``pnp`` (OpenCV
+   solvePnPRansac on the same quads: the 3D points at k-1 and the left image points at k).
+7. chaining: ``T_world_cam[k] = T_world_cam[k-1] @ T_prev_curr[k]`` and the covariance
+   propagation of :mod:`emse3_cli.trajectory`.
+
+A frame that cannot be estimated (fewer than ``min_landmarks`` landmarks, e.g. a black image;
+fewer than ``min_inliers`` inliers; a failed or non-finite estimate; an implausible motion beyond
+``max_trans_m`` / ``max_rot_rad``) is *bridged*: its motion is the prediction (the previous
+motion) and its covariance the prediction's, inflated by ``bridge_cov_inflation`` and floored;
+the frame's ``status`` says ``"bridged"`` and ``reason`` why. Nothing non-finite reaches the
+result.
+
+No printing and no files here: progress goes through the ``on_frame`` callback.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .geometry import SE3, convert_cov
+from .hypotheses import generate_hypotheses
+from .matcher import FrameFeatures, extract_frame, match_frames
+from .peers import pnp_estimate
+from .run_config import RunConfig
+from .select import Prior, run_selector
+from .stereo import landmarks_from_matches
+from .trajectory import compose_cov
+from .types import Landmarks, Matches, MotionEstimate
+
+__all__ = ["FrameRecord", "RunResult", "run_sequence", "STAGES", "apply_disparity_offset"]
+
+#: Stages timed per frame, in order (milliseconds in ``FrameRecord.timings_ms``), plus ``total``.
+STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select")
+
+
+@dataclass(frozen=True, eq=False)
+class FrameRecord:
+    """What happened at one frame.
+
+    Attributes
+    ----------
+    index : int   frame number (0-based, in the sequence)
+    timestamp : float   s
+    status : str   ``"first"`` (frame 0), ``"ok"`` (estimated) or ``"bridged"`` (prediction used)
+    reason : str   why a frame was bridged ("" otherwise)
+    n_left, n_right : int   features detected in the left / right image
+    n_stereo : int   stereo matches of this frame
+    n_matches : int   quad matches with frame k-1 (= landmarks before depth gating)
+    n_landmarks : int   landmark pairs given to the estimator
+    n_hypotheses : int   hypotheses drawn (0 for pnp)
+    n_inliers : int   inlier landmarks of the estimate
+    iterations : int   EM (or selector) iterations
+    p_inlier : float   EM inlier mixing weight p_I (eq. 14); NaN-free: -1 when not reported
+    method : str   the selector's method string
+    motion : array, shape (4, 4)   T_prev_curr (identity at frame 0), metres
+    motion_cov : array, shape (6, 6)   its covariance, ``"rotvec_left"`` (frame k-1)
+    pose : array, shape (4, 4)   T_world_cam[k]
+    pose_cov : array, shape (6, 6)   its covariance, ``"rotvec_left"`` (world = camera 0)
+    timings_ms : dict   ms per stage of :data:`STAGES` and ``total``
+    """
+
+    index: int
+    timestamp: float
+    status: str
+    reason: str
+    n_left: int
+    n_right: int
+    n_stereo: int
+    n_matches: int
+    n_landmarks: int
+    n_hypotheses: int
+    n_inliers: int
+    iterations: int
+    p_inlier: float
+    method: str
+    motion: np.ndarray
+    motion_cov: np.ndarray
+    pose: np.ndarray
+    pose_cov: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """A finished run.
+
+    Attributes
+    ----------
+    frames : tuple of FrameRecord, length N   one per input frame
+    poses : array, shape (N, 4, 4)   T_world_cam, frame 0 = I
+    pose_covs, motion_covs : array, shape (N, 6, 6)   ``"rotvec_left"``
+    timestamps : array, shape (N,)   s
+    wall_s : float   wall time of the whole run, s
+    fps : float   frames per wall second
+    config : RunConfig
+    """
+
+    frames: tuple
+    poses: np.ndarray
+    pose_covs: np.ndarray
+    motion_covs: np.ndarray
+    timestamps: np.ndarray
+    wall_s: float
+    fps: float
+    config: RunConfig
+
+    @property
+    def n_bridged(self) -> int:
+        return sum(f.status == "bridged" for f in self.frames)
+
+
+def apply_disparity_offset(m: Matches, offset_px: float, min_disparity_px: float) -> Matches:
+    """Add ``offset_px`` to every disparity (x_r -> x_r - offset) of both halves of the quads.
+
+    Quads whose corrected disparity at t-1 or t falls below ``min_disparity_px`` are dropped.
+    """
+    if offset_px == 0.0 or len(m) == 0:
+        return m
+    prev = np.array(m.prev)
+    curr = np.array(m.curr)
+    prev[:, 2] -= offset_px
+    curr[:, 2] -= offset_px
+    keep = ((prev[:, 0] - prev[:, 2]) >= min_disparity_px) & \
+           ((curr[:, 0] - curr[:, 2]) >= min_disparity_px)
+    return Matches(prev[keep], curr[keep], m.cov_prev[keep], m.cov_curr[keep])
+
+
+def _finite(*arrays) -> bool:
+    return all(np.all(np.isfinite(a)) for a in arrays)
+
+
+def _psd_or_none(c: np.ndarray) -> np.ndarray | None:
+    c = np.asarray(c, float)
+    if c.shape != (6, 6) or not _finite(c):
+        return None
+    c = 0.5 * (c + c.T)
+    if np.linalg.eigvalsh(c).min() < -1e-12 * max(1.0, np.abs(c).max()):
+        return None
+    return c
+
+
+def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:
+    """Drop quads whose depth f b / d at t-1 or t is beyond ``max_depth`` metres (None: keep)."""
+    if max_depth is None or len(m) == 0:
+        return m
+    d_min = calib.f * calib.baseline / max_depth
+    keep = ((m.prev[:, 0] - m.prev[:, 2]) > d_min) & ((m.curr[:, 0] - m.curr[:, 2]) > d_min)
+    return Matches(m.prev[keep], m.curr[keep], m.cov_prev[keep], m.cov_curr[keep])
+
+
+def _estimate(lms: Landmarks, matches: Matches, seq_calib, cfg: RunConfig, prior: Prior | None,
+              rng: np.random.Generator, t: dict) -> tuple[MotionEstimate | None, int, str]:
+    """Run hypotheses + selector; returns (estimate or None, n_hypotheses, failure reason)."""
+    t0 = time.perf_counter()
+    if cfg.selector == "pnp":
+        t["hypotheses"] = 0.0
+        p = cfg.pnp
+        est = pnp_estimate(lms.prev, matches.curr[:, :2], seq_calib, method=p.method,
+                           seed=int(rng.integers(2 ** 31)), sigma_px=p.sigma_px,
+                           threshold_px=p.threshold_px, iterations=p.iterations,
+                           confidence=p.confidence)
+        t["select"] = (time.perf_counter() - t0) * 1e3
+        if est.diagnostics.get("failed"):
+            return None, 0, f"pnp: {est.diagnostics.get('reason', 'failed')}"
+        return est, 0, ""
+    hyps = generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k)
+    t1 = time.perf_counter()
+    t["hypotheses"] = (t1 - t0) * 1e3
+    if len(hyps) < 2:
+        t["select"] = 0.0
+        return None, len(hyps), f"only {len(hyps)} non-degenerate hypotheses"
+    est = run_selector(cfg.selector, hyps, lms, config=cfg.select, prior=prior, rng=rng)
+    t["select"] = (time.perf_counter() - t1) * 1e3
+    if est.diagnostics.get("refine_failed"):
+        return None, len(hyps), "refit found too few consistent landmarks"
+    n = int(est.diagnostics.get("adaptive_hypotheses", len(hyps)))
+    return est, n, ""
+
+
+def run_sequence(seq, config: RunConfig = RunConfig(),
+                 on_frame: Callable[[FrameRecord], None] | None = None) -> RunResult:
+    """Estimate the trajectory of a stereo sequence (module docstring).
+
+    Parameters
+    ----------
+    seq : emse3_cli.io.sequences.Sequence   (or any object with ``calib``, ``timestamps`` (N,),
+        ``__len__`` and ``load(i) -> (left, right)`` uint8 (H, W))
+    config : RunConfig
+    on_frame : callable, optional   called with each :class:`FrameRecord` as soon as it is done
+        (for writing results as they go and for progress)
+
+    Returns
+    -------
+    RunResult   one record per frame; poses and covariances finite everywhere.
+
+    Raises
+    ------
+    UserError   from loading (a missing or unreadable image) or the matcher (size mismatch).
+    """
+    cfg = config
+    calib = seq.calib
+    n = len(seq)
+    rng = np.random.default_rng(cfg.seed)
+    mc = cfg.matcher
+    sig_d = np.diag([cfg.process_noise_trans_m ** 2] * 3 + [cfg.process_noise_rot_rad ** 2] * 3)
+    floor_prior = np.diag([cfg.prior_trans_floor_m ** 2] * 3 + [cfg.prior_rot_floor_rad ** 2] * 3)
+    floor_bridge = np.diag([cfg.bridge_min_sigma_trans_m ** 2] * 3
+                           + [cfg.bridge_min_sigma_rot_rad ** 2] * 3)
+    records: list[FrameRecord] = []
+    poses = np.zeros((n, 4, 4))
+    pose_covs = np.zeros((n, 6, 6))
+    motion_covs = np.zeros((n, 6, 6))
+    prev_feat: FrameFeatures | None = None
+    last_motion = np.eye(4)        # T_prev_curr of the previous frame (constant velocity)
+    last_cov = None                # its covariance, rotvec_left; None before the first estimate
+    run_t0 = time.perf_counter()
+    for k in range(n):  # a loop over frames
+        t: dict[str, float] = {}
+        tk = time.perf_counter()
+        left, right = seq.load(k)
+        t1 = time.perf_counter()
+        t["load"] = (t1 - tk) * 1e3
+        feat = extract_frame(left, right, calib, mc)
+        t2 = time.perf_counter()
+        t["extract"] = (t2 - t1) * 1e3
+        counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
+        if k == 0:
+            for s in STAGES[2:]:
+                t[s] = 0.0
+            t["total"] = (time.perf_counter() - tk) * 1e3
+            poses[0] = np.eye(4)
+            rec = FrameRecord(0, float(seq.timestamps[0]), "first", "", n_matches=0,
+                              n_landmarks=0, n_hypotheses=0, n_inliers=0, iterations=0,
+                              p_inlier=-1.0, method="", motion=np.eye(4),
+                              motion_cov=np.zeros((6, 6)), pose=np.eye(4),
+                              pose_cov=np.zeros((6, 6)), timings_ms=t, **counts)
+            records.append(rec)
+            prev_feat = feat
+            if on_frame is not None:
+                on_frame(rec)
+            continue
+        matches = match_frames(prev_feat, feat, mc)
+        matches = apply_disparity_offset(matches, cfg.disparity_offset_px, mc.min_disparity_px)
+        t3 = time.perf_counter()
+        t["match"] = (t3 - t2) * 1e3
+        matches = _depth_gate(matches, calib, cfg.max_depth_m)
+        lms = landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches) else None
+        t4 = time.perf_counter()
+        t["landmarks"] = (t4 - t3) * 1e3
+        n_lms = 0 if lms is None else len(lms)
+
+        prior = None
+        if last_cov is not None:
+            pc = last_cov + sig_d + floor_prior
+            prior = Prior(SE3.from_matrix(last_motion), pc, "rotvec_left")
+
+        est, n_h, reason = None, 0, ""
+        if n_lms < cfg.min_landmarks:
+            reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
+            t["hypotheses"] = t["select"] = 0.0
+        else:
+            try:
+                est, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
+                est, reason = None, f"estimator error: {e}"
+                t.setdefault("hypotheses", 0.0)
+                t.setdefault("select", 0.0)
+        motion = cov = None
+        n_inl = iters = 0
+        p_in = -1.0
+        method = cfg.selector
+        if est is not None:
+            method = est.method
+            n_inl = int(np.sum(est.inliers))
+            iters = int(est.iterations)
+            pi = est.diagnostics.get("p_inlier")
+            p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
+            M = est.motion.matrix()
+            c = None
+            if _finite(M):
+                try:
+                    c = _psd_or_none(convert_cov(est.cov, est.motion.quat_wxyz,
+                                                 est.cov_convention, "rotvec_left"))
+                except (np.linalg.LinAlgError, ValueError):
+                    c = None
+            if not _finite(M) or c is None:
+                reason = "non-finite estimate or covariance"
+            elif n_inl < cfg.min_inliers:
+                reason = f"{n_inl} inliers < min_inliers {cfg.min_inliers}"
+            elif (np.linalg.norm(M[:3, 3]) > cfg.max_trans_m
+                  or est.motion.angle() > cfg.max_rot_rad):
+                reason = (f"implausible motion: {np.linalg.norm(M[:3, 3]):.2f} m, "
+                          f"{np.degrees(est.motion.angle()):.1f} deg")
+            else:
+                motion, cov = M, c
+        if motion is None:
+            status = "bridged"
+            motion = last_motion.copy()
+            base = last_cov if last_cov is not None else np.zeros((6, 6))
+            cov = cfg.bridge_cov_inflation * (base + sig_d) + floor_bridge
+        else:
+            status, reason = "ok", ""
+        pose = poses[k - 1] @ motion
+        pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
+        poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
+        if status == "ok":
+            last_motion, last_cov = motion, cov
+        elif last_cov is not None:
+            last_cov = cov   # keep the prediction but with the widened uncertainty
+        t["total"] = (time.perf_counter() - tk) * 1e3
+        rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
+                          n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,
+                          p_inlier=p_in, method=method, motion=motion, motion_cov=cov, pose=pose,
+                          pose_cov=pcov, timings_ms=t, **counts)
+        records.append(rec)
+        prev_feat = feat
+        if on_frame is not None:
+            on_frame(rec)
+    wall = time.perf_counter() - run_t0
+    return RunResult(tuple(records), poses, pose_covs, motion_covs,
+                     np.asarray(seq.timestamps, float).copy(), wall,
+                     n / wall if wall > 0 else 0.0, cfg)
+
+
+def build_report(result: RunResult, seq=None) -> dict:
+    """The figures of ``report.json`` (JSON-serialisable; undefined figures are None).
+
+    Parameters
+    ----------
+    result : RunResult
+    seq : Sequence, optional   for the name, layout and ground truth (``gt_poses`` (N, 4, 4))
+
+    Returns
+    -------
+    dict   ``frames``, ``bridged_frames``, ``distance_m`` (estimated path length, m),
+        ``loop_closure_error_m`` / ``_pct`` (final vs first position; % of distance travelled),
+        ``fps``, ``selector``, ``wall_s``, ``median_stage_ms``, and ``gt`` (from
+        :func:`evaluation.evaluate`: end point, RPE, ATE without alignment, KITTI devkit metric)
+        when ground truth exists, else None.
+    """
+    from .evaluation import evaluate, loop_closure_error, path_length
+    lc_m, lc_pct = loop_closure_error(result.poses)
+    frames = result.frames
+    stages = STAGES + ("total",)
+    med = {s: float(np.median([f.timings_ms.get(s, 0.0) for f in frames[1:]])) if len(frames) > 1
+           else 0.0 for s in stages}
+    rep = {
+        "frames": len(frames),
+        "bridged_frames": result.n_bridged,
+        "bridged": [{"frame": f.index, "reason": f.reason} for f in frames if f.status == "bridged"],
+        "distance_m": path_length(result.poses),
+        "loop_closure_error_m": lc_m,
+        "loop_closure_error_pct": lc_pct,
+        "fps": result.fps,
+        "wall_s": result.wall_s,
+        "selector": result.config.selector,
+        "detector": result.config.matcher.detector,
+        "median_stage_ms": med,
+        "median_inliers": float(np.median([f.n_inliers for f in frames[1:]])) if len(frames) > 1
+        else 0.0,
+        "gt": None,
+    }
+    if seq is not None:
+        rep["sequence"] = {"name": seq.name, "layout": seq.layout, "root": str(seq.root)}
+        if seq.gt_poses is not None:
+            ev = evaluate(seq.gt_poses, result.poses)
+            rep["gt"] = {k: ev[k] for k in (
+                "end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m",
+                "rpe_rot_rmse_deg", "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m",
+                "ate_aligned_rmse_m", "kitti_segments", "gt_distance_m")}
+            rep["gt"]["source"] = seq.gt_source
+    return rep

@@ -1,0 +1,74 @@
+"""Configuration of ``emse3 run`` (YAML -> frozen dataclasses; defaults in code = configs/run.yaml).
+
+Every field has a unit comment; unknown YAML keys are errors (:mod:`emse3_cli.config`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .matcher import MatcherConfig
+from .select import DEFAULT_SELECTOR, SelectConfig
+
+__all__ = ["PnpConfig", "RunConfig", "fast_matcher"]
+
+
+@dataclass(frozen=True)
+class PnpConfig:
+    """The ``pnp`` selector: OpenCV solvePnPRansac on the same quad matches (peers.pnp_estimate)."""
+
+    method: str = "magsac"            # "magsac" (cv2.USAC_MAGSAC) | "default" (RANSAC + EPnP)
+    threshold_px: float = 2.0         # px, reprojection threshold at t
+    iterations: int = 2000            # robust-estimator iterations at most
+    confidence: float = 0.999         # 1, RANSAC confidence
+    sigma_px: float = 0.5             # px, image noise for its first-order covariance
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Parameters of :func:`emse3_cli.pipeline.run_sequence`."""
+
+    selector: str = DEFAULT_SELECTOR  # name in emse3_cli.select.REGISTRY, or "pnp"
+    hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
+    hypothesis_k: int = 6             # 1, landmarks per minimal set
+    seed: int = 0                     # 1, seeds the numpy Generator (and OpenCV's RNG for pnp)
+    bias_correction: bool = False     # subtract the 2nd-order triangulation bias (stereo.py)
+    disparity_offset_px: float = 0.0  # px, added to every measured disparity x_l - x_r before
+    #                                   triangulation (a calibration/image disagreement; 0 = trust
+    #                                   the calibration). Never tune it on ground truth.
+    max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
+    process_noise_trans_m: float = 0.3   # m, σ of Σ_Δ per axis (constant-velocity prior,
+    #                                      Algorithm 1 step 2), per frame
+    process_noise_rot_rad: float = 0.02  # rad, σ of Σ_Δ per rotation axis (rotation vector)
+    prior_trans_floor_m: float = 0.01 # m, σ floor of the prior's own covariance per axis
+    prior_rot_floor_rad: float = 0.001  # rad, σ floor of the prior's rotation per axis
+    min_landmarks: int = 12           # 1, fewer landmarks: the frame is bridged
+    min_inliers: int = 12             # 1, fewer inlier landmarks in the estimate: bridged
+    max_trans_m: float = 5.0          # m, a frame-to-frame translation longer than this is
+    #                                   rejected and bridged (e.g. 180 km/h at 10 Hz)
+    max_rot_rad: float = 0.5          # rad, larger frame-to-frame rotations are rejected
+    bridge_cov_inflation: float = 100.0  # 1, bridged frame: covariance = this x (prior's)
+    bridge_min_sigma_trans_m: float = 0.5  # m, σ floor of a bridged motion per axis
+    bridge_min_sigma_rot_rad: float = 0.05  # rad, σ floor of a bridged rotation per axis
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
+    pnp: PnpConfig = field(default_factory=PnpConfig)
+
+    def __post_init__(self) -> None:
+        from .select import REGISTRY
+        known = list(REGISTRY) + ["pnp"]
+        if self.selector not in known:
+            raise ValueError(f"selector {self.selector!r} unknown; known: {', '.join(known)}")
+        if self.hypotheses < 1 or self.hypothesis_k < 3:
+            raise ValueError("hypotheses must be >= 1 and hypothesis_k >= 3")
+        if self.min_landmarks < self.hypothesis_k:
+            raise ValueError(f"min_landmarks must be >= hypothesis_k ({self.hypothesis_k})")
+        for name in ("process_noise_trans_m", "process_noise_rot_rad", "bridge_cov_inflation",
+                     "max_trans_m", "max_rot_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+def fast_matcher(m: MatcherConfig) -> MatcherConfig:
+    """The ``--fast`` feature mode: ORB instead of SIFT, everything else as ``m``."""
+    from dataclasses import replace
+    return replace(m, detector="orb")
