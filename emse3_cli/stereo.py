@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .types import Landmarks, Matches, StereoCalib
+from .geometry import SE3
+from .types import ImageNoise, Landmarks, Matches, StereoCalib
 
 __all__ = ["triangulate", "triangulation_jacobian", "triangulation_bias", "project",
-           "landmarks_from_matches"]
+           "landmarks_from_matches", "landmarks_from_observations", "covariances_at_fused_points"]
 
 
 def _centred(obs: np.ndarray, calib: StereoCalib):
@@ -108,9 +109,50 @@ def project(points: np.ndarray, calib: StereoCalib) -> np.ndarray:
     return np.stack([xl, yl, xr, yl], -1)
 
 
+def landmarks_from_observations(obs_prev: np.ndarray, cov_prev: np.ndarray, obs_curr: np.ndarray,
+                                cov_curr: np.ndarray, calib: StereoCalib,
+                                bias_correction: bool = False) -> Landmarks:
+    """Triangulate stereo observations at t-1 and t (each (N, 4) px with (N, 2, 2, 2) px^2
+    covariances) into a :class:`Landmarks` pair that remembers its image noise."""
+    p_prev, c_prev = triangulate(obs_prev, cov_prev, calib, bias_correction)
+    p_curr, c_curr = triangulate(obs_curr, cov_curr, calib, bias_correction)
+    return Landmarks(p_prev, p_curr, c_prev, c_curr, ImageNoise(cov_prev, cov_curr, calib))
+
+
 def landmarks_from_matches(matches: Matches, calib: StereoCalib,
                            bias_correction: bool = False) -> Landmarks:
     """Triangulate both halves of quad matches into a :class:`Landmarks` pair (prev, curr)."""
-    p_prev, c_prev = triangulate(matches.prev, matches.cov_prev, calib, bias_correction)
-    p_curr, c_curr = triangulate(matches.curr, matches.cov_curr, calib, bias_correction)
-    return Landmarks(p_prev, p_curr, c_prev, c_curr)
+    return landmarks_from_observations(matches.prev, matches.cov_prev, matches.curr,
+                                       matches.cov_curr, calib, bias_correction)
+
+
+def covariances_at_fused_points(lms: Landmarks, motion: SE3) -> Landmarks:
+    """Re-evaluate the landmark covariances (eq. 16, 17) at the fused point estimates [ours].
+
+    The covariance of a triangulated point depends on its disparity (σ_z ∝ z^2), and eq. 16
+    evaluated at the *measured* disparity correlates each weight with that point's own error:
+    a point measured too far gets too little weight, one measured too near too much, and a
+    covariance-weighted fit comes out biased (about 0.15 % short in forward motion at 5-60 m,
+    0.5 px) with a NEES well above its 6 dof. Given a motion estimate T_prev_curr, the two
+    measurements of a landmark are fused (``p = (Σy^-1 + Σ'^-1)^-1 (Σy^-1 y + Σ'^-1 (R x + t))``,
+    Σ' = R Σx R^T), projected into both stereo frames, and the Jacobian of eq. 15 is evaluated
+    there. The points themselves are unchanged. Needs ``lms.noise``; returns ``lms`` unchanged
+    without it.
+    """
+    if lms.noise is None or len(lms) == 0:
+        return lms
+    R, t = motion.rotation, motion.trans
+    A = np.linalg.inv(lms.cov_prev)
+    B = np.linalg.inv(R @ lms.cov_curr @ R.T)
+    rhs = (A @ lms.prev[..., None] + B @ (lms.curr @ R.T + t)[..., None])[..., 0]
+    fused = np.linalg.solve(A + B, rhs[..., None])[..., 0]
+    calib = lms.noise.calib
+    ok = fused[:, 2] > 1e-3
+    cov_prev = lms.cov_prev.copy()
+    cov_curr = lms.cov_curr.copy()
+    _, cp = triangulate(project(fused[ok], calib), lms.noise.cov_prev[ok], calib)
+    _, cc = triangulate(project(motion.inverse().apply(fused[ok]), calib), lms.noise.cov_curr[ok],
+                        calib)
+    cov_prev[ok] = cp
+    cov_curr[ok] = cc
+    return Landmarks(lms.prev, lms.curr, cov_prev, cov_curr, lms.noise)

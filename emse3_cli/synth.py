@@ -55,7 +55,7 @@ import numpy as np
 from .geometry import SE3, convert_cov
 from .geometry import quaternion as Q
 from .select import SelectConfig
-from .stereo import project, triangulate
+from .stereo import landmarks_from_observations, project, triangulate
 from .types import Landmarks, MotionEstimate, StereoCalib
 
 __all__ = [
@@ -323,10 +323,10 @@ def generate_trial(calib: StereoCalib, motion: SE3, n_landmarks: int, outlier_ra
     perm = rng.permutation(n_landmarks)
     prev, curr, cp, cc, op, oc, inlier = (a[perm] for a in (prev, curr, cp, cc, op, oc, inlier))
     obs_cov = np.broadcast_to(sigma_px ** 2 * np.eye(2), (n_landmarks, 2, 2, 2)).copy()
-    p_prev, c_prev = triangulate(op, obs_cov, calib, bias_correction=bias_correction)
-    p_curr, c_curr = triangulate(oc, obs_cov, calib, bias_correction=bias_correction)
-    return SynthTrial(motion, prev, curr, op, oc, cp, cc, obs_cov, inlier,
-                      Landmarks(p_prev, p_curr, c_prev, c_curr))
+    # exactly as real frames: triangulated with their image noise kept (eq. 15-17)
+    lms = landmarks_from_observations(op, obs_cov, oc, obs_cov, calib,
+                                      bias_correction=bias_correction)
+    return SynthTrial(motion, prev, curr, op, oc, cp, cc, obs_cov, inlier, lms)
 
 
 def trial_seed(seed: int, outlier_ratio: float, trial: int, *extra: int) -> np.random.SeedSequence:

@@ -12,7 +12,7 @@ import numpy as np
 
 from .geometry import SE3
 
-__all__ = ["StereoCalib", "Matches", "Landmarks", "Hypotheses", "MotionEstimate"]
+__all__ = ["StereoCalib", "Matches", "ImageNoise", "Landmarks", "Hypotheses", "MotionEstimate"]
 
 
 def _frozen(a, dtype=float) -> np.ndarray:
@@ -77,6 +77,23 @@ class Matches:
 
 
 @dataclass(frozen=True)
+class ImageNoise:
+    """The image-space noise behind a :class:`Landmarks` set, kept so that the 3-D covariances
+    can be re-evaluated at better point estimates than the raw triangulations.
+
+    cov_prev, cov_curr : array, shape (N, 2, 2, 2)   2x2 px^2 covariances, [:, 0] left, [:, 1] right
+    calib : StereoCalib
+    """
+
+    cov_prev: np.ndarray
+    cov_curr: np.ndarray
+    calib: StereoCalib
+
+    def subset(self, idx) -> "ImageNoise":
+        return ImageNoise(self.cov_prev[idx], self.cov_curr[idx], self.calib)
+
+
+@dataclass(frozen=True)
 class Landmarks:
     """Triangulated landmark pairs for one frame-to-frame motion ``T_prev_curr``.
 
@@ -86,12 +103,14 @@ class Landmarks:
     ----------
     prev, curr : array, shape (N, 3)   points in metres, left camera frame at t-1 and at t
     cov_prev, cov_curr : array, shape (N, 3, 3)   their covariances in m^2 (eq. 16, 17)
+    noise : ImageNoise, optional   the image covariances they were propagated from
     """
 
     prev: np.ndarray
     curr: np.ndarray
     cov_prev: np.ndarray
     cov_curr: np.ndarray
+    noise: "ImageNoise | None" = None
 
     def __post_init__(self) -> None:
         for name in ("prev", "curr", "cov_prev", "cov_curr"):
@@ -107,7 +126,9 @@ class Landmarks:
         return self.prev.shape[0]
 
     def subset(self, idx) -> "Landmarks":
-        return Landmarks(self.prev[idx], self.curr[idx], self.cov_prev[idx], self.cov_curr[idx])
+        noise = None if self.noise is None else self.noise.subset(idx)
+        return Landmarks(self.prev[idx], self.curr[idx], self.cov_prev[idx], self.cov_curr[idx],
+                         noise)
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,8 @@ class RefineConfig:
 
     gate_chi2: float = 11.345     # landmark inlier if r^T (Σy + R Σx R^T)^-1 r < this (χ²_3, 99 %)
     max_rounds: int = 5           # gate -> HEIV refit rounds, until the inlier set is stable
+    fused_covariances: bool = True  # refit with landmark covariances re-evaluated at the fused
+    #                                 points (removes the weight/error correlation bias)
     consistency_p: float = 0.999  # a k-point hypothesis is self-consistent if its ML cost J is
     #                               below the χ²_(3k-6) quantile at this level (METHOD.md 4)
     adaptive: bool = True         # draw more hypotheses until min_consistent are self-consistent

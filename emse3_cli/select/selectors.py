@@ -22,6 +22,7 @@ import numpy as np
 
 from ..geometry import SE3
 from ..hypotheses import generate_hypotheses, heiv_fit
+from ..stereo import covariances_at_fused_points
 from ..types import Hypotheses, Landmarks, MotionEstimate
 from .config import Prior, SelectConfig
 from .em import em_se3
@@ -77,6 +78,9 @@ def select_ransac(hyps: Hypotheses, lms: Landmarks, *, config: SelectConfig = Se
 def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.ndarray, np.ndarray, int, bool]:
     """Gate landmarks (χ² on the ML residual) and refit with HEIV until the inlier set is stable.
 
+    The gate uses the landmarks' own covariances; each refit uses the covariances re-evaluated
+    at the fused points of the current motion (:func:`stereo.covariances_at_fused_points`,
+    when the landmarks carry their image noise), and a last refit follows the final motion.
     Returns (motion, cov (6,6) rotvec_left or None, inlier mask (N,), rounds, stable).
     """
     rc = config.refine
@@ -87,13 +91,19 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
     for rounds in range(1, rc.max_rounds + 1):
         if inl.sum() < max(rc.min_inliers, 3):
             break
-        fit = heiv_fit(lms.subset(inl), start=motion)
+        sub = lms.subset(inl)
+        if rc.fused_covariances:
+            sub = covariances_at_fused_points(sub, motion)
+        fit = heiv_fit(sub, start=motion)
         motion, cov = fit.motion, fit.cov
         new = mahalanobis2(motion, lms) < rc.gate_chi2
         if np.array_equal(new, inl):
             stable = True
             break
         inl = new
+    if stable and rc.fused_covariances and lms.noise is not None:
+        fit = heiv_fit(covariances_at_fused_points(lms.subset(inl), motion), start=motion)
+        motion, cov = fit.motion, fit.cov
     return motion, cov, inl, rounds, stable
 
 
