@@ -38,9 +38,17 @@ def _label(name: str, default: str | None) -> str:
     return f"{name} (default)" if name == default else name
 
 
-def _save(fig, path: str | Path) -> Path:
+def _save(fig, path: str | Path, legend_from=None) -> Path:
+    """Write the PNG; with ``legend_from`` (an axes) one shared legend below the panels."""
     p = Path(path)
-    fig.tight_layout()
+    if legend_from is not None:
+        handles, labels = legend_from.get_legend_handles_labels()
+        ncol = min(len(labels), 5)
+        rows = -(-len(labels) // max(ncol, 1))
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0.035 + 0.045 * rows, 1, 1))
+    else:
+        fig.tight_layout()
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
@@ -60,8 +68,7 @@ def synth_errors(summary: Sequence[dict[str, Any]], path: str | Path, *,
         ax.set_ylabel(f"{stat} error [% of true motion]")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, legend_from=axes[0])
 
 
 def synth_failure_rate(summary: Sequence[dict[str, Any]], path: str | Path, *,
@@ -96,8 +103,7 @@ def synth_nees(summary: Sequence[dict[str, Any]], path: str | Path, *,
     for ax in axes:
         ax.set_xlabel("outliers [%]")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, legend_from=axes[0])
 
 
 def synth_timing(rows: Sequence[dict[str, Any]], path: str | Path, *,
@@ -119,5 +125,4 @@ def synth_timing(rows: Sequence[dict[str, Any]], path: str | Path, *,
         ax.set_ylabel("median time per estimate [ms]")
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, legend_from=axes[0])
