@@ -19,7 +19,8 @@ min_landmarks: 12            # 1, fewer landmarks than this: the frame is bridge
 min_inliers: 12              # 1, fewer inlier landmarks in the estimate: bridged
 max_trans_m: 5.0             # m, longer frame-to-frame translations are rejected (bridged)
 max_rot_rad: 0.5             # rad, larger frame-to-frame rotations are rejected (bridged)
-bridge_cov_inflation: 100.0  # 1, a bridged motion's covariance = this x (last covariance + Sigma_Delta)
+bridge_cov_inflation: 10.0   # 1, a bridged motion's covariance = this x (last estimated
+                             # motion's covariance + Sigma_Delta), then floored
 bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
 bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
 

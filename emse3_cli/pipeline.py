@@ -319,10 +319,8 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
         pose = poses[k - 1] @ motion
         pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
         poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
-        if status == "ok":
+        if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
             last_motion, last_cov = motion, cov
-        elif last_cov is not None:
-            last_cov = cov   # keep the prediction but with the widened uncertainty
         t["total"] = (time.perf_counter() - tk) * 1e3
         rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
                           n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,

@@ -46,7 +46,8 @@ class RunConfig:
     max_trans_m: float = 5.0          # m, a frame-to-frame translation longer than this is
     #                                   rejected and bridged (e.g. 180 km/h at 10 Hz)
     max_rot_rad: float = 0.5          # rad, larger frame-to-frame rotations are rejected
-    bridge_cov_inflation: float = 100.0  # 1, bridged frame: covariance = this x (prior's)
+    bridge_cov_inflation: float = 10.0  # 1, bridged frame: covariance = this x (last
+    #                                  estimated motion's covariance + Σ_Δ), then floored
     bridge_min_sigma_trans_m: float = 0.5  # m, σ floor of a bridged motion per axis
     bridge_min_sigma_rot_rad: float = 0.05  # rad, σ floor of a bridged rotation per axis
     matcher: MatcherConfig = field(default_factory=MatcherConfig)

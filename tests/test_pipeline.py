@@ -1,0 +1,140 @@
+"""emse3_cli.pipeline on a few real KITTI 06 frames: chaining, bridging, pnp, the report."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from emse3_cli import pipeline as P
+from emse3_cli.errors import UserError
+from emse3_cli.io.sequences import open_sequence
+from emse3_cli.run_config import RunConfig
+from emse3_cli.trajectory import chain
+from emse3_cli.types import Matches
+
+
+class SubSequence:
+    """The first n frames of a Sequence; frames in ``black`` load as black images."""
+
+    def __init__(self, seq, n, black=()):
+        self.seq, self.n, self.black = seq, n, set(black)
+        self.calib = seq.calib
+        self.timestamps = np.asarray(seq.timestamps[:n])
+        self.gt_poses = None if seq.gt_poses is None else seq.gt_poses[:n]
+        self.name, self.layout, self.root, self.gt_source = seq.name, seq.layout, seq.root, "gt"
+
+    def __len__(self):
+        return self.n
+
+    def load(self, i):
+        left, right = self.seq.load(i)
+        if i in self.black:
+            return np.zeros_like(left), np.zeros_like(right)
+        return left, right
+
+
+@pytest.fixture(scope="module")
+def kitti06(shared_data):
+    return open_sequence(shared_data / "kitti_odometry" / "sequences" / "06")
+
+
+@pytest.fixture(scope="module")
+def run5(kitti06):
+    seen = []
+    res = P.run_sequence(SubSequence(kitti06, 5), RunConfig(), on_frame=seen.append)
+    return res, seen
+
+
+def test_run_records_every_frame_and_chains(run5):
+    res, seen = run5
+    assert len(res.frames) == len(seen) == 5
+    assert [f.index for f in seen] == list(range(5))
+    assert res.frames[0].status == "first" and all(f.status == "ok" for f in res.frames[1:])
+    np.testing.assert_allclose(res.poses[0], np.eye(4))
+    np.testing.assert_allclose(res.poses, chain(np.stack([f.motion for f in res.frames])),
+                               atol=1e-12)
+    for arr in (res.poses, res.pose_covs, res.motion_covs):
+        assert np.all(np.isfinite(arr))
+    for f in res.frames[1:]:
+        assert f.n_landmarks >= f.n_inliers >= 12
+        assert f.n_hypotheses >= 293 and f.iterations >= 1
+        assert 0 < f.p_inlier <= 1
+        assert set(P.STAGES) | {"total"} <= set(f.timings_ms)
+        assert np.linalg.eigvalsh(f.motion_cov).min() > 0
+
+
+def test_run_follows_ground_truth(run5, kitti06):
+    res, _ = run5
+    gt = kitti06.gt_poses[:5]
+    err = np.linalg.norm(res.poses[-1, :3, 3] - gt[-1, :3, 3])
+    assert err < 0.03 * np.linalg.norm(gt[-1, :3, 3])   # 4 frames, ~4.7 m travelled
+
+
+def test_pnp_selector_runs_on_same_matches(kitti06):
+    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(selector="pnp"))
+    assert [f.status for f in res.frames] == ["first", "ok", "ok"]
+    assert all(f.method == "pnp-magsac" and f.n_hypotheses == 0 for f in res.frames[1:])
+    gt = kitti06.gt_poses[2]
+    assert np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3]) < 0.1
+
+
+def test_black_frame_is_bridged_without_nan(kitti06):
+    res = P.run_sequence(SubSequence(kitti06, 5, black={2}), RunConfig())
+    st = [f.status for f in res.frames]
+    # frame 2 has no features; frame 3 cannot match against it: both bridged, then recovery
+    assert st == ["first", "ok", "bridged", "bridged", "ok"]
+    assert "landmarks" in res.frames[2].reason
+    np.testing.assert_allclose(res.frames[2].motion, res.frames[1].motion)   # the prediction
+    d = np.diag(res.frames[2].motion_cov)                                    # inflated, floored
+    assert np.all(d[:3] >= 0.5 ** 2) and np.all(d[3:] >= 0.05 ** 2)
+    for arr in (res.poses, res.pose_covs, res.motion_covs):
+        assert np.all(np.isfinite(arr))
+    assert res.n_bridged == 2
+    rep = P.build_report(res, None)
+    assert rep["bridged_frames"] == 2 and rep["bridged"][0]["frame"] == 2
+
+
+def test_estimator_failure_is_bridged(kitti06, monkeypatch):
+    from emse3_cli.geometry import SE3
+    from emse3_cli.types import MotionEstimate
+
+    def nan_selector(name, hyps, lms, **kw):
+        return MotionEstimate(SE3.identity(), np.full((6, 6), np.nan), "rotvec_left",
+                              np.zeros(len(hyps)), np.ones(len(lms), bool), 1, False, "nan")
+
+    monkeypatch.setattr(P, "run_selector", nan_selector)
+    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig())
+    assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
+    assert "non-finite" in res.frames[1].reason
+    assert np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.pose_covs))
+
+
+def test_disparity_offset_shifts_right_x_and_drops_small():
+    prev = np.array([[100.0, 50, 90, 50], [100, 50, 99.8, 50]])
+    m = Matches(prev, prev + 1, np.tile(np.eye(2), (2, 2, 1, 1)), np.tile(np.eye(2), (2, 2, 1, 1)))
+    out = P.apply_disparity_offset(m, 0.25, 0.5)
+    assert len(out) == 1
+    np.testing.assert_allclose(out.prev[0], [100, 50, 89.75, 50])
+    assert P.apply_disparity_offset(m, -0.3, 0.5).prev.shape == (1, 4)
+    assert P.apply_disparity_offset(m, 0.0, 0.5) is m
+
+
+def test_report_has_required_keys(run5, kitti06):
+    res, _ = run5
+    rep = P.build_report(res, SubSequence(kitti06, 5))
+    for k in ("frames", "distance_m", "loop_closure_error_m", "loop_closure_error_pct", "fps",
+              "selector"):
+        assert k in rep
+    for k in ("end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
+              "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m"):
+        assert k in rep["gt"]
+    assert rep["gt"]["kitti_t_err_pct"] is None        # < 100 m
+    assert rep["frames"] == 5 and rep["distance_m"] > 3
+
+
+def test_config_rejects_unknown_selector():
+    with pytest.raises(ValueError, match="unknown"):
+        RunConfig(selector="nope")
+    with pytest.raises(ValueError, match="min_landmarks"):
+        RunConfig(min_landmarks=3)
