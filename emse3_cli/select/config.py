@@ -18,7 +18,7 @@ class EMConfig:
     tol: float = 1e-9                # stop when the mean moves less (tangent norm, m / half-rad)
     mean_iter: int = 1               # inner steps of the weighted mean (eq. 7, 8) per M-step
     outlier_density: str = "inlier_box"  # "inlier_box" | "robust_box" | "hull_box": see em.outlier_density
-    box_sigmas: float = 8.0          # box side in sigmas per axis: of Σ_m (inlier_box) or 1.4826 MAD (robust_box)
+    box_sigmas: float = 7.0          # box side in sigmas per axis: of Σ_m (inlier_box) or 1.4826 MAD (robust_box)
     box_floor_trans_m: float = 1e-3  # floor on each translation side of the box, metres
     box_floor_rot: float = 1e-4      # floor on each rotation side, half-angle radians
     p_inlier_start: float = 0.5      # mixing weight p_I at the start
