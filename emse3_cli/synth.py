@@ -403,9 +403,19 @@ def estimate_metrics(est: MotionEstimate, true: SE3, failure_pct: float = 10.0) 
 # selectors: the registry of the core plus the synth-only references
 # ---------------------------------------------------------------------------------------------
 def _oracle(trial: SynthTrial, cfg: SynthConfig, rng: np.random.Generator) -> MotionEstimate:
-    """HEIV (METHOD.md section 4) on exactly the true inliers: the floor."""
+    """HEIV (METHOD.md section 4) on exactly the true inliers: the floor.
+
+    Same refit as the refined selectors: with ``select.refine.fused_covariances`` the landmark
+    covariances are re-evaluated at the fused points of the fit (stereo.covariances_at_fused_points)
+    and HEIV refits, twice; only the inlier set differs (the truth instead of a gate).
+    """
     from .hypotheses import heiv_fit
-    fit = heiv_fit(trial.landmarks.subset(trial.inlier))
+    from .stereo import covariances_at_fused_points
+    sub = trial.landmarks.subset(trial.inlier)
+    fit = heiv_fit(sub)
+    if cfg.select.refine.fused_covariances:
+        for _ in range(2):
+            fit = heiv_fit(covariances_at_fused_points(sub, fit.motion), start=fit.motion)
     return MotionEstimate(fit.motion, fit.cov, "rotvec_left", np.zeros(0), trial.inlier.copy(),
                           int(fit.iterations), bool(fit.converged), "oracle",
                           {"cost": float(fit.cost)})
