@@ -4,12 +4,20 @@
 # Per-frame quantities refer to one frame-to-frame step of the sequence.
 
 selector: em-refine          # motion selector: em-refine | em | ransac | ransac-refine | pnp
+fallback_selector: pnp       # tried on the same landmarks when the selector fails its checks
+                             # (null: bridge at once)
 hypotheses: 293              # 1, 6-point HEIV hypotheses per frame (eq. 19: p = 0.99, eps = 0.5)
 hypothesis_k: 6              # 1, landmarks per minimal set
 seed: 0                      # 1, seed of the numpy Generator (and of OpenCV's RNG for pnp)
 bias_correction: false       # subtract the second-order triangulation bias (stereo.py)
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
-                             # 0 trusts the calibration (see README: disparity bias)
+                             # with estimate_disparity_offset: the start value and prior centre
+estimate_disparity_offset: true  # self-calibrate the offset online from the HEIV cost of the
+                             # inlier landmarks (pipeline.OffsetEstimator); no ground truth used
+disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
+disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
+disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
+disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame

@@ -34,16 +34,19 @@ from typing import Callable
 import numpy as np
 
 from .geometry import SE3, convert_cov
-from .hypotheses import generate_hypotheses
+from .hypotheses import generate_hypotheses, heiv_fit
 from .matcher import FrameFeatures, extract_frame, match_frames
 from .peers import pnp_estimate
 from .run_config import RunConfig
 from .select import Prior, run_selector
+from .select.scoring import mahalanobis2
 from .stereo import landmarks_from_matches
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate
 
 __all__ = ["FrameRecord", "RunResult", "run_sequence", "STAGES", "apply_disparity_offset"]
+
+_CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
 
 #: Stages timed per frame, in order (milliseconds in ``FrameRecord.timings_ms``), plus ``total``.
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select")
@@ -73,6 +76,7 @@ class FrameRecord:
     pose : array, shape (4, 4)   T_world_cam[k]
     pose_cov : array, shape (6, 6)   its covariance, ``"rotvec_left"`` (world = camera 0)
     timings_ms : dict   ms per stage of :data:`STAGES` and ``total``
+    disparity_offset_px : float   the disparity offset applied to this frame's quads, px
     """
 
     index: int
@@ -94,6 +98,7 @@ class FrameRecord:
     pose: np.ndarray
     pose_cov: np.ndarray
     timings_ms: dict = field(default_factory=dict)
+    disparity_offset_px: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,6 +146,74 @@ def apply_disparity_offset(m: Matches, offset_px: float, min_disparity_px: float
     return Matches(prev[keep], curr[keep], m.cov_prev[keep], m.cov_curr[keep])
 
 
+class OffsetEstimator:
+    """Online self-calibration of a constant disparity offset δ (px) [ours].
+
+    A disparity bias δ between calibration and images scales each landmark's depth differently
+    (z ≈ f b / (d + δ)), so a wrong δ makes the two landmark sets of a frame non-rigid: the HEIV
+    cost J (METHOD.md section 4, the first-order image-space χ² after eliminating the points)
+    of the inlier landmarks, minimised over the motion, is a profile likelihood of δ. Per frame
+    the frame's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the estimate) so the
+    set does not depend on the selector, refitted with HEIV, and J_k is evaluated at δ̂ - h, δ̂,
+    δ̂ + h (a few HEIV steps from the refit each); the parabola through them is accumulated; the estimate minimises
+    ``Σ_k J_k(δ) + (δ - δ0)^2 / σ0^2`` (a Gaussian prior at the configured offset δ0), clamped
+    to ``±max``. No ground truth is involved. Frames whose parabola is not convex (δ
+    unobservable, e.g. a still camera) add nothing.
+
+    Parameters
+    ----------
+    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, clamp; px
+    """
+
+    def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
+                 min_disparity_px: float = 0.0):
+        self.d0, self.h, self.w0, self.max = start_px, step_px, 1.0 / prior_sigma_px ** 2, max_px
+        self.dmin = min_disparity_px
+        self.A = 0.0   # Σ curvature coefficients a_k (J_k ≈ a δ^2 + b δ + c), 1/px^2
+        self.B = 0.0   # Σ b_k, 1/px
+        self.frames = 0
+        self.value = start_px
+
+    def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
+               bias_correction: bool, min_disparity_px: float) -> float:
+        """Add one frame (quads at offset 0, inlier mask (N,), estimate T_prev_curr); returns δ̂."""
+        d = self.value
+        h = self.h
+        disp = np.minimum(matches.prev[:, 0] - matches.prev[:, 2],
+                          matches.curr[:, 0] - matches.curr[:, 2])
+        use = np.asarray(inliers, bool) & (disp + d - h > max(min_disparity_px, self.dmin))
+        if use.sum() < 12:
+            return self.value
+        m = Matches(matches.prev[use], matches.curr[use], matches.cov_prev[use],
+                    matches.cov_curr[use])
+        # a selector-independent inlier set and motion: gate at δ̂ (χ²_3 99 %), HEIV refit
+        lms = landmarks_from_matches(apply_disparity_offset(m, d, 0.0), calib, bias_correction)
+        gate = mahalanobis2(motion, lms) < _CHI2_3_99
+        if gate.sum() < 12:
+            return self.value
+        m = Matches(m.prev[gate], m.curr[gate], m.cov_prev[gate], m.cov_curr[gate])
+        fit = heiv_fit(lms.subset(gate), start=motion, max_iter=20, tol=1e-10)
+        xs = np.array([d - h, d, d + h])
+        J = np.empty(3)
+        J[1] = fit.cost
+        for i in (0, 2):  # the two neighbouring offsets
+            lx = landmarks_from_matches(apply_disparity_offset(m, xs[i], 0.0), calib,
+                                        bias_correction)
+            J[i] = heiv_fit(lx, start=fit.motion, max_iter=3, tol=1e-10).cost
+        if not np.all(np.isfinite(J)):
+            return self.value
+        a = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
+        if a <= 0:
+            return self.value
+        b = (J[2] - J[0]) / (2 * h) - 2 * a * d
+        self.A += a
+        self.B += b
+        self.frames += 1
+        est = (2 * self.w0 * self.d0 - self.B) / (2 * self.A + 2 * self.w0)
+        self.value = float(np.clip(est, -self.max, self.max))
+        return self.value
+
+
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
@@ -164,33 +237,76 @@ def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:
     return Matches(m.prev[keep], m.curr[keep], m.cov_prev[keep], m.cov_curr[keep])
 
 
-def _estimate(lms: Landmarks, matches: Matches, seq_calib, cfg: RunConfig, prior: Prior | None,
-              rng: np.random.Generator, t: dict) -> tuple[MotionEstimate | None, int, str]:
-    """Run hypotheses + selector; returns (estimate or None, n_hypotheses, failure reason)."""
-    t0 = time.perf_counter()
-    if cfg.selector == "pnp":
-        t["hypotheses"] = 0.0
-        p = cfg.pnp
-        est = pnp_estimate(lms.prev, matches.curr[:, :2], seq_calib, method=p.method,
-                           seed=int(rng.integers(2 ** 31)), sigma_px=p.sigma_px,
-                           threshold_px=p.threshold_px, iterations=p.iterations,
-                           confidence=p.confidence)
-        t["select"] = (time.perf_counter() - t0) * 1e3
-        if est.diagnostics.get("failed"):
-            return None, 0, f"pnp: {est.diagnostics.get('reason', 'failed')}"
-        return est, 0, ""
-    hyps = generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k)
-    t1 = time.perf_counter()
-    t["hypotheses"] = (t1 - t0) * 1e3
-    if len(hyps) < 2:
-        t["select"] = 0.0
-        return None, len(hyps), f"only {len(hyps)} non-degenerate hypotheses"
-    est = run_selector(cfg.selector, hyps, lms, config=cfg.select, prior=prior, rng=rng)
-    t["select"] = (time.perf_counter() - t1) * 1e3
+def _check(est: MotionEstimate, cfg: RunConfig) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """Validate an estimate: (T_prev_curr (4, 4), cov (6, 6) rotvec_left, "") or (None, None, why)."""
+    if est.diagnostics.get("failed"):
+        return None, None, f"{est.method}: {est.diagnostics.get('reason', 'failed')}"
     if est.diagnostics.get("refine_failed"):
-        return None, len(hyps), "refit found too few consistent landmarks"
-    n = int(est.diagnostics.get("adaptive_hypotheses", len(hyps)))
-    return est, n, ""
+        return None, None, f"{est.method}: refit found too few consistent landmarks"
+    M = est.motion.matrix()
+    if not _finite(M):
+        return None, None, f"{est.method}: non-finite estimate or covariance"
+    try:
+        c = _psd_or_none(convert_cov(est.cov, est.motion.quat_wxyz, est.cov_convention,
+                                     "rotvec_left"))
+    except (np.linalg.LinAlgError, ValueError):
+        c = None
+    if c is None:
+        return None, None, f"{est.method}: non-finite estimate or covariance"
+    n_inl = int(np.sum(est.inliers))
+    if n_inl < cfg.min_inliers:
+        return None, None, f"{est.method}: {n_inl} inliers < min_inliers {cfg.min_inliers}"
+    if np.linalg.norm(M[:3, 3]) > cfg.max_trans_m or est.motion.angle() > cfg.max_rot_rad:
+        return None, None, (f"{est.method}: implausible motion {np.linalg.norm(M[:3, 3]):.2f} m, "
+                            f"{np.degrees(est.motion.angle()):.1f} deg")
+    return M, c, ""
+
+
+def _pnp(lms: Landmarks, matches: Matches, calib, cfg: RunConfig,
+         rng: np.random.Generator) -> MotionEstimate:
+    p = cfg.pnp
+    return pnp_estimate(lms.prev, matches.curr[:, :2], calib, method=p.method,
+                        seed=int(rng.integers(2 ** 31)), sigma_px=p.sigma_px,
+                        threshold_px=p.threshold_px, iterations=p.iterations,
+                        confidence=p.confidence)
+
+
+def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Prior | None,
+              rng: np.random.Generator, t: dict):
+    """Hypotheses + selector, then the fallback selector if the first fails its checks.
+
+    Returns (estimate or None, T (4, 4) or None, cov (6, 6) or None, n_hypotheses, reason);
+    ``reason`` is "" for the configured selector, "fallback after: ..." when the fallback was
+    used, or why both failed.
+    """
+    t0 = time.perf_counter()
+    t["hypotheses"] = t["select"] = 0.0
+    names = [cfg.selector] + ([cfg.fallback_selector] if cfg.fallback_selector
+                              and cfg.fallback_selector != cfg.selector else [])
+    hyps = None
+    reasons = []
+    n_h = 0
+    for name in names:  # at most two selectors
+        ts = time.perf_counter()
+        if name == "pnp":
+            est = _pnp(lms, matches, calib, cfg, rng)
+        else:
+            if hyps is None:
+                hyps = generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k)
+                t["hypotheses"] = (time.perf_counter() - ts) * 1e3
+                ts = time.perf_counter()
+            if len(hyps) < 2:
+                reasons.append(f"only {len(hyps)} non-degenerate hypotheses")
+                continue
+            est = run_selector(name, hyps, lms, config=cfg.select, prior=prior, rng=rng)
+            n_h = int(est.diagnostics.get("adaptive_hypotheses", len(hyps)))
+        t["select"] += (time.perf_counter() - ts) * 1e3
+        M, c, why = _check(est, cfg)
+        if M is not None:
+            reason = f"fallback after: {reasons[0]}" if reasons else ""
+            return est, M, c, n_h, reason
+        reasons.append(why)
+    return None, None, None, n_h, "; ".join(reasons)
 
 
 def run_sequence(seq, config: RunConfig = RunConfig(),
@@ -227,6 +343,9 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
     pose_covs = np.zeros((n, 6, 6))
     motion_covs = np.zeros((n, 6, 6))
     prev_feat: FrameFeatures | None = None
+    offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
+                             cfg.disparity_offset_prior_sigma_px, cfg.disparity_offset_max_px,
+                             cfg.disparity_offset_min_disparity_px)
     last_motion = np.eye(4)        # T_prev_curr of the previous frame (constant velocity)
     last_cov = None                # its covariance, rotvec_left; None before the first estimate
     run_t0 = time.perf_counter()
@@ -249,17 +368,19 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
                               n_landmarks=0, n_hypotheses=0, n_inliers=0, iterations=0,
                               p_inlier=-1.0, method="", motion=np.eye(4),
                               motion_cov=np.zeros((6, 6)), pose=np.eye(4),
-                              pose_cov=np.zeros((6, 6)), timings_ms=t, **counts)
+                              pose_cov=np.zeros((6, 6)), timings_ms=t,
+                              disparity_offset_px=offset.value, **counts)
             records.append(rec)
             prev_feat = feat
             if on_frame is not None:
                 on_frame(rec)
             continue
-        matches = match_frames(prev_feat, feat, mc)
-        matches = apply_disparity_offset(matches, cfg.disparity_offset_px, mc.min_disparity_px)
+        raw_matches = match_frames(prev_feat, feat, mc)
+        d_used = offset.value
+        matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
+                              calib, cfg.max_depth_m)
         t3 = time.perf_counter()
         t["match"] = (t3 - t2) * 1e3
-        matches = _depth_gate(matches, calib, cfg.max_depth_m)
         lms = landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches) else None
         t4 = time.perf_counter()
         t["landmarks"] = (t4 - t3) * 1e3
@@ -270,18 +391,17 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
             pc = last_cov + sig_d + floor_prior
             prior = Prior(SE3.from_matrix(last_motion), pc, "rotvec_left")
 
-        est, n_h, reason = None, 0, ""
+        est, motion, cov, n_h, reason = None, None, None, 0, ""
         if n_lms < cfg.min_landmarks:
             reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
             t["hypotheses"] = t["select"] = 0.0
         else:
             try:
-                est, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
+                est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
-                est, reason = None, f"estimator error: {e}"
+                est, motion, cov, reason = None, None, None, f"estimator error: {e}"
                 t.setdefault("hypotheses", 0.0)
                 t.setdefault("select", 0.0)
-        motion = cov = None
         n_inl = iters = 0
         p_in = -1.0
         method = cfg.selector
@@ -291,41 +411,32 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
             iters = int(est.iterations)
             pi = est.diagnostics.get("p_inlier")
             p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
-            M = est.motion.matrix()
-            c = None
-            if _finite(M):
-                try:
-                    c = _psd_or_none(convert_cov(est.cov, est.motion.quat_wxyz,
-                                                 est.cov_convention, "rotvec_left"))
-                except (np.linalg.LinAlgError, ValueError):
-                    c = None
-            if not _finite(M) or c is None:
-                reason = "non-finite estimate or covariance"
-            elif n_inl < cfg.min_inliers:
-                reason = f"{n_inl} inliers < min_inliers {cfg.min_inliers}"
-            elif (np.linalg.norm(M[:3, 3]) > cfg.max_trans_m
-                  or est.motion.angle() > cfg.max_rot_rad):
-                reason = (f"implausible motion: {np.linalg.norm(M[:3, 3]):.2f} m, "
-                          f"{np.degrees(est.motion.angle()):.1f} deg")
-            else:
-                motion, cov = M, c
         if motion is None:
             status = "bridged"
             motion = last_motion.copy()
             base = last_cov if last_cov is not None else np.zeros((6, 6))
             cov = cfg.bridge_cov_inflation * (base + sig_d) + floor_bridge
         else:
-            status, reason = "ok", ""
+            status = "ok"
         pose = poses[k - 1] @ motion
         pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
         poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
         if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
             last_motion, last_cov = motion, cov
+            if cfg.estimate_disparity_offset:
+                t5 = time.perf_counter()
+                # the offset-0 disparities of the quads used (same rows as the inlier mask)
+                shift = np.array([0.0, 0.0, d_used, 0.0])
+                m0 = Matches(matches.prev + shift, matches.curr + shift, matches.cov_prev,
+                             matches.cov_curr)
+                offset.update(m0, est.inliers, est.motion, calib, cfg.bias_correction,
+                              mc.min_disparity_px)
+                t["select"] += (time.perf_counter() - t5) * 1e3
         t["total"] = (time.perf_counter() - tk) * 1e3
         rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
                           n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,
                           p_inlier=p_in, method=method, motion=motion, motion_cov=cov, pose=pose,
-                          pose_cov=pcov, timings_ms=t, **counts)
+                          pose_cov=pcov, timings_ms=t, disparity_offset_px=d_used, **counts)
         records.append(rec)
         prev_feat = feat
         if on_frame is not None:
@@ -362,6 +473,7 @@ def build_report(result: RunResult, seq=None) -> dict:
         "frames": len(frames),
         "bridged_frames": result.n_bridged,
         "bridged": [{"frame": f.index, "reason": f.reason} for f in frames if f.status == "bridged"],
+        "fallback_frames": [f.index for f in frames if f.reason.startswith("fallback")],
         "distance_m": path_length(result.poses),
         "loop_closure_error_m": lc_m,
         "loop_closure_error_pct": lc_pct,
@@ -370,6 +482,8 @@ def build_report(result: RunResult, seq=None) -> dict:
         "selector": result.config.selector,
         "detector": result.config.matcher.detector,
         "median_stage_ms": med,
+        "disparity_offset_px": frames[-1].disparity_offset_px if frames else 0.0,
+        "disparity_offset_estimated": result.config.estimate_disparity_offset,
         "median_inliers": float(np.median([f.n_inliers for f in frames[1:]])) if len(frames) > 1
         else 0.0,
         "gt": None,

@@ -28,13 +28,24 @@ class RunConfig:
     """Parameters of :func:`emse3_cli.pipeline.run_sequence`."""
 
     selector: str = DEFAULT_SELECTOR  # name in emse3_cli.select.REGISTRY, or "pnp"
+    fallback_selector: str | None = "pnp"  # tried on the same landmarks when the
+    #                                   selector fails its checks (None: bridge at once)
     hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
     hypothesis_k: int = 6             # 1, landmarks per minimal set
     seed: int = 0                     # 1, seeds the numpy Generator (and OpenCV's RNG for pnp)
     bias_correction: bool = False     # subtract the 2nd-order triangulation bias (stereo.py)
     disparity_offset_px: float = 0.0  # px, added to every measured disparity x_l - x_r before
     #                                   triangulation (a calibration/image disagreement; 0 = trust
-    #                                   the calibration). Never tune it on ground truth.
+    #                                   the calibration); with estimate_disparity_offset the start
+    #                                   value and the centre of its prior. Never tune it on ground truth.
+    estimate_disparity_offset: bool = True  # self-calibrate the offset online: minimise the summed
+    #                                   HEIV cost of the inlier landmarks over the frames so far
+    #                                   (pipeline.OffsetEstimator); used from the next frame on
+    disparity_offset_step_px: float = 0.2   # px, half-width of the 3-point parabola per frame
+    disparity_offset_prior_sigma_px: float = 0.5  # px, σ of the Gaussian prior on the offset
+    disparity_offset_max_px: float = 1.0    # px, the estimate is clamped to ± this
+    disparity_offset_min_disparity_px: float = 0.0  # px, only landmarks with a larger disparity
+    #                                   at t-1 and t inform the offset estimate
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
     process_noise_trans_m: float = 0.3   # m, σ of Σ_Δ per axis (constant-velocity prior,
     #                                      Algorithm 1 step 2), per frame
@@ -57,8 +68,9 @@ class RunConfig:
     def __post_init__(self) -> None:
         from .select import REGISTRY
         known = list(REGISTRY) + ["pnp"]
-        if self.selector not in known:
-            raise ValueError(f"selector {self.selector!r} unknown; known: {', '.join(known)}")
+        for name in (self.selector, self.fallback_selector):
+            if name is not None and name not in known:
+                raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
         if self.hypotheses < 1 or self.hypothesis_k < 3:
             raise ValueError("hypotheses must be >= 1 and hypothesis_k >= 3")
         if self.min_landmarks < self.hypothesis_k:

@@ -104,10 +104,15 @@ def test_estimator_failure_is_bridged(kitti06, monkeypatch):
                               np.zeros(len(hyps)), np.ones(len(lms), bool), 1, False, "nan")
 
     monkeypatch.setattr(P, "run_selector", nan_selector)
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig())
+    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(fallback_selector=None))
     assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
     assert "non-finite" in res.frames[1].reason
     assert np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.pose_covs))
+    # with the default fallback (pnp on the same landmarks) the frames are estimated
+    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig())
+    assert [f.status for f in res.frames] == ["first", "ok", "ok"]
+    assert res.frames[1].method == "pnp-magsac"
+    assert res.frames[1].reason.startswith("fallback after: nan: non-finite")
 
 
 def test_disparity_offset_shifts_right_x_and_drops_small():
@@ -138,3 +143,60 @@ def test_config_rejects_unknown_selector():
         RunConfig(selector="nope")
     with pytest.raises(ValueError, match="min_landmarks"):
         RunConfig(min_landmarks=3)
+
+
+def _synthetic_quads(rng, calib, motion, n=300, noise_px=0.1, bias_px=0.0):
+    """Quads of static points seen from the camera at t-1 and t; measured disparities are short
+    by ``bias_px`` (x_r shifted right), so the right correction is +bias_px."""
+    from emse3_cli.stereo import project
+    pc = np.column_stack([rng.uniform(-15, 15, n), rng.uniform(-2, 2, n), rng.uniform(5, 50, n)])
+    pp = motion @ pc                                   # T_prev_curr maps curr -> prev
+    obs_p, obs_c = project(pp, calib), project(pc, calib)
+    for o in (obs_p, obs_c):
+        o += rng.normal(0, noise_px, o.shape)
+        o[:, 2] += bias_px
+    cov = np.tile(np.eye(2) * noise_px ** 2, (n, 2, 1, 1))
+    return Matches(obs_p, obs_c, cov, cov)
+
+
+@pytest.mark.parametrize("bias", [0.0, 0.3, -0.2])
+def test_offset_estimator_recovers_a_disparity_bias(bias):
+    from emse3_cli.geometry import SE3
+    from emse3_cli.hypotheses import heiv_fit
+    from emse3_cli.types import StereoCalib
+    calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
+    rng = np.random.default_rng(5)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    for k in range(8):
+        motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
+        m = _synthetic_quads(rng, calib, motion, bias_px=bias)
+        lms = P.landmarks_from_matches(P.apply_disparity_offset(m, est.value, 0.0), calib)
+        fit = heiv_fit(lms, start=motion)
+        est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
+    assert abs(est.value - bias) < 0.05, est.value
+
+
+def test_offset_estimator_ignores_a_still_camera():
+    from emse3_cli.geometry import SE3
+    from emse3_cli.types import StereoCalib
+    calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
+    rng = np.random.default_rng(2)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    m = _synthetic_quads(rng, calib, SE3.identity(), noise_px=0.05)
+    est.update(m, np.ones(len(m), bool), SE3.identity(), calib, False, 0.5)
+    assert abs(est.value) < 0.1
+
+
+def test_shipped_configs_match_code_defaults():
+    from pathlib import Path
+    from emse3_cli.config import load_yaml, to_dict
+    repo = Path(__file__).resolve().parents[1]
+    run = to_dict(load_yaml(RunConfig, repo / "configs" / "run.yaml"))
+    assert run == to_dict(RunConfig())
+    fast = load_yaml(RunConfig, repo / "configs" / "run_fast.yaml")
+    assert fast.matcher.detector == "orb"
+    assert to_dict(replace(fast, matcher=RunConfig().matcher)) == to_dict(RunConfig())
+    text = (repo / "configs" / "run.yaml").read_text()
+    for line in text.splitlines():   # every field line carries a comment
+        if line.strip() and not line.lstrip().startswith("#") and ":" in line:
+            assert "#" in line, line

@@ -33,7 +33,8 @@ __all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean"]
 #: frames.csv columns, in order (timings in milliseconds per stage).
 FRAME_COLUMNS = ("frame", "timestamp_s", "status", "reason", "features_left", "features_right",
                  "stereo_matches", "quad_matches", "landmarks", "hypotheses", "inliers",
-                 "em_iterations", "p_inlier", "method", "t_load_ms", "t_extract_ms",
+                 "em_iterations", "p_inlier", "method", "disparity_offset_px", "t_load_ms",
+                 "t_extract_ms",
                  "t_match_ms", "t_landmarks_ms", "t_hypotheses_ms", "t_select_ms", "t_total_ms")
 
 README_TEXT = f"""# emse3 run results
@@ -48,9 +49,13 @@ README_TEXT = f"""# emse3 run results
   (world frame), `convention`: {FILE_CONVENTION_TEXT}; also `timestamps` (N,) s and `status` (N,).
 - `frames.csv`: per frame: features left/right, stereo matches, quad matches, landmarks,
   hypotheses, inliers (landmarks), EM iterations, p_inlier (EM mixing weight eq. 14, -1 if not
-  reported), status (first | ok | bridged: the prediction was used, `reason` says why), time per
-  stage in ms (load, extract, match, landmarks, hypotheses, select, total).
-- `report.json`: frames, bridged_frames, distance_m (estimated path length), loop_closure_error_m
+  reported), status (first | ok | bridged: the prediction was used, `reason` says why), method,
+  disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
+  when `estimate_disparity_offset`), time per stage in ms (load, extract, match, landmarks,
+  hypotheses, select incl. the offset update, total).
+- `report.json`: frames, bridged_frames, fallback_frames (estimated by the fallback selector),
+  disparity_offset_px (final), distance_m (estimated
+  path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
 - `config_resolved.yaml`: every parameter of the run.
@@ -108,6 +113,7 @@ class ResultWriter:
         row = [rec.index, f"{rec.timestamp:.9f}", rec.status, rec.reason, rec.n_left, rec.n_right,
                rec.n_stereo, rec.n_matches, rec.n_landmarks, rec.n_hypotheses, rec.n_inliers,
                rec.iterations, _fmt(float(rec.p_inlier)), rec.method,
+               _fmt(float(rec.disparity_offset_px)),
                *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
                                                          "hypotheses", "select", "total")]]
         self._csv.writerow(row)
