@@ -214,7 +214,8 @@ def gauss_newton_steps(R: np.ndarray, x, y, cx, cy, steps: int = 1) -> np.ndarra
 
 
 def _heiv_step(q, x, y, cx, cy, A):
-    """One HEIV/FNS update of the rotation for a batch; returns the new q (M, 4), sign-aligned."""
+    """One HEIV/FNS update of the rotation for a batch; returns the new q (M, 4), sign-aligned,
+    and the ML cost J (M,) at the current q."""
     M, k = x.shape[:2]
     R = Q.q_to_matrix(q)
     Sinv = _inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3)
@@ -227,7 +228,9 @@ def _heiv_step(q, x, y, cx, cy, A):
     SG = Sinv @ G
     # Σ_i G_i^T (Σ_i^-1 G_i) as one (4 x 3k) @ (3k x 4) product per problem
     S = np.swapaxes(G.reshape(M, 3 * k, 4), -1, -2) @ SG.reshape(M, 3 * k, 4)  # Σ Ã^T W Ã
-    zeta = (SG @ q[:, None, :, None])[..., 0]  # Σ_i^-1 r_i  (M, k, 3)
+    r = (G @ q[:, None, :, None])[..., 0]  # B^T Ã_i q = r_i, the residual at the ML t  (M, k, 3)
+    zeta = (Sinv @ r[..., None])[..., 0]  # Σ_i^-1 r_i  (M, k, 3)
+    cost = np.einsum("mki,mki->m", r, zeta)  # J at the current q
     eta = (B[:, None] @ zeta[..., None])[..., 0]  # η_i = W_i Ã_i q = B ζ_i  (M, k, 4)
     ew = eta[..., 0]
     ev = eta[..., 1:]
@@ -249,12 +252,13 @@ def _heiv_step(q, x, y, cx, cy, A):
     shift = 1e-13 * np.abs(X).sum(axis=(1, 2)) + 1e-300
     qn = np.linalg.solve(X + shift[:, None, None] * np.eye(4), q[..., None])[..., 0]
     qn = qn * np.where(np.einsum("mi,mi->m", qn, q) < 0, -1.0, 1.0)[:, None]
-    return qn / np.linalg.norm(qn, axis=1, keepdims=True)
+    return qn / np.linalg.norm(qn, axis=1, keepdims=True), cost
 
 
 def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                q0: np.ndarray | None = None, max_iter: int = 30, tol: float = 1e-9,
-               gn_steps: int = 2) -> HeivBatch:
+               gn_steps: int = 2, abandon_cost: float | None = None,
+               abandon_after: int = 3) -> HeivBatch:
     """HEIV rigid-motion estimates for a batch of landmark sets (METHOD.md section 4).
 
     Parameters
@@ -267,6 +271,11 @@ def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
         :func:`gauss_newton_steps`)
     max_iter, tol : iteration cap and stop tolerance on the quaternion update (per problem:
         converged problems leave the active set, so the cost follows the slow ones only)
+    abandon_cost, abandon_after : after ``abandon_after`` iterations, stop iterating problems
+        whose cost J still exceeds ``abandon_cost`` (None: never). A minimal set with an outlier
+        has J in the thousands where an outlier-free one has J ~ χ²(3k - 6); such sets wander
+        slowly between far-apart minima and their exact fixed point serves no one. They keep
+        their current estimate and ``converged = False``.
 
     Notes
     -----
@@ -297,11 +306,14 @@ def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
     it = 0
     for it in range(1, max_iter + 1):
         qa = q[active]
-        qn = _heiv_step(qa, x[active], y[active], cx[active], cy[active], A[active])
+        qn, cost = _heiv_step(qa, x[active], y[active], cx[active], cy[active], A[active])
         q[active] = qn
         done = np.linalg.norm(qn - qa, axis=1) < tol
         converged[active[done]] = True
-        active = active[~done]
+        keep = ~done
+        if abandon_cost is not None and it >= abandon_after:
+            keep &= cost <= abandon_cost
+        active = active[keep]
         if active.size == 0:
             break
     q = Q.qcanon(q)
@@ -344,15 +356,18 @@ def heiv_fit(lms: Landmarks, start: SE3 | None = None, max_iter: int = 100,
 
 
 def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int = 6,
-                        max_iter: int = 10, tol: float = 1e-7) -> Hypotheses:
+                        max_iter: int = 12, tol: float = 1e-6,
+                        abandon_cost: float = 100.0) -> Hypotheses:
     """Draw ``n`` minimal sets of ``k`` landmarks and estimate each with HEIV (batched).
 
     Degenerate sets (collinear or coincident points, see :func:`degenerate_mask`) and sets whose
     HEIV produced a non-finite result are replaced by fresh draws; fewer than ``n`` hypotheses
     come back only when the landmarks cannot supply them (too few or all degenerate).
-    HEIV runs to a quaternion step below ``tol`` (1e-7: far below the spread of 6-point
-    hypotheses, about 1e-3) or ``max_iter`` iterations after two Gauss-Newton start steps; about
-    1 % of sets, nearly degenerate ones, are still moving at the cap and are kept as they are.
+    HEIV runs to a quaternion step below ``tol`` (1e-6: far below the spread of 6-point
+    hypotheses, about 1e-3) or ``max_iter`` iterations after two Gauss-Newton start steps; sets
+    whose cost J is still above ``abandon_cost`` after 3 iterations stop iterating there (see
+    :func:`heiv_batch`): J ~ χ²(12) for a clean 6-point set (99.9 % below 33), so 100 abandons
+    only sets with an outlier among them, whose J runs from hundreds to tens of thousands.
     """
     N = len(lms)
     if N < k:
@@ -367,7 +382,7 @@ def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int
         keep_idx = np.concatenate([keep_idx, idx[ok]])
     idx = keep_idx[:n]
     res = heiv_batch(lms.curr[idx], lms.prev[idx], lms.cov_curr[idx], lms.cov_prev[idx],
-                     max_iter=max_iter, tol=tol)
+                     max_iter=max_iter, tol=tol, abandon_cost=abandon_cost)
     finite = (np.isfinite(res.motions.trans).all(axis=1)
               & np.isfinite(res.motions.quat_wxyz).all(axis=1)
               & np.isfinite(res.covs).all(axis=(1, 2)))

@@ -51,14 +51,33 @@ def _chart_raw(qbar: np.ndarray, vbar: np.ndarray, quats: np.ndarray, trans: np.
     Lc[2, 1], Lc[2, 3] = -z, x
     Lc[3, 1], Lc[3, 2] = y, -x
     rel = quats @ Lc.T
-    sgn = np.where(rel[:, 0] < 0.0, -1.0, 1.0)
-    vec = rel[:, 1:] * sgn[:, None]
-    sn = np.sqrt(np.einsum("ni,ni->n", vec, vec))
-    theta = np.arctan2(sn, rel[:, 0] * sgn)
-    factor = np.where(sn > 1e-8, theta / np.maximum(sn, 1e-300), 1.0 + sn * sn / 6.0)
+    wq = rel[:, 0]
+    vec = rel[:, 1:]
+    sn = np.sqrt((vec * vec).sum(1))
+    # short way round: q and -q are one rotation, so log(-rel) = -log(rel) flips with sign(w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.where(sn > 1e-8, np.arctan2(sn, np.abs(wq)) / sn, 1.0 + sn * sn / 6.0)
+    factor = np.copysign(factor, wq)
     out = np.empty((quats.shape[0], 6))
     out[:, :3] = trans - vbar
     out[:, 3:] = vec * factor[:, None]
+    return out
+
+
+def _chart_T(qbar: np.ndarray, vbar: np.ndarray, quatsT: np.ndarray, transT: np.ndarray,
+             out: np.ndarray) -> np.ndarray:
+    """:func:`_chart_raw` in a transposed layout for the EM loop: quatsT (4, n), transT (3, n)
+    and the result (6, n) written into ``out``; rows are contiguous, so each component is one
+    vector operation."""
+    w, x, y, z = (float(c) for c in qbar)
+    Lc = np.array([[w, x, y, z], [-x, w, z, -y], [-y, -z, w, x], [-z, y, -x, w]])
+    rel = Lc @ quatsT  # q̄* ⊗ q_i, (4, n)
+    sn = np.sqrt(rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.where(sn > 1e-8, np.arctan2(sn, np.abs(rel[0])) / sn, 1.0 + sn * sn / 6.0)
+    np.copysign(factor, rel[0], out=factor)
+    np.subtract(transT, vbar[:, None], out=out[:3])
+    np.multiply(rel[1:], factor, out=out[3:])
     return out
 
 
@@ -180,33 +199,43 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
     adaptive_po = cfg.outlier_density == "inlier_box"
     p_i = cfg.p_inlier_start
     w = np.full(n, p_i)
+    diag_floor = np.diag(floor2)
     converged = False
     it = 0
+    log_2pi3 = 3.0 * math.log(2.0 * math.pi)
+    blocks = np.zeros((6, 6), dtype=bool)
+    blocks[:3, :3] = blocks[3:, 3:] = True
+    quatsT = np.ascontiguousarray(quats.T)
+    transT = np.ascontiguousarray(trans.T)
+    D = np.ascontiguousarray(d.T)  # (6, n): the chart at the current mean, one row per axis
     for it in range(1, cfg.max_iter + 1):
-        # E-step (eq. 9-11) in log space; d is the chart at the current mean
-        Ct, Cr, logdet = _block_inv_logdet(cov)
+        # E-step (eq. 9-11) in log space. Σ_m is block diagonal, so its 6x6 inverse and
+        # determinant are those of the two blocks.
+        Ci = np.linalg.inv(cov)
+        logdet = float(np.linalg.slogdet(cov)[1])
         if adaptive_po:  # box of box_sigmas inlier sigmas per axis, tied to the current Σ_m
-            log_po = -np.sum(np.log(np.maximum(cfg.box_sigmas * np.sqrt(np.diag(cov)), floor)))
-            p_o = float(np.exp(log_po))
-        dt, dr = d[:, :3], d[:, 3:]
-        maha = ((dt @ Ct) * dt).sum(1) + ((dr @ Cr) * dr).sum(1)
-        a = np.log(p_i) + (-3.0 * np.log(2.0 * np.pi) - 0.5 * logdet - 0.5 * maha)
-        b = np.log1p(-p_i) + log_po
-        w = np.exp(a - np.logaddexp(a, b))
-        wsum = w.sum()
+            log_po = -float(np.log(np.maximum(cfg.box_sigmas * np.sqrt(np.diag(cov)), floor)).sum())
+            p_o = math.exp(log_po)
+        maha = ((Ci @ D) * D).sum(0)
+        # I_i = p_I g_i / (p_I g_i + (1 - p_I) p_O) = 1 / (1 + exp(b - a_i))
+        a = (math.log(p_i) - log_2pi3 - 0.5 * logdet) - 0.5 * maha  # log p_I + log N (eq. 11)
+        b = math.log1p(-p_i) + log_po
+        with np.errstate(over="ignore"):
+            w = 1.0 / (1.0 + np.exp(b - a))
+        wsum = float(w.sum())
         if not wsum > 0:
             break
         # M-step: weighted mean on SE(3) (eq. 7, 8; the E/M loop iterates it to its fixed point,
-        # mean_iter inner steps per M-step), covariance (eq. 13), mixing weight (eq. 14)
+        # mean_iter inner steps per M-step), covariance (eq. 13, blocks only), p_I (eq. 14)
         step = np.zeros(6)
         for _ in range(cfg.mean_iter):
-            du = (w @ d) / wsum
+            du = (D @ w) / wsum
             qbar = _qmul_exp(qbar, du[3:])
             vbar = vbar + du[:3]
             step += du
-            d = _chart_raw(qbar, vbar, quats, trans)
-        cov = _block_cov(d, w, floor2)
-        p_i = min(max(float(wsum) / n, 1e-6), 1.0 - 1e-9)
+            D = _chart_T(qbar, vbar, quatsT, transT, D)
+        cov = np.where(blocks, (D * (w / wsum)) @ D.T, 0.0) + diag_floor
+        p_i = min(max(wsum / n, 1e-6), 1.0 - 1e-9)
         if math.sqrt(float(step @ step)) < cfg.tol:
             converged = True
             break
