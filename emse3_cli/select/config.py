@@ -55,7 +55,7 @@ class RefineConfig:
     consistency_p: float = 0.999  # a k-point hypothesis is self-consistent if its ML cost J is
     #                               below the χ²_(3k-6) quantile at this level (METHOD.md 4)
     adaptive: bool = True         # draw more hypotheses until min_consistent are self-consistent
-    min_consistent: int = 8       # wanted number of self-consistent hypotheses
+    min_consistent: int = 5       # wanted number of self-consistent hypotheses
     max_hypotheses: int = 12000   # cap on the adaptive total
     min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
 
