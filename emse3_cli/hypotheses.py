@@ -151,22 +151,28 @@ def ml_cost(R: np.ndarray, t: np.ndarray, x, y, cx, cy) -> np.ndarray:
     return np.einsum("mki,mkij,mkj->m", r, Winv, r)
 
 
+def _information(Sk: np.ndarray, Winv: np.ndarray) -> np.ndarray:
+    """``Σ_i J_i^T W_i J_i`` for ``J_i = [-I, Sk_i]`` (translation first), (M, 6, 6).
+
+    With Sk_i = [R x_i]_x this is the information of (t, R) under ``R <- Exp(δφ) R``,
+    ``t <- t + δt``: ``[[Σ W, -Σ W S], [-Σ S^T W, Σ S^T W S]]``.
+    """
+    WS = Winv @ Sk
+    info = np.empty(Sk.shape[:1] + (6, 6))
+    info[:, :3, :3] = Winv.sum(axis=1)
+    info[:, :3, 3:] = -WS.sum(axis=1)
+    info[:, 3:, :3] = np.swapaxes(info[:, :3, 3:], -1, -2)
+    info[:, 3:, 3:] = (np.swapaxes(Sk, -1, -2) @ WS).sum(axis=1)
+    return info
+
+
 def first_order_cov(R: np.ndarray, x, Winv) -> np.ndarray:
     """First-order covariance of (t, R), convention ``"rotvec_left"``, (M, 6, 6).
 
     ``Σ = (Σ_i J_i^T W_i J_i)^-1`` with ``J_i = [-I, [R x_i]_x]`` (translation first), the
     residual's derivative under ``R <- Exp(δφ) R``, ``t <- t + δt`` (METHOD.md section 4).
     """
-    Rx = np.einsum("mij,mkj->mki", R, x)
-    S = Q.skew(Rx)  # (M, k, 3, 3)
-    # J = [-I, S]; J^T W J = [[W, -W S], [-S^T W, S^T W S]]
-    WS = Winv @ S
-    info = np.empty(R.shape[:1] + (6, 6))
-    info[:, :3, :3] = Winv.sum(axis=1)
-    info[:, :3, 3:] = -WS.sum(axis=1)
-    info[:, 3:, :3] = np.swapaxes(info[:, :3, 3:], -1, -2)
-    info[:, 3:, 3:] = (np.swapaxes(S, -1, -2) @ WS).sum(axis=1)
-    return np.linalg.inv(info)
+    return np.linalg.inv(_information(Q.skew(np.einsum("mij,mkj->mki", R, x)), Winv))
 
 
 @dataclass(frozen=True)
@@ -199,12 +205,7 @@ def gauss_newton_steps(R: np.ndarray, x, y, cx, cy, steps: int = 1) -> np.ndarra
         Rx = np.einsum("mij,mkj->mki", R, x)
         r = y - Rx - t[:, None]
         Sk = Q.skew(Rx)
-        WS = Sinv @ Sk
-        info = np.empty(R.shape[:1] + (6, 6))
-        info[:, :3, :3] = Sinv.sum(axis=1)
-        info[:, :3, 3:] = -WS.sum(axis=1)
-        info[:, 3:, :3] = np.swapaxes(info[:, :3, 3:], -1, -2)
-        info[:, 3:, 3:] = (np.swapaxes(Sk, -1, -2) @ WS).sum(axis=1)
+        info = _information(Sk, Sinv)
         Wr = (Sinv @ r[..., None])[..., 0]
         g = np.concatenate([-Wr.sum(axis=1), np.einsum("mkji,mkj->mi", Sk, Wr)], -1)
         # J^T W r with J = [-I, [Rx]_x]; step δ = -(J^T W J)^-1 J^T W r
