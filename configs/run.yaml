@@ -18,6 +18,8 @@ disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point par
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it
+disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
+                             # is larger (noise model violated) do not inform it
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
@@ -31,6 +33,7 @@ bridge_cov_inflation: 10.0   # 1, a bridged motion's covariance = this x (last e
                              # motion's covariance + Sigma_Delta), then floored
 bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
 bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
+prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
 
 matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
   detector: sift             # sift | orb (fast mode)

@@ -11,12 +11,16 @@ seed: 0                      # 1, seed of the numpy Generator (and of OpenCV's R
 bias_correction: false       # subtract the second-order triangulation bias (stereo.py)
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
                              # with estimate_disparity_offset: the start value and prior centre
-estimate_disparity_offset: true  # self-calibrate the offset online from the HEIV cost of the
-                             # inlier landmarks (pipeline.OffsetEstimator); no ground truth used
+estimate_disparity_offset: false  # off in fast mode: ORB keypoints (not sub-pixel in the left
+                             # image) break the noise model and bias the estimate negative
+                             # (-0.2..-0.4 px on KITTI 06, worse end point); pass an offset
+                             # estimated by a SIFT run of the same camera in disparity_offset_px
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it
+disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
+                             # is larger (noise model violated) do not inform it
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
@@ -30,6 +34,7 @@ bridge_cov_inflation: 10.0   # 1, a bridged motion's covariance = this x (last e
                              # motion's covariance + Sigma_Delta), then floored
 bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
 bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
+prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
 
 matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
   detector: orb              # sift | orb (fast mode)

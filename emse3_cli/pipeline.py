@@ -28,6 +28,7 @@ No printing and no files here: progress goes through the ``on_frame`` callback.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -158,7 +159,11 @@ class OffsetEstimator:
     δ̂ + h (a few HEIV steps from the refit each); the parabola through them is accumulated; the estimate minimises
     ``Σ_k J_k(δ) + (δ - δ0)^2 / σ0^2`` (a Gaussian prior at the configured offset δ0), clamped
     to ``±max``. No ground truth is involved. Frames whose parabola is not convex (δ
-    unobservable, e.g. a still camera) add nothing.
+    unobservable, e.g. a still camera) add nothing; nor do frames whose refit cost per degree
+    of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds ``max_chi2_dof``: when the residuals are larger than the
+    modelled noise, the first-order profile prefers pushing landmarks away (larger covariances,
+    smaller J) and is biased towards negative δ (seen with ORB keypoints, J/dof ≈ 1.2, estimate
+    -0.2 to -0.4 px, against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06).
 
     Parameters
     ----------
@@ -166,9 +171,11 @@ class OffsetEstimator:
     """
 
     def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
-                 min_disparity_px: float = 0.0):
+                 min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0):
         self.d0, self.h, self.w0, self.max = start_px, step_px, 1.0 / prior_sigma_px ** 2, max_px
         self.dmin = min_disparity_px
+        self.max_chi2_dof = max_chi2_dof
+        self.skipped = 0
         self.A = 0.0   # Σ curvature coefficients a_k (J_k ≈ a δ^2 + b δ + c), 1/px^2
         self.B = 0.0   # Σ b_k, 1/px
         self.frames = 0
@@ -206,12 +213,23 @@ class OffsetEstimator:
         if a <= 0:
             return self.value
         b = (J[2] - J[0]) / (2 * h) - 2 * a * d
+        j_min = J[1] - ((J[2] - J[0]) / (2 * h)) ** 2 / (4 * a)   # the parabola's minimum
+        if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
+            self.skipped += 1   # residuals beyond the noise model: the profile is biased
+            return self.value
         self.A += a
         self.B += b
         self.frames += 1
         est = (2 * self.w0 * self.d0 - self.B) / (2 * self.A + 2 * self.w0)
         self.value = float(np.clip(est, -self.max, self.max))
         return self.value
+
+
+def _close(t: dict, since: float) -> float:
+    """Set ``t["total"]`` (ms of wall time since the end of the previous frame); returns now."""
+    now = time.perf_counter()
+    t["total"] = (now - since) * 1e3
+    return now
 
 
 def _finite(*arrays) -> bool:
@@ -345,102 +363,120 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
     prev_feat: FrameFeatures | None = None
     offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
                              cfg.disparity_offset_prior_sigma_px, cfg.disparity_offset_max_px,
-                             cfg.disparity_offset_min_disparity_px)
+                             cfg.disparity_offset_min_disparity_px,
+                             cfg.disparity_offset_max_chi2_dof)
     last_motion = np.eye(4)        # T_prev_curr of the previous frame (constant velocity)
     last_cov = None                # its covariance, rotvec_left; None before the first estimate
+    def front(i: int):
+        """Load and extract frame i: (features, load ms, extract ms)."""
+        a = time.perf_counter()
+        left, right = seq.load(i)
+        b = time.perf_counter()
+        f = extract_frame(left, right, calib, mc)
+        return f, (b - a) * 1e3, (time.perf_counter() - b) * 1e3
+
+    # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
+    # releases the GIL); results are identical to the sequential order
+    pool = ThreadPoolExecutor(max_workers=1) if cfg.prefetch and n > 1 else None
+    nxt = pool.submit(front, 0) if pool is not None else None
     run_t0 = time.perf_counter()
-    for k in range(n):  # a loop over frames
-        t: dict[str, float] = {}
-        tk = time.perf_counter()
-        left, right = seq.load(k)
-        t1 = time.perf_counter()
-        t["load"] = (t1 - tk) * 1e3
-        feat = extract_frame(left, right, calib, mc)
-        t2 = time.perf_counter()
-        t["extract"] = (t2 - t1) * 1e3
-        counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
-        if k == 0:
-            for s in STAGES[2:]:
-                t[s] = 0.0
-            t["total"] = (time.perf_counter() - tk) * 1e3
-            poses[0] = np.eye(4)
-            rec = FrameRecord(0, float(seq.timestamps[0]), "first", "", n_matches=0,
-                              n_landmarks=0, n_hypotheses=0, n_inliers=0, iterations=0,
-                              p_inlier=-1.0, method="", motion=np.eye(4),
-                              motion_cov=np.zeros((6, 6)), pose=np.eye(4),
-                              pose_cov=np.zeros((6, 6)), timings_ms=t,
-                              disparity_offset_px=offset.value, **counts)
+    tk = run_t0
+    try:
+        for k in range(n):  # a loop over frames
+            t: dict[str, float] = {}
+            if pool is not None:
+                feat, t["load"], t["extract"] = nxt.result()
+                if k + 1 < n:
+                    nxt = pool.submit(front, k + 1)
+            else:
+                feat, t["load"], t["extract"] = front(k)
+            t2 = time.perf_counter()
+            counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
+            if k == 0:
+                for s in STAGES[2:]:
+                    t[s] = 0.0
+                tk = _close(t, tk)
+                poses[0] = np.eye(4)
+                rec = FrameRecord(0, float(seq.timestamps[0]), "first", "", n_matches=0,
+                                  n_landmarks=0, n_hypotheses=0, n_inliers=0, iterations=0,
+                                  p_inlier=-1.0, method="", motion=np.eye(4),
+                                  motion_cov=np.zeros((6, 6)), pose=np.eye(4),
+                                  pose_cov=np.zeros((6, 6)), timings_ms=t,
+                                  disparity_offset_px=offset.value, **counts)
+                records.append(rec)
+                prev_feat = feat
+                if on_frame is not None:
+                    on_frame(rec)
+                continue
+            raw_matches = match_frames(prev_feat, feat, mc)
+            d_used = offset.value
+            matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
+                                  calib, cfg.max_depth_m)
+            t3 = time.perf_counter()
+            t["match"] = (t3 - t2) * 1e3
+            lms = landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches) else None
+            t4 = time.perf_counter()
+            t["landmarks"] = (t4 - t3) * 1e3
+            n_lms = 0 if lms is None else len(lms)
+
+            prior = None
+            if last_cov is not None:
+                pc = last_cov + sig_d + floor_prior
+                prior = Prior(SE3.from_matrix(last_motion), pc, "rotvec_left")
+
+            est, motion, cov, n_h, reason = None, None, None, 0, ""
+            if n_lms < cfg.min_landmarks:
+                reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
+                t["hypotheses"] = t["select"] = 0.0
+            else:
+                try:
+                    est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
+                except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
+                    est, motion, cov, reason = None, None, None, f"estimator error: {e}"
+                    t.setdefault("hypotheses", 0.0)
+                    t.setdefault("select", 0.0)
+            n_inl = iters = 0
+            p_in = -1.0
+            method = cfg.selector
+            if est is not None:
+                method = est.method
+                n_inl = int(np.sum(est.inliers))
+                iters = int(est.iterations)
+                pi = est.diagnostics.get("p_inlier")
+                p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
+            if motion is None:
+                status = "bridged"
+                motion = last_motion.copy()
+                base = last_cov if last_cov is not None else np.zeros((6, 6))
+                cov = cfg.bridge_cov_inflation * (base + sig_d) + floor_bridge
+            else:
+                status = "ok"
+            pose = poses[k - 1] @ motion
+            pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
+            poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
+            if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
+                last_motion, last_cov = motion, cov
+                if cfg.estimate_disparity_offset:
+                    t5 = time.perf_counter()
+                    # the offset-0 disparities of the quads used (same rows as the inlier mask)
+                    shift = np.array([0.0, 0.0, d_used, 0.0])
+                    m0 = Matches(matches.prev + shift, matches.curr + shift, matches.cov_prev,
+                                 matches.cov_curr)
+                    offset.update(m0, est.inliers, est.motion, calib, cfg.bias_correction,
+                                  mc.min_disparity_px)
+                    t["select"] += (time.perf_counter() - t5) * 1e3
+            tk = _close(t, tk)
+            rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
+                              n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,
+                              p_inlier=p_in, method=method, motion=motion, motion_cov=cov, pose=pose,
+                              pose_cov=pcov, timings_ms=t, disparity_offset_px=d_used, **counts)
             records.append(rec)
             prev_feat = feat
             if on_frame is not None:
                 on_frame(rec)
-            continue
-        raw_matches = match_frames(prev_feat, feat, mc)
-        d_used = offset.value
-        matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
-                              calib, cfg.max_depth_m)
-        t3 = time.perf_counter()
-        t["match"] = (t3 - t2) * 1e3
-        lms = landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches) else None
-        t4 = time.perf_counter()
-        t["landmarks"] = (t4 - t3) * 1e3
-        n_lms = 0 if lms is None else len(lms)
-
-        prior = None
-        if last_cov is not None:
-            pc = last_cov + sig_d + floor_prior
-            prior = Prior(SE3.from_matrix(last_motion), pc, "rotvec_left")
-
-        est, motion, cov, n_h, reason = None, None, None, 0, ""
-        if n_lms < cfg.min_landmarks:
-            reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
-            t["hypotheses"] = t["select"] = 0.0
-        else:
-            try:
-                est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
-            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
-                est, motion, cov, reason = None, None, None, f"estimator error: {e}"
-                t.setdefault("hypotheses", 0.0)
-                t.setdefault("select", 0.0)
-        n_inl = iters = 0
-        p_in = -1.0
-        method = cfg.selector
-        if est is not None:
-            method = est.method
-            n_inl = int(np.sum(est.inliers))
-            iters = int(est.iterations)
-            pi = est.diagnostics.get("p_inlier")
-            p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
-        if motion is None:
-            status = "bridged"
-            motion = last_motion.copy()
-            base = last_cov if last_cov is not None else np.zeros((6, 6))
-            cov = cfg.bridge_cov_inflation * (base + sig_d) + floor_bridge
-        else:
-            status = "ok"
-        pose = poses[k - 1] @ motion
-        pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
-        poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
-        if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
-            last_motion, last_cov = motion, cov
-            if cfg.estimate_disparity_offset:
-                t5 = time.perf_counter()
-                # the offset-0 disparities of the quads used (same rows as the inlier mask)
-                shift = np.array([0.0, 0.0, d_used, 0.0])
-                m0 = Matches(matches.prev + shift, matches.curr + shift, matches.cov_prev,
-                             matches.cov_curr)
-                offset.update(m0, est.inliers, est.motion, calib, cfg.bias_correction,
-                              mc.min_disparity_px)
-                t["select"] += (time.perf_counter() - t5) * 1e3
-        t["total"] = (time.perf_counter() - tk) * 1e3
-        rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
-                          n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,
-                          p_inlier=p_in, method=method, motion=motion, motion_cov=cov, pose=pose,
-                          pose_cov=pcov, timings_ms=t, disparity_offset_px=d_used, **counts)
-        records.append(rec)
-        prev_feat = feat
-        if on_frame is not None:
-            on_frame(rec)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     wall = time.perf_counter() - run_t0
     return RunResult(tuple(records), poses, pose_covs, motion_covs,
                      np.asarray(seq.timestamps, float).copy(), wall,

@@ -46,6 +46,8 @@ class RunConfig:
     disparity_offset_max_px: float = 1.0    # px, the estimate is clamped to ± this
     disparity_offset_min_disparity_px: float = 0.0  # px, only landmarks with a larger disparity
     #                                   at t-1 and t inform the offset estimate
+    disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
+    #                                   cost per degree of freedom do not inform the estimate
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
     process_noise_trans_m: float = 0.3   # m, σ of Σ_Δ per axis (constant-velocity prior,
     #                                      Algorithm 1 step 2), per frame
@@ -61,6 +63,7 @@ class RunConfig:
     #                                  estimated motion's covariance + Σ_Δ), then floored
     bridge_min_sigma_trans_m: float = 0.5  # m, σ floor of a bridged motion per axis
     bridge_min_sigma_rot_rad: float = 0.05  # rad, σ floor of a bridged rotation per axis
+    prefetch: bool = True             # load + extract frame k+1 in a thread while k is estimated
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)

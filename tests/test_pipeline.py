@@ -145,9 +145,10 @@ def test_config_rejects_unknown_selector():
         RunConfig(min_landmarks=3)
 
 
-def _synthetic_quads(rng, calib, motion, n=300, noise_px=0.1, bias_px=0.0):
+def _synthetic_quads(rng, calib, motion, n=300, noise_px=0.1, bias_px=0.0, model_px=0.15):
     """Quads of static points seen from the camera at t-1 and t; measured disparities are short
-    by ``bias_px`` (x_r shifted right), so the right correction is +bias_px."""
+    by ``bias_px`` (x_r shifted right), so the right correction is +bias_px. The covariance
+    says σ = model_px (conservative, as eq. 18's 0.3 px against SIFT's ~0.17 px on KITTI)."""
     from emse3_cli.stereo import project
     pc = np.column_stack([rng.uniform(-15, 15, n), rng.uniform(-2, 2, n), rng.uniform(5, 50, n)])
     pp = motion @ pc                                   # T_prev_curr maps curr -> prev
@@ -155,7 +156,7 @@ def _synthetic_quads(rng, calib, motion, n=300, noise_px=0.1, bias_px=0.0):
     for o in (obs_p, obs_c):
         o += rng.normal(0, noise_px, o.shape)
         o[:, 2] += bias_px
-    cov = np.tile(np.eye(2) * noise_px ** 2, (n, 2, 1, 1))
+    cov = np.tile(np.eye(2) * model_px ** 2, (n, 2, 1, 1))
     return Matches(obs_p, obs_c, cov, cov)
 
 
@@ -174,6 +175,21 @@ def test_offset_estimator_recovers_a_disparity_bias(bias):
         fit = heiv_fit(lms, start=motion)
         est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
     assert abs(est.value - bias) < 0.05, est.value
+    assert est.frames == 8 and est.skipped == 0
+
+
+def test_offset_estimator_skips_frames_beyond_the_noise_model():
+    from emse3_cli.geometry import SE3
+    from emse3_cli.hypotheses import heiv_fit
+    from emse3_cli.types import StereoCalib
+    calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
+    rng = np.random.default_rng(9)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    motion = SE3.from_rotvec([0.0, 0.01, 0.0], [0.0, 0.0, 1.0])
+    m = _synthetic_quads(rng, calib, motion, noise_px=0.3, bias_px=0.3, model_px=0.15)
+    fit = heiv_fit(P.landmarks_from_matches(m, calib), start=motion)
+    est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
+    assert est.value == 0.0 and est.skipped == 1
 
 
 def test_offset_estimator_ignores_a_still_camera():
@@ -195,7 +211,9 @@ def test_shipped_configs_match_code_defaults():
     assert run == to_dict(RunConfig())
     fast = load_yaml(RunConfig, repo / "configs" / "run_fast.yaml")
     assert fast.matcher.detector == "orb"
-    assert to_dict(replace(fast, matcher=RunConfig().matcher)) == to_dict(RunConfig())
+    assert not fast.estimate_disparity_offset
+    assert to_dict(replace(fast, matcher=RunConfig().matcher, estimate_disparity_offset=True)) \
+        == to_dict(RunConfig())
     text = (repo / "configs" / "run.yaml").read_text()
     for line in text.splitlines():   # every field line carries a comment
         if line.strip() and not line.lstrip().startswith("#") and ":" in line:
