@@ -17,20 +17,25 @@ class EMConfig:
     max_iter: int = 100              # E/M iterations at most [ours: the digit was lost]
     tol: float = 1e-9                # stop when the mean moves less (tangent norm, m / half-rad)
     mean_iter: int = 1               # inner steps of the weighted mean (eq. 7, 8) per M-step
-    outlier_density: str = "inlier_box"  # "inlier_box" | "robust_box" | "hull_box": see em.outlier_density
-    box_sigmas: float = 7.0          # box side in sigmas per axis: of Σ_m (inlier_box) or 1.4826 MAD (robust_box)
+    outlier_density: str = "seed_box"  # "seed_box" | "robust_box" | "hull_box" | "inlier_box": em.outlier_density
+    box_sigmas: float = 4.0          # box side in robust sigmas per axis (of the seed's neighbourhood for
+    #                                  seed_box, of all hypotheses for robust_box, of Σ_m for inlier_box)
     box_floor_trans_m: float = 1e-3  # floor on each translation side of the box, metres
     box_floor_rot: float = 1e-4      # floor on each rotation side, half-angle radians
     p_inlier_start: float = 0.5      # mixing weight p_I at the start
-    seed_radius: float = 2.0         # robust seed: neighbourhood radius in robust sigmas
+    seed_radius: float = 2.0         # robust seed: neighbourhood radius in robust sigmas (all hypotheses)
+    seed_consistent: bool = True     # seed only among hypotheses whose own cost J passes the χ²(3k-6)
+    #                                  test (refine.consistency_p); all if none passes
+    scale_radius: float = 2.0        # seed_box: the spread of the mode from the neighbours within this radius
     prior_min_support: int = 5       # use the prediction as start only if this many hypotheses are
     #                                  within its 99 % ellipsoid; else the robust seed
     cov_floor_trans_m: float = 1e-5  # floor on the inlier Gaussian's sigma (translation), metres
     cov_floor_rot: float = 1e-6      # floor on its sigma (rotation), half-angle radians
 
     def __post_init__(self) -> None:
-        if self.outlier_density not in ("robust_box", "hull_box", "inlier_box"):
-            raise ValueError(f"outlier_density must be 'robust_box', 'hull_box' or 'inlier_box', "
+        if self.outlier_density not in ("seed_box", "robust_box", "hull_box", "inlier_box"):
+            raise ValueError(f"outlier_density must be 'seed_box', 'robust_box', 'hull_box' or "
+                             f"'inlier_box', "
                              f"got {self.outlier_density!r}")
         if not (0.0 < self.p_inlier_start < 1.0):
             raise ValueError("p_inlier_start must be in (0, 1)")

@@ -87,39 +87,56 @@ def _robust_scale(z: np.ndarray, floor: np.ndarray) -> np.ndarray:
 
 
 def robust_seed(motions: SE3, radius: float, floor: np.ndarray, max_candidates: int = 600,
-                rng: np.random.Generator | None = None) -> tuple[int, np.ndarray]:
+                rng: np.random.Generator | None = None, scale_radius: float | None = None,
+                candidates: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray]:
     """The hypothesis with the most neighbours within ``radius`` robust sigmas [ours].
 
     Coordinates are the tangent chart at the identity rotation (frame-to-frame rotations are far
     from pi), scaled per axis by 1.4826 MAD. With more than ``max_candidates`` hypotheses only a
-    random subset are candidates (all hypotheses still count as neighbours). Returns the index
-    and the per-axis robust scale (6,).
+    random subset are candidates (all hypotheses still count as neighbours); ``candidates`` (n,)
+    bool restricts the candidates further (e.g. to the self-consistent hypotheses). Returns the index,
+    the per-axis robust scale of all hypotheses (6,), and the per-axis robust scale of the
+    seed's neighbours about the seed (6,): the spread of the mode, which outliers barely touch.
     """
     z = np.concatenate([motions.trans, Q.qlog(motions.quat_wxyz)], -1)
     scale = _robust_scale(z, floor)
     zn = z / scale
     n = zn.shape[0]
     cand = np.arange(n)
-    if n > max_candidates:
+    if candidates is not None and candidates.any():
+        cand = cand[candidates]
+    if cand.size > max_candidates:
         rng = rng or np.random.default_rng(0)
-        cand = rng.choice(n, max_candidates, replace=False)
+        cand = rng.choice(cand, max_candidates, replace=False)
     zc = zn[cand]
     d2 = (zc * zc).sum(1)[:, None] + (zn * zn).sum(1)[None, :] - 2.0 * zc @ zn.T
-    counts = (d2 < radius * radius).sum(axis=1)
-    return int(cand[np.argmax(counts)]), scale
+    near = d2 < radius * radius
+    best = int(np.argmax(near.sum(axis=1)))
+    if scale_radius is not None and scale_radius != radius:
+        near = d2 < scale_radius * scale_radius
+    nbr = z[near[best]] - z[cand[best]]
+    local = np.maximum(1.4826 * np.median(np.abs(nbr), axis=0), floor)
+    return int(cand[best]), scale, local
 
 
-def outlier_density(chart: np.ndarray, cfg: EMConfig) -> float:
+def outlier_density(chart: np.ndarray, cfg: EMConfig, local_scale: np.ndarray | None = None) -> float:
     """The uniform outlier density p_O = 1 / volume of a box in the chart [ours].
 
     ``hull_box``: the box spanned by all hypotheses (the literal reading; it lets the inlier
     Gaussian swallow contaminated hypotheses from ~20-30 % outliers up). ``robust_box``: sides of
-    ``box_sigmas`` robust sigmas (1.4826 MAD about the median) per axis, so a handful of wild
-    hypotheses cannot make p_O vanish. Each side is floored.
+    ``box_sigmas`` robust sigmas (1.4826 MAD about the median) of all hypotheses per axis, so a
+    handful of wild hypotheses cannot make p_O vanish (but contamination still inflates it).
+    ``seed_box`` (default): sides of ``box_sigmas`` robust sigmas of the seed's neighbourhood
+    (``local_scale``), the spread of the mode itself, so p_O does not shrink as the outlier
+    ratio grows. ``inlier_box``: re-evaluated from Σ_m at every iteration (kept for the study: it
+    lets EM collapse onto a few near-identical hypotheses, since p_O then grows as Σ_m shrinks).
+    Each side is floored.
     """
     floor = np.array([cfg.box_floor_trans_m] * 3 + [cfg.box_floor_rot] * 3)
     if cfg.outlier_density in ("hull_box", "inlier_box"):
         sides = chart.max(axis=0) - chart.min(axis=0)
+    elif cfg.outlier_density == "seed_box":
+        sides = cfg.box_sigmas * local_scale
     else:
         sides = cfg.box_sigmas * _robust_scale(chart, np.zeros(6))
     sides = np.maximum(sides, floor)
@@ -158,7 +175,8 @@ def _qmul_exp(q: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
-           rng: np.random.Generator | None = None) -> EMResult:
+           rng: np.random.Generator | None = None,
+           seed_candidates: np.ndarray | None = None) -> EMResult:
     """Robust mean motion of hypotheses by EM (Algorithm 1; eq. 9-14).
 
     Parameters
@@ -167,6 +185,8 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
     cfg : EMConfig
     prior : Prior, optional     the constant-velocity prediction (start); used only when at least
         ``cfg.prior_min_support`` hypotheses fall inside its 99 % ellipsoid, else the robust seed.
+    seed_candidates : array of bool, shape (n,), optional
+        Hypotheses allowed as the robust seed (for example those passing their own χ² test).
 
     Returns
     -------
@@ -187,14 +207,18 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
                 mean, cov, start = prior.motion, pc, "prior"
         except np.linalg.LinAlgError:
             pass
-    if mean is None:
-        i0, scale = robust_seed(motions, cfg.seed_radius, floor, rng=rng)
-        mean = motions[i0]
-        cov = np.diag(scale ** 2)
+    local = None
+    if mean is None or cfg.outlier_density == "seed_box":
+        i0, scale, local = robust_seed(motions, cfg.seed_radius, floor, rng=rng,
+                                       scale_radius=cfg.scale_radius,
+                                       candidates=seed_candidates)
+        if mean is None:
+            mean = motions[i0]
+            cov = np.diag((local if cfg.outlier_density == "seed_box" else scale) ** 2)
     quats, trans = motions.quat_wxyz, motions.trans
     qbar, vbar = mean.quat_wxyz, mean.trans
     d = _chart_raw(qbar, vbar, quats, trans)
-    p_o = outlier_density(d, cfg)
+    p_o = outlier_density(d, cfg, local)
     log_po = np.log(p_o)
     adaptive_po = cfg.outlier_density == "inlier_box"
     p_i = cfg.p_inlier_start

@@ -41,7 +41,11 @@ def _sample_inliers(hyps: Hypotheses, n: int, weights: np.ndarray) -> np.ndarray
 
 def select_em(hyps: Hypotheses, lms: Landmarks, *, config: SelectConfig = SelectConfig(),
               prior: Prior | None = None, rng: np.random.Generator | None = None) -> MotionEstimate:
-    r = em_se3(hyps.motions, config.em, prior, rng)
+    seed_ok = None
+    if config.em.seed_consistent and len(hyps):
+        k = hyps.samples.shape[1]
+        seed_ok = hyps.cost < chi2_quantile(config.refine.consistency_p, 3 * k - 6)
+    r = em_se3(hyps.motions, config.em, prior, rng, seed_candidates=seed_ok)
     return MotionEstimate(
         motion=r.mean, cov=r.cov, cov_convention="half_angle_right", weights=r.weights,
         inliers=_sample_inliers(hyps, len(lms), r.weights), iterations=r.iterations,
