@@ -153,21 +153,27 @@ class OffsetEstimator:
     A disparity bias δ between calibration and images scales each landmark's depth differently
     (z ≈ f b / (d + δ)), so a wrong δ makes the two landmark sets of a frame non-rigid: the HEIV
     cost J (METHOD.md section 4, the first-order image-space χ² after eliminating the points)
-    of the inlier landmarks, minimised over the motion, is a profile likelihood of δ. Per frame
-    the frame's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the estimate) so the
-    set does not depend on the selector, refitted with HEIV, and J_k is evaluated at δ̂ - h, δ̂,
-    δ̂ + h (a few HEIV steps from the refit each); the parabola through them is accumulated; the estimate minimises
+    of the inlier landmarks, minimised over the motion, is a profile likelihood of δ.
+
+    Per frame, the selector's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the
+    estimate), so the set does not depend on the selector, and refitted with HEIV; J_k is
+    evaluated at δ̂ - h, δ̂, δ̂ + h (a few HEIV steps from the refit each) and the parabola
+    through the three values is accumulated. The estimate minimises
     ``Σ_k J_k(δ) + (δ - δ0)^2 / σ0^2`` (a Gaussian prior at the configured offset δ0), clamped
-    to ``±max``. No ground truth is involved. Frames whose parabola is not convex (δ
-    unobservable, e.g. a still camera) add nothing; nor do frames whose refit cost per degree
-    of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds ``max_chi2_dof``: when the residuals are larger than the
-    modelled noise, the first-order profile prefers pushing landmarks away (larger covariances,
-    smaller J) and is biased towards negative δ (seen with ORB keypoints, J/dof ≈ 1.2, estimate
-    -0.2 to -0.4 px, against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06).
+    to ``±max``. No ground truth is involved.
+
+    Frames add nothing when their parabola is not convex (δ unobservable, e.g. a still camera)
+    or when the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds
+    ``max_chi2_dof``: with residuals larger than the modelled noise the first-order profile
+    prefers pushing landmarks away (larger covariances, smaller J) and is biased towards
+    negative δ. Seen with ORB keypoints (J/dof ≈ 1.2; estimates -0.2 to -0.7 px that worsen the
+    end point), against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06.
 
     Parameters
     ----------
     start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, clamp; px
+    min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t are used
+    max_chi2_dof : float   the noise-model check above
     """
 
     def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
@@ -183,7 +189,7 @@ class OffsetEstimator:
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:
-        """Add one frame (quads at offset 0, inlier mask (N,), estimate T_prev_curr); returns δ̂."""
+        """Add one frame: quads at offset 0, inlier mask (N,), estimate T_prev_curr. Returns δ̂."""
         d = self.value
         h = self.h
         disp = np.minimum(matches.prev[:, 0] - matches.prev[:, 2],
@@ -256,7 +262,10 @@ def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:
 
 
 def _check(est: MotionEstimate, cfg: RunConfig) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-    """Validate an estimate: (T_prev_curr (4, 4), cov (6, 6) rotvec_left, "") or (None, None, why)."""
+    """Validate an estimate.
+
+    Returns (T_prev_curr (4, 4), cov (6, 6) rotvec_left, "") or (None, None, why).
+    """
     if est.diagnostics.get("failed"):
         return None, None, f"{est.method}: {est.diagnostics.get('reason', 'failed')}"
     if est.diagnostics.get("refine_failed"):
@@ -367,6 +376,7 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
                              cfg.disparity_offset_max_chi2_dof)
     last_motion = np.eye(4)        # T_prev_curr of the previous frame (constant velocity)
     last_cov = None                # its covariance, rotvec_left; None before the first estimate
+
     def front(i: int):
         """Load and extract frame i: (features, load ms, extract ms)."""
         a = time.perf_counter()
@@ -414,7 +424,8 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
                                   calib, cfg.max_depth_m)
             t3 = time.perf_counter()
             t["match"] = (t3 - t2) * 1e3
-            lms = landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches) else None
+            lms = (landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches)
+                   else None)
             t4 = time.perf_counter()
             t["landmarks"] = (t4 - t3) * 1e3
             n_lms = 0 if lms is None else len(lms)
@@ -430,7 +441,8 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
                 t["hypotheses"] = t["select"] = 0.0
             else:
                 try:
-                    est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior, rng, t)
+                    est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior,
+                                                              rng, t)
                 except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
                     est, motion, cov, reason = None, None, None, f"estimator error: {e}"
                     t.setdefault("hypotheses", 0.0)
@@ -466,10 +478,11 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
                                   mc.min_disparity_px)
                     t["select"] += (time.perf_counter() - t5) * 1e3
             tk = _close(t, tk)
-            rec = FrameRecord(k, float(seq.timestamps[k]), status, reason, n_matches=len(matches),
-                              n_landmarks=n_lms, n_hypotheses=n_h, n_inliers=n_inl, iterations=iters,
-                              p_inlier=p_in, method=method, motion=motion, motion_cov=cov, pose=pose,
-                              pose_cov=pcov, timings_ms=t, disparity_offset_px=d_used, **counts)
+            rec = FrameRecord(k, float(seq.timestamps[k]), status, reason,
+                              n_matches=len(matches), n_landmarks=n_lms, n_hypotheses=n_h,
+                              n_inliers=n_inl, iterations=iters, p_inlier=p_in, method=method,
+                              motion=motion, motion_cov=cov, pose=pose, pose_cov=pcov,
+                              timings_ms=t, disparity_offset_px=d_used, **counts)
             records.append(rec)
             prev_feat = feat
             if on_frame is not None:
@@ -508,7 +521,8 @@ def build_report(result: RunResult, seq=None) -> dict:
     rep = {
         "frames": len(frames),
         "bridged_frames": result.n_bridged,
-        "bridged": [{"frame": f.index, "reason": f.reason} for f in frames if f.status == "bridged"],
+        "bridged": [{"frame": f.index, "reason": f.reason} for f in frames
+                    if f.status == "bridged"],
         "fallback_frames": [f.index for f in frames if f.reason.startswith("fallback")],
         "distance_m": path_length(result.poses),
         "loop_closure_error_m": lc_m,

@@ -37,7 +37,8 @@ class RunConfig:
     disparity_offset_px: float = 0.0  # px, added to every measured disparity x_l - x_r before
     #                                   triangulation (a calibration/image disagreement; 0 = trust
     #                                   the calibration); with estimate_disparity_offset the start
-    #                                   value and the centre of its prior. Never tune it on ground truth.
+    #                                   value and the centre of its prior. Never tune it on
+    #                                   ground truth.
     estimate_disparity_offset: bool = True  # self-calibrate the offset online: minimise the summed
     #                                   HEIV cost of the inlier landmarks over the frames so far
     #                                   (pipeline.OffsetEstimator); used from the next frame on

@@ -3,11 +3,11 @@
 ``T_world_cam[k] = T_world_cam[k-1] @ T_prev_curr[k]``, ``T_world_cam[0] = I`` (the world frame is
 the left camera frame at frame 0).
 
-Covariances use the ``"rotvec_left"`` convention of :mod:`emse3_cli.geometry.covariance`: order
-(translation, rotation); a pose near its mean is ``(t̄ + δt, Exp(δφ) R̄)`` with δt in metres in
-the parent (world) frame and δφ a rotation vector in radians applied on the left. With the pose
-``(R1, t1)`` and the relative motion ``(R2, t2)`` (both perturbed that way, independently), the
-composition is ``(R1 R2, R1 t2 + t1)`` and to first order
+Covariances use the ``"rotvec_left"`` convention of :mod:`emse3_cli.geometry.covariance`:
+order (translation, rotation); a pose near its mean is ``(t̄ + δt, Exp(δφ) R̄)`` with δt in
+metres in the parent (world) frame and δφ a rotation vector in radians applied on the left.
+With the pose ``(R1, t1)`` and the relative motion ``(R2, t2)`` (both perturbed that way,
+independently), the composition is ``(R1 R2, R1 t2 + t1)`` and to first order
 
     δt = δt1 - [R1 t2]_x δφ1 + R1 δt2,       δφ = δφ1 + R1 δφ2,
 

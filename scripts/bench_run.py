@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """Benchmark ``emse3 run`` (the whole pipeline) on the KITTI 06 clip, SIFT and ORB (fast) modes.
 
-For each mode prints the median per-stage time (ms per frame: load, extract, match, landmarks,
-hypotheses, select, total), the median frame rate (1000 / median total ms), the wall-clock frame
+The modes are the shipped configurations: ``configs/run.yaml`` (SIFT) and
+``configs/run_fast.yaml`` (ORB, ``--fast``). For each mode prints the median per-stage time
+(ms per frame: load, extract, match, landmarks, hypotheses, select, total), the median frame rate (1000 / median total ms), the wall-clock frame
 rate of the run, the end-point error against the ground truth (m and % of the distance
 travelled) and the self-calibrated disparity offset. ``--selectors`` adds runs with other
 selectors (e.g. ``pnp``) on the same matches. Frame 0 (no motion) is left out of the medians.
@@ -22,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from emse3_cli.config import load_yaml
 from emse3_cli.evaluation import evaluate
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import STAGES, run_sequence
@@ -75,10 +77,13 @@ def main() -> None:
     hdr = ("detector", "selector", *STAGES, "total", "fps(med)", "fps(wall)", "EPE m", "EPE %",
            "offset px")
     print("  ".join(f"{h:>10s}" for h in hdr))
-    for det in ("sift", "orb"):
+    modes = {"sift": load_yaml(RunConfig, REPO / "configs" / "run.yaml"),
+             "orb": load_yaml(RunConfig, REPO / "configs" / "run_fast.yaml")}
+    for det, base in modes.items():
         for sel in a.selectors.split(","):
-            cfg = RunConfig(selector=sel, estimate_disparity_offset=not a.no_offset)
-            cfg = replace(cfg, matcher=replace(cfg.matcher, detector=det))
+            cfg = replace(base, selector=sel)
+            if a.no_offset:
+                cfg = replace(cfg, estimate_disparity_offset=False)
             r = bench(seq, cfg, n)
             rows.append(r)
             m = r["median_ms"]

@@ -31,7 +31,7 @@ def demo_sequence() -> Path:
 @click.option("--out", type=click.Path(file_okay=False), default="emse3_demo", show_default=True,
               help="Output folder (created).")
 def demo_cmd(out: str) -> None:
-    """Run the default pipeline on the bundled KITTI 06 clip and score it against its ground truth."""
+    """Run the default pipeline on the bundled KITTI 06 clip, scored against its ground truth."""
     err = Console(stderr=True)
     try:
         rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err)

@@ -151,7 +151,8 @@ def print_summary(rep: dict, err: Console) -> None:
               help="Motion selector: em-refine (default), em, ransac, ransac-refine, or pnp "
                    "(OpenCV solvePnPRansac on the same matches).")
 @click.option("--fast", is_flag=True, default=False,
-              help="Fast feature mode: ORB instead of SIFT (configs/run_fast.yaml unless --config).")
+              help="Fast feature mode: ORB instead of SIFT (configs/run_fast.yaml unless "
+                   "--config is given).")
 def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
