@@ -178,3 +178,30 @@ def test_help_texts():
     for cmd in ("run", "demo"):
         res = CliRunner().invoke(main, [cmd, "--help"])
         assert res.exit_code == 0 and "Usage" in res.output
+
+
+@pytest.mark.parametrize("flags, selector, detector", [
+    (["--fast"], "em-refine", "orb"),
+    (["--selector", "pnp"], "pnp", "sift"),
+])
+def test_run_flags(flags, selector, detector, kitti_clip, tmp_path):
+    out = tmp_path / "o"
+    res = CliRunner().invoke(main, ["run", str(kitti_clip), "--out", str(out), *flags])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["selector"] == selector and rep["detector"] == detector
+    assert rep["bridged_frames"] == 0
+    cfg = (out / "config_resolved.yaml").read_text()
+    assert f"detector: {detector}" in cfg
+
+
+def test_gt_option_on_generic_layout(shared_data, tmp_path):
+    seq = _generic_with_black(shared_data, tmp_path, n=4, black=-1)
+    gt = tmp_path / "gt.txt"
+    lines = (shared_data / "kitti_odometry" / "poses" / "06.txt").read_text().splitlines(True)
+    gt.write_text("".join(lines[:4]))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["run", str(seq), "--gt", str(gt), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["gt"] is not None and rep["gt"]["end_point_error_m"] < 0.2
