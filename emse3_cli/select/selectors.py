@@ -79,34 +79,46 @@ def select_ransac(hyps: Hypotheses, lms: Landmarks, *, config: SelectConfig = Se
         diagnostics={"score": int(scores[best]), "n_hypotheses": len(hyps), "best": best})
 
 
-def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.ndarray, np.ndarray, int, bool]:
-    """Gate landmarks (χ² on the ML residual) and refit with HEIV until the inlier set is stable.
+def _gate(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[np.ndarray, Landmarks]:
+    """Inlier landmarks of ``motion`` and the landmarks to fit them with.
 
-    The gate uses the landmarks' own covariances; each refit uses the covariances re-evaluated
-    at the fused points of the current motion (:func:`stereo.covariances_at_fused_points`,
-    when the landmarks carry their image noise), and a last refit follows the final motion.
+    A landmark is an inlier when its ML residual passes the χ²_3 gate with its own covariances
+    and, with ``refine.fused_covariances``, also with the covariances re-evaluated at its fused
+    point: a far measurement (huge σ_z) can pass the first gate next to a near one it does not
+    match, and only the fused-point covariance shows the mismatch.
+    """
+    gate = config.refine.gate_chi2
+    inl = mahalanobis2(motion, lms) < gate
+    if config.refine.fused_covariances and lms.noise is not None:
+        lms = covariances_at_fused_points(lms, motion)
+        inl &= mahalanobis2(motion, lms) < gate
+    return inl, lms
+
+
+def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.ndarray, np.ndarray, int, bool]:
+    """Gate landmarks (χ² on the ML residual, :func:`_gate`) and refit with HEIV until the inlier
+    set is stable; each refit uses the covariances re-evaluated at the fused points of the current
+    motion (:func:`stereo.covariances_at_fused_points`, when the landmarks carry their image
+    noise), and a last refit follows the final motion.
     Returns (motion, cov (6,6) rotvec_left or None, inlier mask (N,), rounds, stable).
     """
     rc = config.refine
-    inl = mahalanobis2(motion, lms) < rc.gate_chi2
+    inl, fit_lms = _gate(motion, lms, config)
     cov = None
     stable = False
     rounds = 0
     for rounds in range(1, rc.max_rounds + 1):
         if inl.sum() < max(rc.min_inliers, 3):
             break
-        sub = lms.subset(inl)
-        if rc.fused_covariances:
-            sub = covariances_at_fused_points(sub, motion)
-        fit = heiv_fit(sub, start=motion)
+        fit = heiv_fit(fit_lms.subset(inl), start=motion)
         motion, cov = fit.motion, fit.cov
-        new = mahalanobis2(motion, lms) < rc.gate_chi2
+        new, fit_lms = _gate(motion, lms, config)
         if np.array_equal(new, inl):
             stable = True
             break
         inl = new
     if stable and rc.fused_covariances and lms.noise is not None:
-        fit = heiv_fit(covariances_at_fused_points(lms.subset(inl), motion), start=motion)
+        fit = heiv_fit(fit_lms.subset(inl), start=motion)
         motion, cov = fit.motion, fit.cov
     return motion, cov, inl, rounds, stable
 
