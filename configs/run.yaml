@@ -21,6 +21,9 @@ disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger dispa
 disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
                              # is larger (noise model violated) do not inform it
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
+max_depth_baselines: 40.0    # baselines, drop landmarks farther than this many baselines (40 b =
+                             # 21.5 m on KITTI, 4.4 m on EuRoC; ORB-SLAM2's close-point rule): far
+                             # depths carry systematic disparity error ~ z^2 delta / (f b); null: no limit
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
 prior_trans_floor_m: 0.01    # m, sigma floor added to the prior's translation, per axis
@@ -53,6 +56,7 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   grammian_min_eig_ratio: 0.05  # 1, eigenvalue floor of G relative to the median strength
   max_temporal_motion_px: 300.0  # px, max image displacement of a temporal match; null = no gate
   sift_contrast_threshold: 0.04  # 1, OpenCV SIFT contrastThreshold
+  orb_subpixel_radius_px: 2  # px, cornerSubPix half-window refining ORB keypoints (0: off)
   orb_fast_threshold: 20     # intensity levels, OpenCV ORB fastThreshold
   parallel_detect: true      # detect left and right in two threads
   min_image_size_px: 16      # px, smaller images yield no features

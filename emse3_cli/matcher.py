@@ -86,6 +86,7 @@ class MatcherConfig:
     max_temporal_motion_px: float | None = 300.0  # px, max |p_t - p_{t-1}| of a temporal
                                          # match on the left image; None = no gate
     sift_contrast_threshold: float = 0.04  # 1, OpenCV SIFT contrastThreshold
+    orb_subpixel_radius_px: int = 2      # px, cornerSubPix half-window for ORB keypoints (0: off)
     orb_fast_threshold: int = 20         # intensity levels, OpenCV ORB fastThreshold
     parallel_detect: bool = True         # detect left and right in two threads
     min_image_size_px: int = 16          # px, smaller images yield no features
@@ -514,6 +515,15 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
     if desc is None or len(kps) == 0:
         return (np.zeros((0, 2)), np.zeros(0), np.zeros((0, det.desc_dim), det.desc_dtype))
     pts = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
+    if config.detector == "orb" and config.orb_subpixel_radius_px > 0:
+        # ORB keypoints sit on the pixel grid of their pyramid level: refine them to sub-pixel
+        # corner positions (the temporal and stereo geometry need it; SIFT is sub-pixel already)
+        r = int(config.orb_subpixel_radius_px)
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.01)
+        ref = cv2.cornerSubPix(img, pts.astype(np.float32).reshape(-1, 1, 2), (r, r), (-1, -1),
+                               crit).reshape(-1, 2).astype(np.float64)
+        moved = np.linalg.norm(ref - pts, axis=1) <= r  # keep the refinement only within the window
+        pts = np.where(moved[:, None], ref, pts)
     # cv2 exposes KeyPoint.size only per object: one attribute read each (no array accessor).
     sizes = np.fromiter((kp.size for kp in kps), dtype=np.float64, count=len(kps))
     return pts, sizes, np.ascontiguousarray(desc, dtype=det.desc_dtype)

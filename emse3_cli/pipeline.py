@@ -358,6 +358,9 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
     """
     cfg = config
     calib = seq.calib
+    limits = [m for m in (cfg.max_depth_m, None if cfg.max_depth_baselines is None
+                          else cfg.max_depth_baselines * calib.baseline) if m is not None]
+    max_depth = min(limits) if limits else None
     n = len(seq)
     rng = np.random.default_rng(cfg.seed)
     mc = cfg.matcher
@@ -421,7 +424,7 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
             raw_matches = match_frames(prev_feat, feat, mc)
             d_used = offset.value
             matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
-                                  calib, cfg.max_depth_m)
+                                  calib, max_depth)
             t3 = time.perf_counter()
             t["match"] = (t3 - t2) * 1e3
             lms = (landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches)

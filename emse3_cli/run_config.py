@@ -50,6 +50,11 @@ class RunConfig:
     disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
     #                                   cost per degree of freedom do not inform the estimate
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
+    max_depth_baselines: float | None = 40.0  # baselines, drop landmarks farther than this many
+    #                                   stereo baselines (40 b = 21.5 m on KITTI, 4.4 m on EuRoC;
+    #                                   ORB-SLAM2's close-point rule): far depths are dominated by
+    #                                   systematic disparity error (≈ z² δ / (f b)) that the
+    #                                   noise model does not hold (None: no limit)
     process_noise_trans_m: float = 0.3   # m, σ of Σ_Δ per axis (constant-velocity prior,
     #                                      Algorithm 1 step 2), per frame
     process_noise_rot_rad: float = 0.02  # rad, σ of Σ_Δ per rotation axis (rotation vector)
