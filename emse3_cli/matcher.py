@@ -22,6 +22,19 @@ Matching rules
   location form a *group*; the second-best neighbour of the ratio test is the best one outside
   the best neighbour's group, and quads are made unique per group (see :func:`match_frames`).
 
+Tracked corners, ``detector="klt"`` [ours] (the fast mode): no descriptors. Each frame detects
+its own corners on the left image (``cv2.goodFeaturesToTrack`` with a minimum distance for spread,
+refined by ``cv2.cornerSubPix``); stereo matches by pyramidal Lucas-Kanade left -> right, kept when
+the right -> left track returns within ``klt_max_roundtrip_px`` (left-right consistency), inside
+the epipolar band and the disparity range, then x_r is refined on the row y_l as below (search
++-1 px, minimum ZNCC). Temporal: the stereo points of t-1 are tracked prev-left -> curr-left by LK
+with the forward-backward round trip (back-and-forth consistency), and each tracked point gets its
+stereo observation at t by the same left -> right LK, started at the t-1 disparity; the quad is
+(stereo obs at t-1, stereo obs at t). FrameFeatures.tracking carries the images and the eq. 18
+normalisation the next frame needs; ``desc`` is (K, 0). LK is batched by OpenCV (no loop).
+Feature size s of eq. 18 is the constant ``klt_block_size_px``; the strength reference g_ref is
+the frame's own (the tracked points at t use frame t's).
+
 Sub-pixel disparity [ours]: x_r is re-estimated by zero-mean normalised cross-correlation (ZNCC)
 of a (2h+1)^2 left patch around (x_l, y_l) against right patches on the same rectified row y_l:
 integer shifts around the keypoint's x_r, a 1-D parabola through the cost 1 - ZNCC at the best
@@ -54,7 +67,7 @@ from .types import Matches, StereoCalib
 
 __all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames",
            "structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance", "refine_disparity",
-           "DETECTORS"]
+           "DETECTORS", "KltTrack"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -65,7 +78,8 @@ __all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames",
 class MatcherConfig:
     """Parameters of the feature matcher (METHOD.md section 1). Every field has a unit comment."""
 
-    detector: str = "sift"               # "sift" (accurate) | "orb" (fast mode), see DETECTORS
+    detector: str = "sift"               # "sift" (accurate) | "orb" | "klt" (tracked corners,
+                                         # fast mode), see DETECTORS
     n_features: int = 2000               # features kept per image (strongest responses)
     ratio: float = 0.8                   # Lowe ratio test: best < ratio * second best (both ways)
     max_descriptor_distance: float | None = None  # absolute threshold in descriptor units
@@ -88,6 +102,17 @@ class MatcherConfig:
     sift_contrast_threshold: float = 0.04  # 1, OpenCV SIFT contrastThreshold
     orb_subpixel_radius_px: int = 2      # px, cornerSubPix half-window for ORB keypoints (0: off)
     orb_fast_threshold: int = 20         # intensity levels, OpenCV ORB fastThreshold
+    klt_quality_level: float = 0.001     # 1, goodFeaturesToTrack qualityLevel (fraction of the
+                                         # strongest corner's min-eigenvalue response)
+    klt_min_distance_px: float = 8.0     # px, minimum distance between two corners (spread)
+    klt_block_size_px: int = 5           # px, corner-response window; also the constant
+                                         # feature size s of eq. 18 for corners
+    klt_subpixel_radius_px: int = 3      # px, cornerSubPix half-window (0: off)
+    klt_window_px: int = 11              # px, Lucas-Kanade window (odd)
+    klt_pyramid_levels: int = 4          # 1, LK pyramid levels above the image (0: single level)
+    klt_max_roundtrip_px: float = 0.5    # px, a track (stereo or temporal) must come back within
+                                         # this distance when tracked back (left-right check,
+                                         # forward-backward consistency)
     parallel_detect: bool = True         # detect left and right in two threads
     min_image_size_px: int = 16          # px, smaller images yield no features
 
@@ -116,6 +141,16 @@ class MatcherConfig:
                              f"{self.grammian_min_eig_ratio}")
         if self.max_temporal_motion_px is not None and self.max_temporal_motion_px <= 0:
             raise ValueError("max_temporal_motion_px must be > 0 or None")
+        if self.klt_window_px < 3 or self.klt_window_px % 2 == 0:
+            raise ValueError(f"klt_window_px must be odd and >= 3, got {self.klt_window_px}")
+        if self.klt_pyramid_levels < 0 or self.klt_block_size_px < 1 \
+                or self.klt_subpixel_radius_px < 0:
+            raise ValueError("klt_pyramid_levels and klt_subpixel_radius_px must be >= 0, "
+                             "klt_block_size_px >= 1")
+        if not 0 < self.klt_quality_level < 1 or self.klt_min_distance_px < 0:
+            raise ValueError("klt_quality_level must be in (0, 1), klt_min_distance_px >= 0")
+        if not self.klt_max_roundtrip_px > 0:
+            raise ValueError(f"klt_max_roundtrip_px must be > 0, got {self.klt_max_roundtrip_px}")
 
     @property
     def descriptor_threshold(self) -> float:
@@ -142,6 +177,8 @@ DETECTORS: dict[str, _Detector] = {
     "orb": _Detector(
         lambda c: cv2.ORB_create(nfeatures=c.n_features, fastThreshold=c.orb_fast_threshold),
         cv2.NORM_HAMMING, cv2.CV_32S, np.uint8, 32, 64.0),
+    # tracked corners: no descriptors (desc is (K, 0)); see _extract_klt / _match_klt
+    "klt": _Detector(None, cv2.NORM_L2, cv2.CV_32F, np.float32, 0, float("inf")),
 }
 
 
@@ -162,11 +199,16 @@ class FrameFeatures:
     cov : array, shape (K, 2, 2, 2)
         2x2 image covariances in px^2, [:, 0] left and [:, 1] right feature (eq. 18).
     desc : array, shape (K, D)
-        Left descriptors of the stereo matches (float32, D = 128 for SIFT; uint8, D = 32 for ORB).
+        Left descriptors of the stereo matches (float32, D = 128 for SIFT; uint8, D = 32 for ORB;
+        float32, D = 0 for KLT).
     n_left, n_right : int
-        Raw feature counts detected in the left and right image.
+        Raw feature counts detected in the left and right image (KLT: left corners, and the
+        corners tracked into the right image that passed the stereo checks).
     timings_ms : dict of str to float
         Wall time per stage: ``detect``, ``stereo``, ``subpixel``, ``covariance``, ``total``.
+    tracking : KltTrack or None
+        Only for ``detector="klt"``: what the next frame's temporal tracking needs (the LK
+        pyramids of both images and the eq. 18 normalisation of this frame). None otherwise.
     """
 
     obs: np.ndarray
@@ -175,6 +217,7 @@ class FrameFeatures:
     n_left: int
     n_right: int
     timings_ms: dict[str, float] = field(default_factory=dict)
+    tracking: "KltTrack | None" = None
 
     def __post_init__(self) -> None:
         for name in ("obs", "cov", "desc"):
@@ -560,6 +603,183 @@ def _empty_frame(det: _Detector, n_left: int, n_right: int, timings: dict) -> Fr
                          np.zeros((0, det.desc_dim), det.desc_dtype), n_left, n_right, timings)
 
 
+# ---------------------------------------------------------------------------------------------
+# tracked corners (detector "klt")
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class KltTrack:
+    """What frame t+1 needs of frame t in the ``klt`` mode (:attr:`FrameFeatures.tracking`).
+
+    left, right : array of uint8, shape (H, W)   the grey images
+    left_f, right_f : array of float32, shape (H, W) or None   for the row refinement of x_r
+    size_ref, strength_ref : float   the eq. 18 normalisation of this frame (px, levels^2/px^2)
+    """
+
+    left: np.ndarray
+    right: np.ndarray
+    left_f: np.ndarray | None
+    right_f: np.ndarray | None
+    size_ref: float
+    strength_ref: float
+
+
+def _lk_criteria() -> tuple:
+    return (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+
+
+def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np.ndarray,
+                config: MatcherConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK a -> b from ``guess`` and back b -> a; (N, 2) -> pts in b (N, 2), ok (N,).
+
+    ok: both tracks converged and the backward track returns within ``klt_max_roundtrip_px``
+    of the start (left-right / forward-backward consistency). One batched OpenCV call each way.
+    (OpenCV's Python binding takes images only, not prebuilt pyramids: each call builds them.)
+    """
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+    w = int(config.klt_window_px)
+    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels), criteria=_lk_criteria(),
+              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    a = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
+    g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
+    b, st, _ = cv2.calcOpticalFlowPyrLK(img_a, img_b, a, g.copy(), **kw)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(img_b, img_a, b, a.copy(), **kw)
+    b = b.reshape(-1, 2).astype(np.float64)
+    err = np.linalg.norm(back.reshape(-1, 2).astype(np.float64) - pts, axis=1)
+    ok = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.all(np.isfinite(b), axis=1) \
+        & (err <= config.klt_max_roundtrip_px)
+    return b, ok
+
+
+def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
+                width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
+
+    Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
+    disparity within [min, max], optional row refinement of x_r (``config.subpixel``, as the
+    descriptor modes: ZNCC + Gauss-Newton on the row y_l, minimum ZNCC).
+    """
+    n = len(pl)
+    if n == 0:
+        return np.zeros((0, 4)), np.zeros(0, dtype=bool)
+    guess = np.column_stack([guess_xr, pl[:, 1]])
+    pr, ok = _round_trip(tr.left, tr.right, pl, guess, config)
+    obs = np.concatenate([pl, pr], axis=1)
+    if config.subpixel and ok.any():
+        xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
+                                         config.subpixel_patch_radius_px, 1,
+                                         config.subpixel_iterations)
+        idx = np.flatnonzero(ok)
+        obs[idx, 2] = xr
+        ok[idx] = np.abs(xr - pr[idx, 0]) < 1.0
+        ok[idx] &= z >= config.subpixel_min_zncc
+    d = obs[:, 0] - obs[:, 2]
+    ok &= (np.abs(obs[:, 1] - obs[:, 3]) <= config.epipolar_band_px) \
+        & (d >= config.min_disparity_px) & (d <= config.max_disparity_px) \
+        & (obs[:, 2] >= 0) & (obs[:, 2] <= width - 1)
+    return obs, ok
+
+
+def _klt_cov(tr: KltTrack, obs: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """Eq. 18 covariances (K, 2, 2, 2) of stereo observations, with the frame's normalisation."""
+    r = config.grammian_radius_px
+    k = len(obs)
+    G = np.concatenate([grammian_at(tr.left, obs[:, 0:2], r), grammian_at(tr.right, obs[:, 2:4], r)])
+    cov = grammian_covariance(G, np.full(2 * k, tr.size_ref), config.feature_sigma_px,
+                              config.grammian_min_eig_ratio, tr.size_ref, tr.strength_ref)
+    return np.stack([cov[:k], cov[k:]], axis=1)
+
+
+def _extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) -> FrameFeatures:
+    """Corners on the left image, LK stereo matches (see :func:`extract_frame`)."""
+    det = DETECTORS["klt"]
+    h, w = L.shape
+    timings = {}
+    if min(L.shape) < config.min_image_size_px or int(L.max()) == int(L.min()) \
+            or int(R.max()) == int(R.min()):
+        timings.update(detect=(time.perf_counter() - t0) * 1e3, stereo=0.0, subpixel=0.0,
+                       covariance=0.0)
+        timings["total"] = timings["detect"]
+        return _empty_frame(det, 0, 0, timings)
+
+    def corners():
+        c = cv2.goodFeaturesToTrack(L, maxCorners=int(config.n_features),
+                                    qualityLevel=float(config.klt_quality_level),
+                                    minDistance=float(config.klt_min_distance_px),
+                                    blockSize=int(config.klt_block_size_px))
+        if c is None or len(c) == 0:
+            return np.zeros((0, 2))
+        r = int(config.klt_subpixel_radius_px)
+        if r > 0:
+            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.01)
+            c0 = c.copy()
+            c = cv2.cornerSubPix(L, c, (r, r), (-1, -1), crit)
+            moved = np.linalg.norm((c - c0).reshape(-1, 2), axis=1) <= r
+            c = np.where(moved[:, None], c.reshape(-1, 2), c0.reshape(-1, 2))
+        return c.reshape(-1, 2).astype(np.float64)
+
+    pl = corners()
+    sub = config.subpixel
+    tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
+                  R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0)
+    t1 = time.perf_counter()
+    timings["detect"] = (t1 - t0) * 1e3
+    n_left = len(pl)
+    obs, ok = _klt_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w)
+    obs = obs[ok]
+    t2 = time.perf_counter()
+    timings["stereo"] = (t2 - t1) * 1e3
+    timings["subpixel"] = 0.0           # part of "stereo" (LK is sub-pixel)
+    if len(obs) == 0:
+        timings["covariance"] = 0.0
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)), np.zeros((0, 0), np.float32),
+                             n_left, 0, timings, tr)
+    r = config.grammian_radius_px
+    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
+    strength = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
+    tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9))
+    cov = _klt_cov(tr, obs, config)
+    t3 = time.perf_counter()
+    timings["covariance"] = (t3 - t2) * 1e3
+    timings["total"] = (t3 - t0) * 1e3
+    return FrameFeatures(obs, cov, np.zeros((len(obs), 0), np.float32), n_left, len(obs),
+                         timings, tr)
+
+
+def _match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
+               empty: Matches) -> Matches:
+    """Quads by tracking: prev-left points -> curr-left (LK, forward-backward), then curr-right
+    by LK along the row from the tracked point (started at the previous disparity)."""
+    a, b = prev.tracking, curr.tracking
+    if a is None or b is None or len(prev) == 0 or len(curr) == 0:
+        return empty
+    if a.left.shape != b.left.shape:
+        raise ValueError(f"prev and curr images differ in size: {a.left.shape} vs {b.left.shape}")
+    h, w = b.left.shape
+    p0 = np.asarray(prev.obs[:, :2], dtype=np.float64)
+    p1, ok = _round_trip(a.left, b.left, p0, p0, config)
+    ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+    if config.max_temporal_motion_px is not None:
+        ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
+    idx = np.flatnonzero(ok)
+    disp0 = prev.obs[idx, 0] - prev.obs[idx, 2]
+    obs, sok = _klt_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w)
+    idx, obs = idx[sok], obs[sok]
+    if len(idx) == 0:
+        return empty
+    # two tracks converging on one location: keep neither (ambiguous)
+    _, inv, cnt = np.unique(np.round(obs[:, :2] * 2.0), axis=0, return_inverse=True,
+                            return_counts=True)
+    uniq = cnt[inv.reshape(-1)] == 1
+    idx, obs = idx[uniq], obs[uniq]
+    if len(idx) == 0:
+        return empty
+    return Matches(prev.obs[idx], obs, prev.cov[idx], _klt_cov(b, obs, config))
+
+
 def extract_frame(left: np.ndarray, right: np.ndarray, calib: StereoCalib,
                   config: MatcherConfig = MatcherConfig()) -> FrameFeatures:
     """Detect, stereo-match and refine the features of one rectified stereo frame (section 1).
@@ -589,6 +809,8 @@ def extract_frame(left: np.ndarray, right: np.ndarray, calib: StereoCalib,
     if L.shape != (calib.height, calib.width):
         raise UserError(f"image size {L.shape[1]}x{L.shape[0]} differs from the calibration "
                         f"{calib.width}x{calib.height}; use the calibration of this sequence")
+    if config.detector == "klt":
+        return _extract_klt(L, R, config, t0)
     det = DETECTORS[config.detector]
     if config.parallel_detect:
         with ThreadPoolExecutor(max_workers=2) as ex:
@@ -673,6 +895,8 @@ def match_frames(prev: FrameFeatures, curr: FrameFeatures,
                              f"{config.detector!r}")
     empty = Matches(np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
                     np.zeros((0, 2, 2, 2)))
+    if config.detector == "klt":
+        return _match_klt(prev, curr, config, empty)
     if len(prev) == 0 or len(curr) == 0:
         return empty
     pp, pc = prev.obs[:, :2], curr.obs[:, :2]

@@ -18,7 +18,7 @@ from emse3_cli.matcher import (FrameFeatures, MatcherConfig, extract_frame, gram
 from emse3_cli.stereo import triangulate
 from emse3_cli.types import Matches, StereoCalib
 
-DETECTORS = ["sift", "orb"]
+DETECTORS = ["sift", "orb"]          # descriptor modes; the tracked-corner mode "klt" below
 
 
 # ---------------------------------------------------------------------------------------------
@@ -290,7 +290,7 @@ def test_kitti_covariances_are_normalised_per_frame(kitti_frames):
 # degenerate input and validation
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("detector", DETECTORS)
+@pytest.mark.parametrize("detector", DETECTORS + ["klt"])
 @pytest.mark.parametrize("shape", [(370, 1226), (40, 60), (8, 8), (1, 1)])
 def test_blank_and_tiny_images_give_no_matches(detector, shape):
     cfg = MatcherConfig(detector=detector)
@@ -310,6 +310,14 @@ def test_black_frame_against_a_real_frame(kitti_frames, kitti):
     black = np.zeros_like(kitti["imgs"][0][0])
     fb = extract_frame(black, black, kitti["calib"], cfg)
     assert len(fb) == 0
+    assert len(match_frames(f0, fb, cfg)) == 0 and len(match_frames(fb, f0, cfg)) == 0
+
+
+def test_klt_black_frame_against_a_real_frame(kitti, klt_frames):
+    cfg, (f0, _) = klt_frames
+    black = np.zeros_like(kitti["imgs"][0][0])
+    fb = extract_frame(black, black, kitti["calib"], cfg)
+    assert len(fb) == 0 and fb.desc.shape == (0, 0)
     assert len(match_frames(f0, fb, cfg)) == 0 and len(match_frames(fb, f0, cfg)) == 0
 
 
@@ -335,3 +343,97 @@ def test_config_loads_from_yaml_mapping():
     assert cfg.detector == "orb" and cfg.max_temporal_motion_px is None
     assert from_dict(MatcherConfig, to_dict(cfg)) == cfg
     assert cfg.descriptor_threshold == 64.0
+
+
+# ---------------------------------------------------------------------------------------------
+# tracked corners (detector "klt"): corners + LK stereo, LK temporal tracks
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def klt_frames(kitti):
+    cfg = MatcherConfig(detector="klt")
+    return cfg, [extract_frame(left, right, kitti["calib"], cfg) for left, right in kitti["imgs"]]
+
+
+def test_klt_stereo_matches_obey_the_constraints(kitti, klt_frames):
+    cfg, (f0, _) = klt_frames
+    assert len(f0) >= 300, f"only {len(f0)} stereo matches"
+    assert f0.n_left >= len(f0) and f0.desc.shape == (len(f0), 0)
+    o = f0.obs
+    assert np.all(np.abs(o[:, 1] - o[:, 3]) <= cfg.epipolar_band_px)
+    d = o[:, 0] - o[:, 2]
+    assert np.all(d >= cfg.min_disparity_px) and np.all(d <= cfg.max_disparity_px)
+    assert np.all(np.linalg.eigvalsh(f0.cov.reshape(-1, 2, 2)) > 0)
+    sig = np.median(np.sqrt(f0.cov[:, :, [0, 1], [0, 1]]))
+    assert 0.5 * cfg.feature_sigma_px < sig < 2.0 * cfg.feature_sigma_px
+    # an independent dense matcher agrees with the LK + row-refined disparities
+    left, right = kitti["imgs"][0]
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=128, blockSize=5, P1=200,
+                                 P2=800, uniquenessRatio=10, mode=cv2.STEREO_SGBM_MODE_HH)
+    dense = sgbm.compute(left, right).astype(float) / 16.0
+    ref = dense[np.rint(o[:, 1]).astype(int), np.rint(o[:, 0]).astype(int)]
+    valid = ref > 0
+    assert valid.mean() > 0.8
+    err = d[valid] - ref[valid]
+    assert np.median(np.abs(err)) < 0.3 and np.mean(np.abs(err) < 1.0) > 0.9
+
+
+def test_klt_quads_agree_with_ground_truth_motion(kitti, klt_frames):
+    cfg, (f0, f1) = klt_frames
+    m = match_frames(f0, f1, cfg)
+    assert 200 <= len(m) <= len(f0), f"{len(m)} quad matches"
+    rows0 = {tuple(r) for r in f0.obs}
+    assert all(tuple(r) in rows0 for r in m.prev)               # prev half: frame t-1's rows
+    assert len(np.unique(np.round(m.curr[:, :2], 3), axis=0)) == len(m)
+    assert np.all(np.abs(m.curr[:, 1] - m.curr[:, 3]) <= cfg.epipolar_band_px)
+    d = m.curr[:, 0] - m.curr[:, 2]
+    assert np.all(d >= cfg.min_disparity_px) and np.all(d <= cfg.max_disparity_px)
+    assert np.all(np.linalg.eigvalsh(m.cov_curr.reshape(-1, 2, 2)) > 0)
+    m2 = _gt_mahalanobis(m, kitti["calib"], kitti["T_prev_curr"])
+    assert np.mean(m2 < 11.345) > 0.8, np.percentile(m2, [50, 80, 90])
+    perm = np.random.default_rng(0).permutation(len(m))         # the check has teeth
+    shuffled = Matches(m.prev, m.curr[perm], m.cov_prev, m.cov_curr[perm])
+    assert np.mean(_gt_mahalanobis(shuffled, kitti["calib"], kitti["T_prev_curr"]) < 11.345) < 0.2
+
+
+def _tile_shuffled(img: np.ndarray, tile: int, seed: int) -> np.ndarray:
+    h, w = (img.shape[0] // tile) * tile, (img.shape[1] // tile) * tile
+    t = img[:h, :w].reshape(h // tile, tile, w // tile, tile).swapaxes(1, 2).reshape(-1, tile, tile)
+    t = t[np.random.default_rng(seed).permutation(len(t))]
+    out = img.copy()
+    out[:h, :w] = t.reshape(h // tile, w // tile, tile, tile).swapaxes(1, 2).reshape(h, w)
+    return out
+
+
+def test_klt_forward_backward_check_rejects_a_shuffled_pair(kitti, klt_frames):
+    """Frame 1 with its 32 px tiles shuffled (same shuffle left and right, so it still has
+    stereo matches): tracks from frame 0 mostly fail the round trip; without it they pass."""
+    cfg, (f0, f1) = klt_frames
+    left, right = kitti["imgs"][1]
+    fs = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1), kitti["calib"],
+                       cfg)
+    assert len(fs) > 100                                     # the frame itself is fine
+    real = len(match_frames(f0, f1, cfg))
+    fooled = len(match_frames(f0, fs, cfg))
+    assert fooled < 0.1 * real, (fooled, real)
+    no_check = MatcherConfig(detector="klt", klt_max_roundtrip_px=1e6, subpixel=False)
+    f0n = extract_frame(*kitti["imgs"][0], kitti["calib"], no_check)
+    fsn = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1),
+                        kitti["calib"], no_check)
+    assert len(match_frames(f0n, fsn, no_check)) > 3 * max(fooled, 1)
+
+
+def test_klt_and_descriptor_frames_do_not_mix(kitti_frames, klt_frames):
+    cfg, (f0, f1) = kitti_frames
+    kcfg, (k0, k1) = klt_frames
+    with pytest.raises(ValueError, match="desc"):
+        match_frames(f0, f1, kcfg)
+    with pytest.raises(ValueError, match="desc"):
+        match_frames(k0, k1, cfg)
+
+
+@pytest.mark.parametrize("bad", [{"klt_window_px": 10}, {"klt_quality_level": 0.0},
+                                 {"klt_max_roundtrip_px": 0.0}, {"klt_pyramid_levels": -1}])
+def test_klt_config_validation(bad):
+    with pytest.raises(ValueError):
+        MatcherConfig(detector="klt", **bad)
