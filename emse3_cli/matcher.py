@@ -624,13 +624,16 @@ class KltTrack:
     strength_ref: float
 
 
+_GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)
+
+
 def _lk_criteria() -> tuple:
     return (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 
 
 def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np.ndarray,
-                config: MatcherConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Pyramidal LK a -> b from ``guess`` and back b -> a; (N, 2) -> pts in b (N, 2), ok (N,).
+                config: MatcherConfig, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK a -> b from ``guess`` and back b -> a (``levels``: default the config's); (N, 2) -> pts in b (N, 2), ok (N,).
 
     ok: both tracks converged and the backward track returns within ``klt_max_roundtrip_px``
     of the start (left-right / forward-backward consistency). One batched OpenCV call each way.
@@ -640,7 +643,7 @@ def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np
     if n == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=bool)
     w = int(config.klt_window_px)
-    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels), criteria=_lk_criteria(),
+    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels if levels is None else levels), criteria=_lk_criteria(),
               flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
     a = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
     g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
@@ -654,7 +657,7 @@ def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np
 
 
 def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
-                width: int) -> tuple[np.ndarray, np.ndarray]:
+                width: int, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
 
     Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
@@ -665,7 +668,7 @@ def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matc
     if n == 0:
         return np.zeros((0, 4)), np.zeros(0, dtype=bool)
     guess = np.column_stack([guess_xr, pl[:, 1]])
-    pr, ok = _round_trip(tr.left, tr.right, pl, guess, config)
+    pr, ok = _round_trip(tr.left, tr.right, pl, guess, config, levels)
     obs = np.concatenate([pl, pr], axis=1)
     if config.subpixel and ok.any():
         xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
@@ -766,7 +769,8 @@ def _match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
     idx = np.flatnonzero(ok)
     disp0 = prev.obs[idx, 0] - prev.obs[idx, 2]
-    obs, sok = _klt_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w)
+    obs, sok = _klt_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w,
+                           min(int(config.klt_pyramid_levels), _GUIDED_LEVELS))
     idx, obs = idx[sok], obs[sok]
     if len(idx) == 0:
         return empty

@@ -1,9 +1,12 @@
 #!/usr/bin/env python
-"""Benchmark the feature matcher (pipeline stage 1) on the KITTI 06 clip, SIFT and ORB modes.
+"""Benchmark the feature matcher (pipeline stage 1) on the KITTI 06 clip: SIFT, ORB and KLT modes.
 
 Prints the median wall time per stage (detect, stereo, subpixel, covariance, temporal, total per
 frame) in ms over the clip's frames, the matcher-only frame rate and the median match counts.
-The first frame of each mode is a warm-up and is left out of the medians.
+The first frame of each mode is a warm-up and is left out of the medians. In the KLT mode
+(tracked corners) "detect" is goodFeaturesToTrack + cornerSubPix, "stereo" the LK left-right
+tracks with their row refinement, and "temporal" the LK tracks t-1 -> t with the stereo
+observation of each tracked point at t.
 
 Usage::
 
@@ -65,7 +68,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--frames", type=int, default=51, help="number of frames of the clip to use")
     ap.add_argument("--threads", type=int, default=2, help="cv2.setNumThreads")
-    ap.add_argument("--modes", default="sift,orb", help="comma-separated detectors")
+    ap.add_argument("--modes", default="sift,orb,klt", help="comma-separated detectors")
     args = ap.parse_args()
     cv2.setNumThreads(args.threads)
     seq = args.data / "kitti_odometry" / "sequences" / "06"
