@@ -40,7 +40,7 @@ bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotatio
 prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
 
 matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
-  detector: orb              # sift | orb (fast mode)
+  detector: orb              # sift | orb | klt (tracked corners; see below)
   n_features: 2000           # 1, features kept per image
   ratio: 0.8                 # 1, Lowe ratio test (both directions)
   max_descriptor_distance: null  # descriptor units (SIFT L2 / ORB Hamming bits); null = detector default
@@ -59,6 +59,13 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   sift_contrast_threshold: 0.04  # 1, OpenCV SIFT contrastThreshold
   orb_subpixel_radius_px: 2  # px, cornerSubPix half-window refining ORB keypoints (0: off)
   orb_fast_threshold: 20     # intensity levels, OpenCV ORB fastThreshold
+  klt_quality_level: 0.001   # 1, klt: goodFeaturesToTrack qualityLevel
+  klt_min_distance_px: 8.0   # px, klt: minimum distance between two corners (spread)
+  klt_block_size_px: 5       # px, klt: corner window; the constant feature size of eq. 18
+  klt_subpixel_radius_px: 3  # px, klt: cornerSubPix half-window (0: off)
+  klt_window_px: 11          # px, klt: Lucas-Kanade window (11: 2x faster than 21, as accurate)
+  klt_pyramid_levels: 4      # 1, klt: LK pyramid levels (stereo from zero disparity needs 4)
+  klt_max_roundtrip_px: 0.5  # px, klt: left-right and forward-backward round-trip tolerance
   parallel_detect: true      # detect left and right in two threads
   min_image_size_px: 16      # px, smaller images yield no features
 
