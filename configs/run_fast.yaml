@@ -1,4 +1,4 @@
-# emse3 run --fast: the ORB fast feature mode; everything else as configs/run.yaml.
+# emse3 run --fast: the KLT fast feature mode (tracked corners); everything else as configs/run.yaml.
 # Units: m, rad, px, s. Use: emse3 run SEQUENCE --fast  (or --config configs/run_fast.yaml)
 # Per-frame quantities refer to one frame-to-frame step of the sequence.
 
@@ -11,10 +11,9 @@ seed: 0                      # 1, seed of the numpy Generator (and of OpenCV's R
 bias_correction: false       # subtract the second-order triangulation bias (stereo.py)
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
                              # with estimate_disparity_offset: the start value and prior centre
-estimate_disparity_offset: false  # off in fast mode: ORB keypoints (not sub-pixel in the left
-                             # image) break the noise model and bias the estimate negative
-                             # (-0.2..-0.4 px on KITTI 06, worse end point); pass an offset
-                             # estimated by a SIFT run of the same camera in disparity_offset_px
+estimate_disparity_offset: true  # on as in run.yaml: KLT points are sub-pixel in both images
+                             # (LK + row refinement), the noise model holds and the estimate is
+                             # stable (+0.2 px on KITTI 06, SIFT +0.19); ORB needed it off
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
@@ -22,9 +21,10 @@ disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger dispa
 disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
                              # is larger (noise model violated) do not inform it
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
-max_depth_baselines: null    # baselines, drop landmarks farther than this many baselines (40 b =
+max_depth_baselines: 40.0    # baselines, drop landmarks farther than this many baselines (40 b =
                              # 21.5 m on KITTI, 4.4 m on EuRoC; ORB-SLAM2's close-point rule): far
-                             # depths carry systematic disparity error ~ z^2 delta / (f b); null: no limit
+                             # depths carry systematic disparity error ~ z^2 delta / (f b); as in
+                             # run.yaml: KLT has enough near points (ORB did not)
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
 prior_trans_floor_m: 0.01    # m, sigma floor added to the prior's translation, per axis
@@ -40,7 +40,7 @@ bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotatio
 prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
 
 matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
-  detector: orb              # sift | orb | klt (tracked corners; see below)
+  detector: klt              # sift | orb | klt (tracked corners: the fast mode)
   n_features: 2000           # 1, features kept per image
   ratio: 0.8                 # 1, Lowe ratio test (both directions)
   max_descriptor_distance: null  # descriptor units (SIFT L2 / ORB Hamming bits); null = detector default

@@ -91,6 +91,6 @@ class RunConfig:
 
 
 def fast_matcher(m: MatcherConfig) -> MatcherConfig:
-    """The ``--fast`` feature mode: ORB instead of SIFT, everything else as ``m``."""
+    """The ``--fast`` feature mode: tracked corners (KLT) instead of SIFT, everything else as ``m``."""
     from dataclasses import replace
-    return replace(m, detector="orb")
+    return replace(m, detector="klt")

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""Benchmark ``emse3 run`` (the whole pipeline) on the KITTI 06 clip, SIFT and ORB (fast) modes.
+"""Benchmark ``emse3 run`` (the whole pipeline) on the KITTI 06 clip, SIFT and KLT (fast) modes.
 
 The modes are the shipped configurations: ``configs/run.yaml`` (SIFT) and
-``configs/run_fast.yaml`` (ORB, ``--fast``). For each mode prints the median per-stage time
+``configs/run_fast.yaml`` (KLT tracked corners, ``--fast``). For each mode prints the median per-stage time
 (ms per frame: load, extract, match, landmarks, hypotheses, select, total), the median frame rate (1000 / median total ms), the wall-clock frame
 rate of the run, the end-point error against the ground truth (m and % of the distance
 travelled) and the self-calibrated disparity offset. ``--selectors`` adds runs with other
@@ -78,7 +78,7 @@ def main() -> None:
            "offset px")
     print("  ".join(f"{h:>10s}" for h in hdr))
     modes = {"sift": load_yaml(RunConfig, REPO / "configs" / "run.yaml"),
-             "orb": load_yaml(RunConfig, REPO / "configs" / "run_fast.yaml")}
+             "klt": load_yaml(RunConfig, REPO / "configs" / "run_fast.yaml")}
     for det, base in modes.items():
         for sel in a.selectors.split(","):
             cfg = replace(base, selector=sel)

@@ -181,7 +181,7 @@ def test_help_texts():
 
 
 @pytest.mark.parametrize("flags, selector, detector", [
-    (["--fast"], "em-refine", "orb"),
+    (["--fast"], "em-refine", "klt"),
     (["--selector", "pnp"], "pnp", "sift"),
 ])
 def test_run_flags(flags, selector, detector, kitti_clip, tmp_path):

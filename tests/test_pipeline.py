@@ -210,11 +210,9 @@ def test_shipped_configs_match_code_defaults():
     run = to_dict(load_yaml(RunConfig, repo / "configs" / "run.yaml"))
     assert run == to_dict(RunConfig())
     fast = load_yaml(RunConfig, repo / "configs" / "run_fast.yaml")
-    assert fast.matcher.detector == "orb"
-    assert not fast.estimate_disparity_offset
-    assert fast.max_depth_baselines is None  # ORB has too few near features for the depth limit
-    assert to_dict(replace(fast, matcher=RunConfig().matcher, estimate_disparity_offset=True,
-                           max_depth_baselines=RunConfig().max_depth_baselines)) \
+    assert fast.matcher.detector == "klt"
+    # only the feature mode differs from the default run
+    assert to_dict(replace(fast, matcher=replace(fast.matcher, detector="sift"))) \
         == to_dict(RunConfig())
     text = (repo / "configs" / "run.yaml").read_text()
     for line in text.splitlines():   # every field line carries a comment

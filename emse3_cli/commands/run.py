@@ -35,7 +35,7 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
         cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
     else:
         cfg = RunConfig()
-    if fast and cfg.matcher.detector != "orb":
+    if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
         cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
     if selector is not None:
         from ..select import REGISTRY
@@ -151,7 +151,7 @@ def print_summary(rep: dict, err: Console) -> None:
               help="Motion selector: em-refine (default), em, ransac, ransac-refine, or pnp "
                    "(OpenCV solvePnPRansac on the same matches).")
 @click.option("--fast", is_flag=True, default=False,
-              help="Fast feature mode: ORB instead of SIFT (configs/run_fast.yaml unless "
+              help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
 def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
