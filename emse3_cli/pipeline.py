@@ -306,7 +306,6 @@ def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Pr
     ``reason`` is "" for the configured selector, "fallback after: ..." when the fallback was
     used, or why both failed.
     """
-    t0 = time.perf_counter()
     t["hypotheses"] = t["select"] = 0.0
     names = [cfg.selector] + ([cfg.fallback_selector] if cfg.fallback_selector
                               and cfg.fallback_selector != cfg.selector else [])

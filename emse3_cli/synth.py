@@ -55,7 +55,7 @@ import numpy as np
 from .geometry import SE3, convert_cov
 from .geometry import quaternion as Q
 from .select import SelectConfig
-from .stereo import landmarks_from_observations, project, triangulate
+from .stereo import landmarks_from_observations, project
 from .types import Landmarks, MotionEstimate, StereoCalib
 
 __all__ = [

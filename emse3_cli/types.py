@@ -15,7 +15,8 @@ from .geometry import SE3
 __all__ = ["StereoCalib", "Matches", "ImageNoise", "Landmarks", "Hypotheses", "MotionEstimate"]
 
 
-def _frozen(a, dtype=float) -> np.ndarray:
+def frozen_array(a, dtype=float) -> np.ndarray:
+    """A read-only copy of ``a`` (the arrays inside the frozen types are never shared or written)."""
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a
@@ -65,7 +66,7 @@ class Matches:
 
     def __post_init__(self) -> None:
         for name in ("prev", "curr", "cov_prev", "cov_curr"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen_array(getattr(self, name)))
         n = self.prev.shape[0]
         if self.prev.shape != (n, 4) or self.curr.shape != (n, 4):
             raise ValueError(f"Matches prev/curr must be (N,4), got {self.prev.shape}, {self.curr.shape}")
@@ -114,7 +115,7 @@ class Landmarks:
 
     def __post_init__(self) -> None:
         for name in ("prev", "curr", "cov_prev", "cov_curr"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen_array(getattr(self, name)))
         n = self.prev.shape[0]
         if self.prev.shape != (n, 3) or self.curr.shape != (n, 3):
             raise ValueError(f"Landmarks points must be (N,3), got {self.prev.shape}, {self.curr.shape}")

@@ -87,8 +87,6 @@ def test_first_order_covariance_matches_monte_carlo():
     rng = np.random.default_rng(3)
     T = SE3.from_rotvec(np.array([0.01, 0.03, -0.01]), np.array([0.1, -0.05, 1.2]))
     errs, covs = [], []
-    state = np.random.default_rng(99)
-    P0 = None
     for _ in range(400):
         lms, _, *_ = scene(rng, 60, z=(4, 20), motion=T)
         fit = heiv_fit(lms)

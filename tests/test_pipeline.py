@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from emse3_cli import pipeline as P
-from emse3_cli.errors import UserError
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.run_config import RunConfig
 from emse3_cli.trajectory import chain

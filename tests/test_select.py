@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from emse3_cli.geometry import SE3, convert_cov
+from emse3_cli.geometry import SE3
 from emse3_cli.hypotheses import generate_hypotheses, heiv_fit
-from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY, EMConfig, Prior, SelectConfig, run_selector
+from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY, EMConfig, Prior, run_selector
 from emse3_cli.select.em import em_se3
 from emse3_cli.select.scoring import bhattacharyya, bhattacharyya_reference, mahalanobis2
 from emse3_cli.select.selectors import chi2_quantile

@@ -12,7 +12,6 @@ from emse3_cli import synth as S
 from emse3_cli.config import load_yaml
 from emse3_cli.errors import UserError
 from emse3_cli.geometry import SE3
-from emse3_cli.geometry import quaternion as Q
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = S.SynthConfig()

@@ -45,19 +45,13 @@ import yaml
 
 from ..config import from_dict, read_yaml_mapping
 from ..errors import UserError
-from ..types import StereoCalib
+from ..types import StereoCalib, frozen_array
 
 __all__ = [
     "Rectifier", "CalibrationFile", "load_calibration", "read_calibration", "stereo_rectify",
     "read_kitti_calib_file", "kitti_calib_matrix", "calib_from_projections", "read_euroc_sensor",
     "EurocCamera",
 ]
-
-
-def _frozen(a: Any, dtype: Any = float) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 # --------------------------------------------------------------------------------------------
@@ -155,10 +149,10 @@ def stereo_rectify(K_left: np.ndarray, D_left: np.ndarray, K_right: np.ndarray,
                         width=w, height=h)
     m1x, m1y = cv2.initUndistortRectifyMap(K_left, D_left, R1, P1, (w, h), cv2.CV_32FC1)
     m2x, m2y = cv2.initUndistortRectifyMap(K_right, D_right, R2, P2, (w, h), cv2.CV_32FC1)
-    maps = tuple(_frozen(m, np.float32) for m in (m1x, m1y, m2x, m2y))
-    rect = Rectifier(K_left=_frozen(K_left), D_left=_frozen(D_left), K_right=_frozen(K_right),
-                     D_right=_frozen(D_right), R1=_frozen(R1), R2=_frozen(R2), P1=_frozen(P1),
-                     P2=_frozen(P2), T_left_right=_frozen(T_lr), size=(w, h), maps=maps)
+    maps = tuple(frozen_array(m, np.float32) for m in (m1x, m1y, m2x, m2y))
+    rect = Rectifier(K_left=frozen_array(K_left), D_left=frozen_array(D_left), K_right=frozen_array(K_right),
+                     D_right=frozen_array(D_right), R1=frozen_array(R1), R2=frozen_array(R2), P1=frozen_array(P1),
+                     P2=frozen_array(P2), T_left_right=frozen_array(T_lr), size=(w, h), maps=maps)
     return calib, rect
 
 
@@ -430,4 +424,4 @@ def read_euroc_sensor(path: str | Path) -> EurocCamera:
                         "[k1, k2, p1, p2]")
     fx, fy, cx, cy = K_vals
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return EurocCamera(K=_frozen(K), D=_frozen(D_vals), T_BS=_frozen(T), size=size, rate_hz=rate)
+    return EurocCamera(K=frozen_array(K), D=frozen_array(D_vals), T_BS=frozen_array(T), size=size, rate_hz=rate)

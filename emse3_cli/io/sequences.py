@@ -48,7 +48,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..geometry.quaternion import matrix_to_q, q_to_matrix, qcanon, qconj, qexp, qlog, qmul
-from ..types import StereoCalib
+from ..types import StereoCalib, frozen_array
 from .calibration import (CalibrationFile, Rectifier, calib_from_projections, kitti_calib_matrix,
                           read_calibration, read_euroc_sensor, read_kitti_calib_file,
                           stereo_rectify)
@@ -60,12 +60,6 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".t
 KITTI_RATE_HZ = 10.0        # Hz, KITTI camera rate, used when a sequence has no times file
 GT_MATCH_TOL_S = 1e-3       # s, nearest ground-truth sample accepted as is
 GT_MAX_GAP_S = 0.1          # s, largest gap between two samples we interpolate across
-
-
-def _frozen(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,13 +96,13 @@ class Sequence:
     def __post_init__(self) -> None:
         object.__setattr__(self, "left", tuple(Path(p) for p in self.left))
         object.__setattr__(self, "right", tuple(Path(p) for p in self.right))
-        object.__setattr__(self, "timestamps", _frozen(self.timestamps))
+        object.__setattr__(self, "timestamps", frozen_array(self.timestamps))
         n = len(self.left)
         if len(self.right) != n or self.timestamps.shape != (n,):
             raise ValueError(f"Sequence: {n} left, {len(self.right)} right images and "
                              f"{self.timestamps.shape} timestamps must agree")
         if self.gt_poses is not None:
-            object.__setattr__(self, "gt_poses", _frozen(self.gt_poses))
+            object.__setattr__(self, "gt_poses", frozen_array(self.gt_poses))
             if self.gt_poses.shape != (n, 4, 4):
                 raise ValueError(f"Sequence: gt_poses must be ({n}, 4, 4), got {self.gt_poses.shape}")
 
@@ -317,18 +311,23 @@ class _Found:
     rate_hz: float | None = None        # Hz, the layout's frame rate when it has no timestamps
 
 
+def _kitti_calib(cpath: Path, key_left: str, key_right: str, first_left: Path):
+    """The rectified calibration of a KITTI calibration file (3x4 projections of the left and
+    right camera under the given keys; image size from the first left image), or None."""
+    if not cpath.is_file():
+        return None
+    entries = read_kitti_calib_file(cpath)
+    P0 = kitti_calib_matrix(entries, key_left, (3, 4), str(cpath))
+    P1 = kitti_calib_matrix(entries, key_right, (3, 4), str(cpath))
+    w, h = _image_size(first_left)
+    return CalibrationFile(calib_from_projections(P0, P1, w, h, str(cpath)), None,
+                           KITTI_RATE_HZ, str(cpath))
+
+
 def _kitti_odometry(p: Path) -> _Found:
     left, right = _pair_by_name(p / "image_0", p / "image_1")
     frames = _frame_numbers(left)
-    cpath = p / "calib.txt"
-    cal = None
-    if cpath.is_file():
-        entries = read_kitti_calib_file(cpath)
-        P0 = kitti_calib_matrix(entries, "P0", (3, 4), str(cpath))
-        P1 = kitti_calib_matrix(entries, "P1", (3, 4), str(cpath))
-        w, h = _image_size(left[0])
-        cal = CalibrationFile(calib_from_projections(P0, P1, w, h, str(cpath)), None,
-                              KITTI_RATE_HZ, str(cpath))
+    cal = _kitti_calib(p / "calib.txt", "P0", "P1", left[0])
     ts = None
     tpath = p / "times.txt"
     if tpath.is_file():
@@ -348,15 +347,7 @@ def _kitti_odometry(p: Path) -> _Found:
 def _kitti_raw(p: Path) -> _Found:
     left, right = _pair_by_name(p / "image_00" / "data", p / "image_01" / "data")
     frames = _frame_numbers(left)
-    cpath = p.parent / "calib_cam_to_cam.txt"
-    cal = None
-    if cpath.is_file():
-        entries = read_kitti_calib_file(cpath)
-        P0 = kitti_calib_matrix(entries, "P_rect_00", (3, 4), str(cpath))
-        P1 = kitti_calib_matrix(entries, "P_rect_01", (3, 4), str(cpath))
-        w, h = _image_size(left[0])
-        cal = CalibrationFile(calib_from_projections(P0, P1, w, h, str(cpath)), None,
-                              KITTI_RATE_HZ, str(cpath))
+    cal = _kitti_calib(p.parent / "calib_cam_to_cam.txt", "P_rect_00", "P_rect_01", left[0])
     ts = None
     tpath = p / "image_00" / "timestamps.txt"
     if tpath.is_file():

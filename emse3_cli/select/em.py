@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import SE3, convert_cov, log_at
+from ..geometry import SE3, convert_cov
 from ..geometry import quaternion as Q
 from .config import EMConfig, Prior
 
