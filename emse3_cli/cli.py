@@ -25,3 +25,5 @@ from .commands.run import run_cmd  # noqa: E402
 main.add_command(run_cmd, name="run")
 from .commands.demo import demo_cmd  # noqa: E402
 main.add_command(demo_cmd, name="demo")
+from .commands.compare import compare_cmd  # noqa: E402
+main.add_command(compare_cmd, name="compare")

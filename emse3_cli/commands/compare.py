@@ -1,0 +1,201 @@
+"""``emse3 compare``: EM-SE(3) against RANSAC and the OpenCV peer on one real stereo sequence.
+
+Every selector is a complete ``emse3 run`` (:func:`emse3_cli.commands.run.execute_run`) into
+``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json`` and
+``DIR/compare_top.png``. Logs and progress on stderr, the comparison table on stdout.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from .. import __version__
+from ..errors import UserError
+from .run import execute_run, load_run_config
+
+DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
+
+#: compare.csv / compare.json columns without ground truth, in order.
+BASE_COLUMNS = ("selector", "detector", "frames", "bridged_frames", "fallback_frames",
+                "distance_m", "loop_closure_error_m", "loop_closure_error_pct", "fps", "wall_s")
+#: columns added when the sequence has ground truth (values from each run's report.json "gt").
+GT_COLUMNS = ("end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
+              "ate_rmse_m", "ate_aligned_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m")
+
+#: table columns: (key, header, format, better: "min" | "max" | None)
+_TABLE = (
+    ("frames", "frames", "d", None),
+    ("bridged_frames", "bridged", "d", "min"),
+    ("fallback_frames", "fallback", "d", "min"),
+    ("distance_m", "dist m", ".2f", None),
+    ("loop_closure_error_pct", "loop %", ".2f", None),
+    ("fps", "fps", ".2f", "max"),
+    ("end_point_error_m", "end pt m", ".3f", "min"),
+    ("end_point_error_pct", "end pt %", ".3f", "min"),
+    ("rpe_trans_rmse_m", "RPE t m", ".4f", "min"),
+    ("rpe_rot_rmse_deg", "RPE r deg", ".4f", "min"),
+    ("ate_rmse_m", "ATE m", ".3f", "min"),
+    ("kitti_t_err_pct", "KITTI t %", ".3f", "min"),
+    ("kitti_r_err_deg_per_100m", "KITTI r deg/100m", ".4f", "min"),
+)
+
+
+def parse_selectors(text: str) -> list[str]:
+    """``a,b,c`` -> names, checked against the selector registry (plus ``pnp``), duplicates dropped."""
+    from ..select import REGISTRY
+    known = list(REGISTRY) + ["pnp"]
+    names: list[str] = []
+    for s in (p.strip() for p in text.split(",")):
+        if s and s not in names:
+            names.append(s)
+    if not names:
+        raise UserError(f"--selectors is empty; give a comma-separated list of: {', '.join(known)}")
+    bad = [s for s in names if s not in known]
+    if bad:
+        raise UserError(f"--selectors: {', '.join(repr(b) for b in bad)} unknown; known: "
+                        f"{', '.join(known)}")
+    return names
+
+
+def _row(rep: dict, has_gt: bool) -> dict:
+    row = {
+        "selector": rep["selector"], "detector": rep["detector"], "frames": rep["frames"],
+        "bridged_frames": rep["bridged_frames"], "fallback_frames": len(rep["fallback_frames"]),
+        "distance_m": rep["distance_m"], "loop_closure_error_m": rep["loop_closure_error_m"],
+        "loop_closure_error_pct": rep["loop_closure_error_pct"], "fps": rep["fps"],
+        "wall_s": rep["wall_s"],
+    }
+    if has_gt:
+        g = rep["gt"] or {}
+        row.update({k: g.get(k) for k in GT_COLUMNS})
+    row["run_dir"] = rep["out"]
+    return row
+
+
+def _csv_value(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
+
+
+def execute_compare(sequence: str, selectors: list[str], calib: str | None,
+                    config_path: str | None, gt: str | None, out: str | None, fast: bool,
+                    err: Console) -> dict:
+    """Run every selector into ``out/<selector>/`` and write the comparison; returns it as a dict.
+
+    Returns
+    -------
+    dict   ``sequence``, ``out``, ``has_gt``, ``columns`` and ``rows`` (one dict per selector,
+        keys ``columns`` + ``run_dir``; undefined figures None). Raises UserError for user mistakes.
+    """
+    from ..io.results import json_clean
+    from ..io.sequences import open_sequence
+    from ..io.trajectory import read_kitti
+    from ..plots_compare import compare_top_view
+    load_run_config(config_path, None, fast)        # a bad --config fails before any run
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    outdir = Path(out) if out is not None else Path("emse3_compare") / seq.name
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{outdir}: cannot create the output folder ({e.strerror})") from None
+    has_gt = seq.gt_poses is not None
+    err.print(f"emse3 {__version__} compare: {seq.name} ({seq.layout}, {len(seq)} frames), "
+              f"selectors {', '.join(selectors)} -> {outdir}")
+    rows, trajectories = [], {}
+    for i, sel in enumerate(selectors, 1):
+        err.rule(f"[bold]{i}/{len(selectors)}: {sel}[/]")
+        rep = execute_run(sequence, calib, config_path, gt, str(outdir / sel), sel, fast, err)
+        rows.append(_row(rep, has_gt))
+        trajectories[sel] = read_kitti(outdir / sel / "poses.txt")
+    columns = list(BASE_COLUMNS) + (list(GT_COLUMNS) if has_gt else []) + ["run_dir"]
+    with (outdir / "compare.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_csv_value(r[c]) for c in columns])
+    result = {"emse3_version": __version__,
+              "sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                           "gt_source": seq.gt_source},
+              "out": str(outdir), "has_gt": has_gt, "fast": fast, "config": config_path,
+              "columns": columns, "rows": rows}
+    (outdir / "compare.json").write_text(json.dumps(json_clean(result), indent=2) + "\n")
+    compare_top_view(trajectories, outdir / "compare_top.png",
+                     gt=seq.gt_poses, title=f"{seq.name}: emse3 compare ({rows[0]['detector']})")
+    return result
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def compare_table(result: dict) -> Table:
+    """The rich table of a comparison; the best value of each scored column in bold green."""
+    rows = result["rows"]
+    cols = [c for c in _TABLE if c[0] in result["columns"]]
+    t = Table(title=f"emse3 compare: {result['sequence']['name']} ({rows[0]['detector'] if rows else ''})")
+    t.add_column("selector")
+    for _, head, _, _ in cols:
+        t.add_column(head, justify="right")
+    best = {}
+    for key, _, _, better in cols:
+        vals = [r[key] for r in rows if _finite(r[key])]
+        if better and len(rows) > 1 and vals:
+            best[key] = min(vals) if better == "min" else max(vals)
+    for r in rows:
+        cells = [r["selector"]]
+        for key, _, fmt, _ in cols:
+            v = r[key]
+            s = "n/a" if not _finite(v) else format(v, fmt)
+            if key in best and _finite(v) and v == best[key]:
+                s = f"[bold green]{s}[/]"
+            cells.append(s)
+        t.add_row(*cells)
+    return t
+
+
+@click.command("compare")
+@click.argument("sequence", type=click.Path())
+@click.option("--selectors", default=",".join(DEFAULT_SELECTORS), show_default=True,
+              help="Comma-separated motion selectors to compare: em-refine, em, ransac, "
+                   "ransac-refine, pnp (OpenCV solvePnPRansac on the same matches).")
+@click.option("--calib", type=click.Path(dir_okay=False), default=None,
+              help="emse3 calibration YAML replacing the dataset's (see configs/calib_*.yaml).")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
+              help="Run configuration YAML shared by every selector (keys of configs/run.yaml; "
+                   "its selector key is overridden by each of --selectors).")
+@click.option("--gt", type=click.Path(dir_okay=False), default=None,
+              help="Ground truth (KITTI poses or TUM) to score against; found automatically "
+                   "for KITTI odometry and EuRoC when present.")
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="Output folder (created; default emse3_compare/<sequence name>): one run "
+                   "folder per selector plus compare.csv, compare.json, compare_top.png.")
+@click.option("--fast", is_flag=True, default=False,
+              help="Fast feature mode for every selector: tracked corners (KLT) instead of SIFT "
+                   "(configs/run_fast.yaml unless --config is given).")
+def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool) -> None:
+    """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo SEQUENCE folder.
+
+    Runs `emse3 run` once per selector into OUT/<selector>/ (each a complete run folder), then
+    writes OUT/compare.csv and OUT/compare.json (one row per selector: frames, bridged and
+    fallback frames, distance, loop closure, fps, and with ground truth end-point error, RPE,
+    ATE and the KITTI metric) and OUT/compare_top.png (top view, every trajectory and the
+    ground truth). The table is printed on stdout, the best value of each column highlighted.
+    """
+    err = Console(stderr=True)
+    try:
+        names = parse_selectors(selectors)
+        result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err)
+    except UserError as e:
+        raise click.ClickException(str(e)) from None
+    out_console = Console()
+    if not out_console.is_terminal:
+        out_console = Console(width=160)
+    out_console.print(compare_table(result))
+    err.print(f"wrote {result['out']}")
