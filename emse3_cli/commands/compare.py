@@ -136,17 +136,19 @@ def _finite(v) -> bool:
 
 
 def compare_table(result: dict) -> Table:
-    """The rich table of a comparison; the best value of each scored column in bold green."""
+    """The rich table of a comparison; the best value of each scored column in bold green with a *
+    (none when all selectors tie)."""
     rows = result["rows"]
     cols = [c for c in _TABLE if c[0] in result["columns"]]
-    t = Table(title=f"emse3 compare: {result['sequence']['name']} ({rows[0]['detector'] if rows else ''})")
+    t = Table(title=f"emse3 compare: {result['sequence']['name']} ({rows[0]['detector'] if rows else ''})",
+              caption="* best value of the column (bold green)")
     t.add_column("selector")
     for _, head, _, _ in cols:
         t.add_column(head, justify="right")
     best = {}
     for key, _, _, better in cols:
         vals = [r[key] for r in rows if _finite(r[key])]
-        if better and len(rows) > 1 and vals:
+        if better and len(rows) > 1 and vals and min(vals) != max(vals):   # ties: no winner
             best[key] = min(vals) if better == "min" else max(vals)
     for r in rows:
         cells = [r["selector"]]
@@ -154,7 +156,7 @@ def compare_table(result: dict) -> Table:
             v = r[key]
             s = "n/a" if not _finite(v) else format(v, fmt)
             if key in best and _finite(v) and v == best[key]:
-                s = f"[bold green]{s}[/]"
+                s = f"[bold green]{s}*[/]"
             cells.append(s)
         t.add_row(*cells)
     return t
