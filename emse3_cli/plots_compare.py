@@ -9,6 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .plots_run import finish_top_view  # noqa: E402
+
 __all__ = ["compare_top_view"]
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
@@ -40,13 +42,4 @@ def compare_top_view(trajectories: dict[str, np.ndarray], path: str | Path,
         start = P[0]
     if start is not None:
         ax.plot(start[0, 3], start[2, 3], "o", color="black", ms=5, label="start", zorder=6)
-    ax.set_xlabel("x (m, right)")
-    ax.set_ylabel("z (m, forward)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    finish_top_view(fig, ax, path, title)

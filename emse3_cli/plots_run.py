@@ -35,6 +35,11 @@ def trajectory_top_view(poses: np.ndarray, path: str | Path, gt: np.ndarray | No
     if bridged is not None and np.any(bridged):
         b = np.asarray(bridged, bool)
         ax.plot(P[b, 0, 3], P[b, 2, 3], "x", color="tab:orange", ms=7, label="bridged frame")
+    finish_top_view(fig, ax, path, title)
+
+
+def finish_top_view(fig, ax, path, title: str | None) -> None:
+    """Axes, grid, legend and title of a top view (x right, z forward); save to ``path`` and close."""
     ax.set_xlabel("x (m, right)")
     ax.set_ylabel("z (m, forward)")
     ax.set_aspect("equal", adjustable="datalim")
