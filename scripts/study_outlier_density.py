@@ -22,8 +22,8 @@ from emse3_cli.select.selectors import chi2_quantile
 from emse3_cli.synth import SynthConfig, generate_trial, trial_seed, true_motion
 
 VARIANTS = [("hull_box", 1.0), ("robust_box", 4.0), ("robust_box", 8.0), ("inlier_box", 7.0),
-            ("inlier_box", 10.0), ("seed_box", 3.0), ("seed_box", 4.0), ("seed_box", 6.0),
-            ("seed_box", 10.0)]
+            ("inlier_box", 10.0), ("seed_box", 4.0), ("seed_box", 6.0), ("seed_box", 8.0),
+            ("seed_box", 12.0)]
 RATIOS = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
 
 

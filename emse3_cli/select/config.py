@@ -18,7 +18,7 @@ class EMConfig:
     tol: float = 1e-9                # stop when the mean moves less (tangent norm, m / half-rad)
     mean_iter: int = 1               # inner steps of the weighted mean (eq. 7, 8) per M-step
     outlier_density: str = "seed_box"  # "seed_box" | "robust_box" | "hull_box" | "inlier_box": em.outlier_density
-    box_sigmas: float = 4.0          # box side in robust sigmas per axis (of the seed's neighbourhood for
+    box_sigmas: float = 8.0          # box side in robust sigmas per axis (of the seed's neighbourhood for
     #                                  seed_box, of all hypotheses for robust_box, of Σ_m for inlier_box)
     box_floor_trans_m: float = 1e-3  # floor on each translation side of the box, metres
     box_floor_rot: float = 1e-4      # floor on each rotation side, half-angle radians
@@ -26,6 +26,8 @@ class EMConfig:
     seed_radius: float = 2.0         # robust seed: neighbourhood radius in robust sigmas (all hypotheses)
     seed_consistent: bool = True     # seed only among hypotheses whose own cost J passes the χ²(3k-6)
     #                                  test (refine.consistency_p); all if none passes
+    local_from_consistent: bool = True   # seed_box: the mode's spread from its self-consistent
+    #                                  neighbours only (needs seed_consistent)
     scale_radius: float = 2.0        # seed_box: the spread of the mode from the neighbours within this radius
     prior_min_support: int = 5       # use the prediction as start only if this many hypotheses are
     #                                  within its 99 % ellipsoid; else the robust seed

@@ -88,7 +88,8 @@ def _robust_scale(z: np.ndarray, floor: np.ndarray) -> np.ndarray:
 
 def robust_seed(motions: SE3, radius: float, floor: np.ndarray, max_candidates: int = 600,
                 rng: np.random.Generator | None = None, scale_radius: float | None = None,
-                candidates: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+                candidates: np.ndarray | None = None,
+                local_from_candidates: bool = False) -> tuple[int, np.ndarray, np.ndarray]:
     """The hypothesis with the most neighbours within ``radius`` robust sigmas [ours].
 
     Coordinates are the tangent chart at the identity rotation (frame-to-frame rotations are far
@@ -114,7 +115,10 @@ def robust_seed(motions: SE3, radius: float, floor: np.ndarray, max_candidates: 
     best = int(np.argmax(near.sum(axis=1)))
     if scale_radius is not None and scale_radius != radius:
         near = d2 < scale_radius * scale_radius
-    nbr = z[near[best]] - z[cand[best]]
+    sel = near[best]
+    if local_from_candidates and candidates is not None and (sel & candidates).sum() >= 3:
+        sel = sel & candidates
+    nbr = z[sel] - z[cand[best]]
     local = np.maximum(1.4826 * np.median(np.abs(nbr), axis=0), floor)
     return int(cand[best]), scale, local
 
@@ -127,8 +131,8 @@ def outlier_density(chart: np.ndarray, cfg: EMConfig, local_scale: np.ndarray | 
     ``box_sigmas`` robust sigmas (1.4826 MAD about the median) of all hypotheses per axis, so a
     handful of wild hypotheses cannot make p_O vanish (but contamination still inflates it).
     ``seed_box`` (default): sides of ``box_sigmas`` robust sigmas of the seed's neighbourhood
-    (``local_scale``), the spread of the mode itself, so p_O does not shrink as the outlier
-    ratio grows. ``inlier_box``: re-evaluated from Σ_m at every iteration (kept for the study: it
+    (``local_scale``; with ``local_from_consistent``, of its self-consistent neighbours only),
+    the spread of the mode itself, so p_O does not shrink as the outlier ratio grows. ``inlier_box``: re-evaluated from Σ_m at every iteration (kept for the study: it
     lets EM collapse onto a few near-identical hypotheses, since p_O then grows as Σ_m shrinks).
     Each side is floored.
     """
@@ -211,7 +215,8 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
     if mean is None or cfg.outlier_density == "seed_box":
         i0, scale, local = robust_seed(motions, cfg.seed_radius, floor, rng=rng,
                                        scale_radius=cfg.scale_radius,
-                                       candidates=seed_candidates)
+                                       candidates=seed_candidates,
+                                       local_from_candidates=cfg.local_from_consistent)
         if mean is None:
             mean = motions[i0]
             cov = np.diag((local if cfg.outlier_density == "seed_box" else scale) ** 2)
