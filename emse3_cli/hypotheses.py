@@ -259,7 +259,7 @@ def _heiv_step(q, x, y, cx, cy, A):
 def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                q0: np.ndarray | None = None, max_iter: int = 30, tol: float = 1e-9,
                gn_steps: int = 2, abandon_cost: float | None = None,
-               abandon_after: int = 3) -> HeivBatch:
+               abandon_after: int = 2) -> HeivBatch:
     """HEIV rigid-motion estimates for a batch of landmark sets (METHOD.md section 4).
 
     Parameters
@@ -366,7 +366,7 @@ def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int
     come back only when the landmarks cannot supply them (too few or all degenerate).
     HEIV runs to a quaternion step below ``tol`` (1e-6: far below the spread of 6-point
     hypotheses, about 1e-3) or ``max_iter`` iterations after two Gauss-Newton start steps; sets
-    whose cost J is still above ``abandon_cost`` after 3 iterations stop iterating there (see
+    whose cost J is still above ``abandon_cost`` after 2 iterations stop iterating there (see
     :func:`heiv_batch`): J ~ χ²(12) for a clean 6-point set (99.9 % below 33), so 100 abandons
     only sets with an outlier among them, whose J runs from hundreds to tens of thousands.
     """
