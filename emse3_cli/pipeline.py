@@ -205,7 +205,7 @@ class OffsetEstimator:
         if gate.sum() < 12:
             return self.value
         m = Matches(m.prev[gate], m.curr[gate], m.cov_prev[gate], m.cov_curr[gate])
-        fit = heiv_fit(lms.subset(gate), start=motion, max_iter=20, tol=1e-10)
+        fit = heiv_fit(lms.subset(gate), start=motion, max_iter=6, tol=1e-10)  # starts near J min
         xs = np.array([d - h, d, d + h])
         J = np.empty(3)
         J[1] = fit.cost

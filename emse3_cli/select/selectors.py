@@ -110,7 +110,7 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
     for rounds in range(1, rc.max_rounds + 1):
         if inl.sum() < max(rc.min_inliers, 3):
             break
-        fit = heiv_fit(fit_lms.subset(inl), start=motion)
+        fit = heiv_fit(fit_lms.subset(inl), start=motion, max_iter=30, tol=1e-10)
         motion, cov = fit.motion, fit.cov
         new, fit_lms = _gate(motion, lms, config)
         if np.array_equal(new, inl):
@@ -118,7 +118,7 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
             break
         inl = new
     if stable and rc.fused_covariances and lms.noise is not None:
-        fit = heiv_fit(fit_lms.subset(inl), start=motion)
+        fit = heiv_fit(fit_lms.subset(inl), start=motion, max_iter=30, tol=1e-10)
         motion, cov = fit.motion, fit.cov
     return motion, cov, inl, rounds, stable
 
