@@ -20,24 +20,13 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
+from emse3_cli.io.sequences import open_sequence
 from emse3_cli.matcher import MatcherConfig, extract_frame, match_frames
 from emse3_cli.types import StereoCalib
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("detect", "stereo", "subpixel", "covariance", "temporal", "total")
-
-
-def kitti_calib(seq: Path, shape: tuple[int, int]) -> StereoCalib:
-    """StereoCalib from a KITTI odometry calib.txt (P0, P1) and the image shape (H, W)."""
-    rows = {}
-    for line in (seq / "calib.txt").read_text().splitlines():
-        key, _, vals = line.partition(":")
-        if vals.strip():
-            rows[key.strip()] = np.array(vals.split(), dtype=float).reshape(3, 4)
-    p0, p1 = rows["P0"], rows["P1"]
-    return StereoCalib(p0[0, 0], p0[0, 2], p0[1, 2], -p1[0, 3] / p1[0, 0], shape[1], shape[0])
 
 
 def bench(images, calib: StereoCalib, cfg: MatcherConfig) -> tuple[dict, dict]:
@@ -75,7 +64,7 @@ def main() -> None:
     names = sorted((seq / "image_0").glob("*.png"))[: args.frames]
     images = [(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE),
                cv2.imread(str(seq / "image_1" / p.name), cv2.IMREAD_GRAYSCALE)) for p in names]
-    calib = kitti_calib(seq, images[0][0].shape)
+    calib = open_sequence(seq).calib  # the project's own KITTI loader
     print(f"KITTI 06, {len(images)} frames {calib.width}x{calib.height}, "
           f"cv2 {cv2.__version__}, {cv2.getNumThreads()} threads; median ms per frame")
     print(f"{'mode':6s}" + "".join(f"{s:>11s}" for s in STAGES) + f"{'fps':>8s}"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from emse3_cli.errors import UserError
+from emse3_cli.io.sequences import open_sequence
 from emse3_cli.matcher import (FrameFeatures, MatcherConfig, extract_frame, grammian_at,
                                grammian_covariance, match_frames, refine_disparity,
                                sample_grammian, structure_tensor)
@@ -25,22 +26,10 @@ DETECTORS = ["sift", "orb"]          # descriptor modes; the tracked-corner mode
 # KITTI 06 fixtures (read once per module)
 # ---------------------------------------------------------------------------------------------
 
-def _kitti_calib(seq) -> StereoCalib:
-    rows = {}
-    for line in (seq / "calib.txt").read_text().splitlines():
-        key, _, vals = line.partition(":")
-        if vals.strip():
-            rows[key.strip()] = np.array(vals.split(), dtype=float).reshape(3, 4)
-    p0, p1 = rows["P0"], rows["P1"]
-    img = cv2.imread(str(seq / "image_0" / "000000.png"), cv2.IMREAD_GRAYSCALE)
-    return StereoCalib(f=p0[0, 0], cx=p0[0, 2], cy=p0[1, 2], baseline=-p1[0, 3] / p1[0, 0],
-                       width=img.shape[1], height=img.shape[0])
-
-
 @pytest.fixture(scope="module")
 def kitti(shared_data):
     seq = shared_data / "kitti_odometry" / "sequences" / "06"
-    calib = _kitti_calib(seq)
+    calib = open_sequence(seq).calib  # the project's KITTI loader (tested in test_io_sequences)
     imgs = [(cv2.imread(str(seq / "image_0" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE),
              cv2.imread(str(seq / "image_1" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE))
             for i in (0, 1)]

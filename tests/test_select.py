@@ -127,3 +127,13 @@ def test_config_validation():
         EMConfig(outlier_density="sphere")
     with pytest.raises(KeyError, match="known"):
         run_selector("nope", None, None)
+
+
+def test_em_fast_chart_matches_the_reference():
+    from emse3_cli.select.em import _chart, _chart_T
+    rng = np.random.default_rng(9)
+    motions = SE3.from_rotvec(rng.normal(0, 1.0, (40, 3)), rng.normal(0, 1, (40, 3)))
+    mean = SE3.from_rotvec(rng.normal(0, 0.5, 3), rng.normal(0, 1, 3))
+    fast = _chart_T(mean.quat_wxyz, mean.trans, np.ascontiguousarray(motions.quat_wxyz.T),
+                    np.ascontiguousarray(motions.trans.T), np.empty((6, 40)))
+    np.testing.assert_allclose(fast.T, _chart(mean, motions), atol=1e-12)

@@ -17,7 +17,7 @@ from rich.table import Table
 
 from .. import __version__
 from ..errors import UserError
-from .run import execute_run, load_run_config
+from .run import CALIB_OPTION, GT_OPTION, execute_run, load_run_config
 
 DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
 
@@ -167,14 +167,11 @@ def compare_table(result: dict) -> Table:
 @click.option("--selectors", default=",".join(DEFAULT_SELECTORS), show_default=True,
               help="Comma-separated motion selectors to compare: em-refine, em, ransac, "
                    "ransac-refine, pnp (OpenCV solvePnPRansac on the same matches).")
-@click.option("--calib", type=click.Path(dir_okay=False), default=None,
-              help="emse3 calibration YAML replacing the dataset's (see configs/calib_*.yaml).")
+@CALIB_OPTION
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="Run configuration YAML shared by every selector (keys of configs/run.yaml; "
                    "its selector key is overridden by each of --selectors).")
-@click.option("--gt", type=click.Path(dir_okay=False), default=None,
-              help="Ground truth (KITTI poses or TUM) to score against; found automatically "
-                   "for KITTI odometry and EuRoC when present.")
+@GT_OPTION
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Output folder (created; default emse3_compare/<sequence name>): one run "
                    "folder per selector plus compare.csv, compare.json, compare_top.png.")

@@ -135,16 +135,23 @@ def print_summary(rep: dict, err: Console) -> None:
     err.print(f"wrote {rep['out']}")
 
 
+#: Options `run` shares with `compare` (one definition, one help text).
+CALIB_OPTION = click.option(
+    "--calib", type=click.Path(dir_okay=False), default=None,
+    help="emse3 calibration YAML replacing the dataset's (see configs/calib_*.yaml).")
+GT_OPTION = click.option(
+    "--gt", type=click.Path(dir_okay=False), default=None,
+    help="Ground truth (KITTI poses or TUM) to score against; found automatically for KITTI "
+         "odometry and EuRoC when present.")
+
+
 @click.command("run")
 @click.argument("sequence", type=click.Path())
-@click.option("--calib", type=click.Path(dir_okay=False), default=None,
-              help="emse3 calibration YAML replacing the dataset's (see configs/calib_*.yaml).")
+@CALIB_OPTION
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="Run configuration YAML (keys of configs/run.yaml; omitted keys keep the "
                    "defaults, which equal configs/run.yaml).")
-@click.option("--gt", type=click.Path(dir_okay=False), default=None,
-              help="Ground truth (KITTI poses or TUM) to score against; found automatically "
-                   "for KITTI odometry and EuRoC when present.")
+@GT_OPTION
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Output folder (created; default emse3_run/<sequence name>).")
 @click.option("--selector", default=None,

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import SE3, convert_cov
+from ..geometry import SE3, convert_cov, log_at
 from ..geometry import quaternion as Q
 from .config import EMConfig, Prior
 
@@ -37,38 +37,20 @@ class EMResult:
 
 
 def _chart(mean: SE3, motions: SE3) -> np.ndarray:
-    """Tangent coordinates of the hypotheses relative to the mean: (v_i - v̄, log(q̄* q_i)), (n, 6)."""
-    return _chart_raw(mean.quat_wxyz, mean.trans, motions.quat_wxyz, motions.trans)
+    """Tangent coordinates of the hypotheses relative to the mean: (v_i - v̄, log(q̄* q_i)), (n, 6).
 
-
-def _chart_raw(qbar: np.ndarray, vbar: np.ndarray, quats: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    """:func:`_chart` on raw arrays: one (n, 4) @ (4, 4) product for all relative quaternions
-    ``q̄* ⊗ q_i``, the short-way sign, then the half-angle log (eq. 3, 5)."""
-    w, x, y, z = (float(c) for c in qbar)
-    # rows: components of q̄* ⊗ q as a linear map of q (L(q̄*))
-    Lc = np.array([[w, x, y, z], [-x, w, y, -z], [-y, -z, w, x], [-z, y, -x, w]])
-    Lc[1, 2], Lc[1, 3] = z, -y
-    Lc[2, 1], Lc[2, 3] = -z, x
-    Lc[3, 1], Lc[3, 2] = y, -x
-    rel = quats @ Lc.T
-    wq = rel[:, 0]
-    vec = rel[:, 1:]
-    sn = np.sqrt((vec * vec).sum(1))
-    # short way round: q and -q are one rotation, so log(-rel) = -log(rel) flips with sign(w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.where(sn > 1e-8, np.arctan2(sn, np.abs(wq)) / sn, 1.0 + sn * sn / 6.0)
-    factor = np.copysign(factor, wq)
-    out = np.empty((quats.shape[0], 6))
-    out[:, :3] = trans - vbar
-    out[:, 3:] = vec * factor[:, None]
-    return out
+    The plain reference (eq. 3, 5 through :func:`log_at`); the EM loop uses :func:`_chart_T`.
+    """
+    m = log_at(mean, motions)
+    m[:, :3] -= mean.trans
+    return m
 
 
 def _chart_T(qbar: np.ndarray, vbar: np.ndarray, quatsT: np.ndarray, transT: np.ndarray,
              out: np.ndarray) -> np.ndarray:
-    """:func:`_chart_raw` in a transposed layout for the EM loop: quatsT (4, n), transT (3, n)
-    and the result (6, n) written into ``out``; rows are contiguous, so each component is one
-    vector operation."""
+    """:func:`_chart` in a transposed layout for the EM loop: quatsT (4, n), transT (3, n) and
+    the result (6, n) written into ``out``; the relative quaternions ``q̄* ⊗ q_i`` are one
+    (4, 4) @ (4, n) product, rows are contiguous, and the short-way sign follows sign(w)."""
     w, x, y, z = (float(c) for c in qbar)
     Lc = np.array([[w, x, y, z], [-x, w, z, -y], [-y, -z, w, x], [-z, y, -x, w]])
     rel = Lc @ quatsT  # q̄* ⊗ q_i, (4, n)
@@ -147,15 +129,6 @@ def outlier_density(chart: np.ndarray, cfg: EMConfig, local_scale: np.ndarray | 
     return float(np.exp(-np.log(sides).sum()))
 
 
-def _block_cov(d: np.ndarray, w: np.ndarray, floor2: np.ndarray) -> np.ndarray:
-    """Weighted block-diagonal covariance of (n, 6) deviations (eq. 13, blocks only)."""
-    ws = w / w.sum()
-    C = np.zeros((6, 6))
-    C[:3, :3] = (d[:, :3] * ws[:, None]).T @ d[:, :3]
-    C[3:, 3:] = (d[:, 3:] * ws[:, None]).T @ d[:, 3:]
-    return C + np.diag(floor2)
-
-
 def _block_inv_logdet(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Inverses of the two 3x3 blocks of a block-diagonal Σ_m and log|Σ_m|."""
     B = np.stack([C[:3, :3], C[3:, 3:]])
@@ -220,9 +193,11 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
         if mean is None:
             mean = motions[i0]
             cov = np.diag((local if cfg.outlier_density == "seed_box" else scale) ** 2)
-    quats, trans = motions.quat_wxyz, motions.trans
     qbar, vbar = mean.quat_wxyz, mean.trans
-    d = _chart_raw(qbar, vbar, quats, trans)
+    quatsT = np.ascontiguousarray(motions.quat_wxyz.T)
+    transT = np.ascontiguousarray(motions.trans.T)
+    D = _chart_T(qbar, vbar, quatsT, transT, np.empty((6, n)))  # (6, n), one row per axis
+    d = D.T
     p_o = outlier_density(d, cfg, local)
     log_po = np.log(p_o)
     adaptive_po = cfg.outlier_density == "inlier_box"
@@ -234,9 +209,6 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
     log_2pi3 = 3.0 * math.log(2.0 * math.pi)
     blocks = np.zeros((6, 6), dtype=bool)
     blocks[:3, :3] = blocks[3:, 3:] = True
-    quatsT = np.ascontiguousarray(quats.T)
-    transT = np.ascontiguousarray(trans.T)
-    D = np.ascontiguousarray(d.T)  # (6, n): the chart at the current mean, one row per axis
     for it in range(1, cfg.max_iter + 1):
         # E-step (eq. 9-11) in log space. Σ_m is block diagonal, so its 6x6 inverse and
         # determinant are those of the two blocks.
