@@ -27,3 +27,5 @@ from .commands.demo import demo_cmd  # noqa: E402
 main.add_command(demo_cmd, name="demo")
 from .commands.compare import compare_cmd  # noqa: E402
 main.add_command(compare_cmd, name="compare")
+from .commands.render import render_cmd  # noqa: E402
+main.add_command(render_cmd, name="render")

@@ -27,7 +27,9 @@ Layouts (tried in this order)
 ``generic``  ``left/`` and ``right/`` image folders (png, jpg, pgm, ppm, bmp, tif; sorted by name;
     the names must pair up one to one) and an emse3 calibration YAML (``calib_path`` or
     ``calib.yaml`` in the folder). Timestamps = index / ``rate_hz`` of the YAML; without
-    ``rate_hz`` the timestamps are the frame indices (1 Hz).
+    ``rate_hz`` the timestamps are the frame indices (1 Hz). Ground truth from
+    ``groundtruth_kitti.txt`` (line = frame index) or else ``groundtruth_tum.txt`` in the folder
+    when present (``emse3 render`` writes both), left camera poses.
 
 Ground truth association (TUM files): each frame takes the ground-truth sample nearest in time
 if it is within ``GT_MATCH_TOL_S`` = 1e-3 s; otherwise the pose is interpolated (linear in
@@ -57,6 +59,8 @@ __all__ = ["Sequence", "open_sequence", "read_kitti_poses", "read_tum", "LAYOUTS
            "IMAGE_EXTENSIONS", "KITTI_RATE_HZ", "GT_MATCH_TOL_S", "GT_MAX_GAP_S"]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
+#: ground-truth files the generic layout picks up from its folder, first found wins
+GENERIC_GT_FILES = ("groundtruth_kitti.txt", "groundtruth_tum.txt")
 KITTI_RATE_HZ = 10.0        # Hz, KITTI camera rate, used when a sequence has no times file
 GT_MATCH_TOL_S = 1e-3       # s, nearest ground-truth sample accepted as is
 GT_MAX_GAP_S = 0.1          # s, largest gap between two samples we interpolate across
@@ -427,7 +431,8 @@ def _generic(p: Path) -> _Found:
     left, right = _pair_by_name(p / "left", p / "right")
     cpath = p / "calib.yaml"
     cal = read_calibration(cpath) if cpath.is_file() else None
-    return _Found(p.name, p, cal, left, right, np.arange(len(left)), None, None, np.eye(4))
+    gt = next((p / n for n in GENERIC_GT_FILES if (p / n).is_file()), None)
+    return _Found(p.name, p, cal, left, right, np.arange(len(left)), None, gt, np.eye(4))
 
 
 def _is_euroc(p: Path) -> bool:

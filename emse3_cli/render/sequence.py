@@ -1,0 +1,254 @@
+"""Rendered stereo sequences: frames in memory (:class:`Renderer`) or a folder ``emse3 run`` reads.
+
+The folder (generic layout, see :func:`emse3_cli.io.sequences.open_sequence`)::
+
+    left/000000.png ...      rectified left images, 8-bit gray
+    right/000000.png ...     rectified right images
+    calib.yaml               f, cx, cy, baseline, width, height, rate_hz (the *nominal*
+                             calibration: an injected disparity bias is in the images only)
+    groundtruth_kitti.txt    exact T_cam0_camk of the left camera, KITTI format (found by run)
+    groundtruth_tum.txt      the same as TUM (t x y z qx qy qz qw), t = k / rate_hz
+    scene.yaml               the resolved RenderConfig: ``emse3 render --config scene.yaml``
+                             regenerates the same images bit for bit
+
+Every file is written to a temporary name and renamed, so an interrupted render never leaves a
+half-written image; ``scene.yaml`` is written last and marks a complete folder.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import yaml
+
+from ..config import from_dict, to_dict
+from .config import RenderConfig
+from .raster import Intrinsics, ViewBuffers, rasterize
+from .scene import Scene, build_scene
+from .textures import NoiseBank, shade
+
+__all__ = ["Renderer", "StereoFrame", "render_sequence", "is_complete", "write_ground_truth"]
+
+
+@dataclass(frozen=True, eq=False)
+class StereoFrame:
+    """One rendered frame: images and, for checks, the buffers of both views."""
+
+    left: np.ndarray      # (H, W) uint8
+    right: np.ndarray     # (H, W) uint8
+    left_buf: ViewBuffers   # supersampled
+    right_buf: ViewBuffers
+    moving_share_left: float  # share of left-image pixels showing a moving object
+
+
+class Renderer:
+    """The scene of a RenderConfig and its cameras; ``frame(k)`` renders frame k."""
+
+    def __init__(self, cfg: RenderConfig):
+        self.cfg = cfg
+        self.scene: Scene = build_scene(cfg)
+        cam = cfg.camera
+        cx = (cam.width - 1) / 2 if cam.cx is None else cam.cx
+        cy = (cam.height - 1) / 2 if cam.cy is None else cam.cy
+        self.K = Intrinsics(cam.f, cx, cy, cam.width, cam.height)
+        # the right camera: same intrinsics, principal point shifted by the disparity bias
+        self.K_right = Intrinsics(cam.f, cx + cam.disparity_bias_px, cy, cam.width, cam.height)
+        n_all = len(self.scene.drive.t)
+        self.n = n_all if cfg.frames is None else min(cfg.frames, n_all)
+        self.noise = NoiseBank(cfg.seed)
+        ph = cfg.photometry
+        rng = np.random.default_rng([cfg.seed, 11])
+        self.gain = np.exp(np.cumsum(rng.normal(0, ph.gain_sigma, n_all)) - 0.0)
+        self.gain /= self.gain[0]
+        self.stereo_gain = float(np.exp(rng.normal(0, ph.stereo_gain_sigma)))
+        az, el = np.deg2rad(ph.sun_azimuth_deg), np.deg2rad(ph.sun_elevation_deg)
+        self.sun = np.array([np.sin(az) * np.cos(el), -np.sin(el), np.cos(az) * np.cos(el)])
+        yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx ** 2 + cy ** 2)
+        self.vignette = 1.0 - ph.vignetting * r2
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(n, 4, 4) exact T_cam0_camk of the left camera (ground truth), m."""
+        T = self.scene.drive.T_world_cam[: self.n]
+        return np.linalg.inv(T[0]) @ T
+
+    @property
+    def T_left_right(self) -> np.ndarray:
+        T = np.eye(4)
+        T[0, 3] = self.cfg.camera.baseline
+        return T
+
+    def _view(self, T_world_cam: np.ndarray, K: Intrinsics, quads) -> tuple[np.ndarray, ViewBuffers]:
+        ss = self.cfg.camera.supersample
+        Ks = K.supersampled(ss)
+        buf = rasterize(quads, Ks, T_world_cam, self.cfg.camera.near_m)
+        lp = self.cfg.loop
+        img = shade(buf, quads, self.noise, self.scene.path, lp.lane_width_m,
+                    self.cfg.drive.stops_m, self.sun)
+        if ss > 1:
+            img = cv2.resize(img, (K.width, K.height), interpolation=cv2.INTER_AREA)
+        return img, buf
+
+    def _sensor(self, img: np.ndarray, k: int, cam: int) -> np.ndarray:
+        ph = self.cfg.photometry
+        rng = np.random.default_rng([self.cfg.seed, 13, k, cam])
+        g = self.gain[k] * (self.stereo_gain if cam == 1 else 1.0)
+        dn = 255.0 * np.clip(img * self.vignette * g, 0, 1)
+        sigma = np.sqrt(ph.noise_sigma ** 2 + ph.shot_noise ** 2 * dn)
+        dn = dn + sigma * rng.standard_normal(dn.shape)
+        return np.clip(np.round(dn), 0, 255).astype(np.uint8)
+
+    def frame(self, k: int) -> StereoFrame:
+        """Render frame k (0 <= k < len(self)); deterministic in (config, k)."""
+        if not 0 <= k < self.n:
+            raise IndexError(f"frame {k} out of range ({self.n} frames)")
+        t = float(self.scene.drive.t[k])
+        quads = self.scene.quads_at(t)
+        T_wl = self.scene.drive.T_world_cam[k]
+        T_wr = T_wl @ self.T_left_right
+        il, bl = self._view(T_wl, self.K, quads)
+        ir, br = self._view(T_wr, self.K_right, quads)
+        moving = (bl.qid >= 0) & (quads.obj[np.maximum(bl.qid, 0)] >= 0)
+        return StereoFrame(self._sensor(il, k, 0), self._sensor(ir, k, 1), bl, br,
+                           float(moving.mean()))
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise OSError("PNG encoding failed")
+    return buf.tobytes()
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(cfg_dict: dict) -> None:
+    cv2.setNumThreads(1)
+    _WORKER["r"] = Renderer(from_dict(RenderConfig, cfg_dict, "scene"))
+
+
+def _render_to(args) -> tuple[int, float]:
+    k, out = args
+    r: Renderer = _WORKER["r"]
+    fr = r.frame(k)
+    name = f"{k:06d}.png"
+    _atomic_bytes(Path(out) / "left" / name, _png(fr.left))
+    _atomic_bytes(Path(out) / "right" / name, _png(fr.right))
+    return k, fr.moving_share_left
+
+
+def write_ground_truth(out: Path, poses: np.ndarray, rate_hz: float) -> None:
+    """``groundtruth_kitti.txt`` and ``groundtruth_tum.txt`` for poses (n, 4, 4)."""
+    from ..geometry.quaternion import matrix_to_q
+    lines = [" ".join(f"{v:.9e}" for v in P[:3].ravel()) for P in poses]
+    _atomic_bytes(out / "groundtruth_kitti.txt", ("\n".join(lines) + "\n").encode())
+    q = matrix_to_q(poses[:, :3, :3])           # (w, x, y, z)
+    rows = ["# t x y z qx qy qz qw  (left camera, T_cam0_camk, m; t = k / rate_hz s)"]
+    for k, (P, qq) in enumerate(zip(poses, q)):
+        x, y, z = P[:3, 3]
+        rows.append(f"{k / rate_hz:.6f} {x:.9e} {y:.9e} {z:.9e} "
+                    f"{qq[1]:.9e} {qq[2]:.9e} {qq[3]:.9e} {qq[0]:.9e}")
+    _atomic_bytes(out / "groundtruth_tum.txt", ("\n".join(rows) + "\n").encode())
+
+
+def is_complete(out: Path, cfg: RenderConfig) -> bool:
+    """True when ``out`` holds a complete render of exactly ``cfg`` (its scene.yaml and frames)."""
+    p = Path(out) / "scene.yaml"
+    if not p.is_file():
+        return False
+    try:
+        have = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return False
+    if have != to_dict(cfg):
+        return False
+    left = sorted((Path(out) / "left").glob("*.png"))
+    right = sorted((Path(out) / "right").glob("*.png"))
+    gt = Path(out) / "groundtruth_kitti.txt"
+    if not gt.is_file():
+        return False
+    n_gt = sum(1 for line in gt.read_text().splitlines() if line.strip())
+    return len(left) == len(right) == n_gt and n_gt >= 2
+
+
+def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
+                    on_frame: Callable[[int, int], None] | None = None) -> dict:
+    """Render every frame of ``cfg`` into ``out`` (generic layout, module docstring).
+
+    Parameters
+    ----------
+    workers : int   processes rendering frames in parallel (results do not depend on it)
+    on_frame : callable(done, total), optional   progress
+
+    Returns
+    -------
+    dict   ``frames``, ``loop_length_m``, ``path_length_m`` (of the rendered frames),
+        ``moving_share_mean`` (share of left pixels on moving objects), ``rate_hz``
+    """
+    out = Path(out)
+    (out / "left").mkdir(parents=True, exist_ok=True)
+    (out / "right").mkdir(parents=True, exist_ok=True)
+    stale = out / "scene.yaml"
+    if stale.exists():
+        stale.unlink()                         # incomplete until the end
+    r = Renderer(cfg)
+    n = len(r)
+    shares = np.zeros(n)
+    jobs = [(k, str(out)) for k in range(n)]
+    done = 0
+    if workers > 1 and n > 4:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                                 initargs=(to_dict(cfg),)) as ex:
+            for k, sh in ex.map(_render_to, jobs, chunksize=4):
+                shares[k] = sh
+                done += 1
+                if on_frame:
+                    on_frame(done, n)
+    else:
+        _WORKER["r"] = r
+        for job in jobs:
+            k, sh = _render_to(job)
+            shares[k] = sh
+            done += 1
+            if on_frame:
+                on_frame(done, n)
+    # remove frames of an earlier, longer render into the same folder
+    for cam in ("left", "right"):
+        for p in (out / cam).glob("*.png"):
+            if p.stem.isdigit() and int(p.stem) >= n:
+                p.unlink()
+    cam = cfg.camera
+    calib = {"f": cam.f, "cx": float(r.K.cx), "cy": float(r.K.cy), "baseline": cam.baseline,
+             "width": cam.width, "height": cam.height, "rate_hz": cfg.drive.rate_hz}
+    head = ("# emse3 render: rectified stereo calibration (px, m, Hz). The nominal calibration:\n"
+            f"# the images carry a disparity bias of {cam.disparity_bias_px} px "
+            "(right image shifted right) that this file does not.\n")
+    _atomic_bytes(out / "calib.yaml", (head + yaml.safe_dump(calib, sort_keys=False)).encode())
+    poses = r.poses
+    write_ground_truth(out, poses, cfg.drive.rate_hz)
+    _atomic_bytes(out / "scene.yaml",
+                  ("# emse3 render: the resolved scene; `emse3 render --config scene.yaml` "
+                   "regenerates it\n" + yaml.safe_dump(to_dict(cfg), sort_keys=False)).encode())
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    return {"frames": n, "loop_length_m": float(r.scene.drive.loop_length),
+            "path_length_m": float(steps.sum()), "moving_share_mean": float(shares.mean()),
+            "rate_hz": cfg.drive.rate_hz}
