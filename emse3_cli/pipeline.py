@@ -45,7 +45,8 @@ from .stereo import landmarks_from_matches
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate
 
-__all__ = ["FrameRecord", "RunResult", "run_sequence", "STAGES", "apply_disparity_offset"]
+__all__ = ["FrameRecord", "RunResult", "Tracker", "run_sequence", "run_trackers", "STAGES",
+           "apply_disparity_offset"]
 
 _CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
 
@@ -231,13 +232,6 @@ class OffsetEstimator:
         return self.value
 
 
-def _close(t: dict, since: float) -> float:
-    """Set ``t["total"]`` (ms of wall time since the end of the previous frame); returns now."""
-    now = time.perf_counter()
-    t["total"] = (now - since) * 1e3
-    return now
-
-
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
@@ -335,9 +329,233 @@ def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Pr
     return None, None, None, n_h, "; ".join(reasons)
 
 
+class Tracker:
+    """One selector's half of the pipeline: landmarks, estimate, prior, offset, chaining.
+
+    The front end (load, extract, match; :func:`run_trackers`) is shared by every tracker of a
+    pass; each tracker keeps its own random stream (``RunConfig.seed``), constant-velocity prior,
+    disparity-offset estimate and chained trajectory, so a tracker in a shared pass produces
+    exactly the records that ``run_sequence`` with its config alone produces.
+    """
+
+    def __init__(self, config: RunConfig, calib, n: int):
+        cfg = self.cfg = config
+        self.calib = calib
+        limits = [m for m in (cfg.max_depth_m, None if cfg.max_depth_baselines is None
+                              else cfg.max_depth_baselines * calib.baseline) if m is not None]
+        self.max_depth = min(limits) if limits else None
+        self.rng = np.random.default_rng(cfg.seed)
+        self.sig_d = np.diag([cfg.process_noise_trans_m ** 2] * 3
+                             + [cfg.process_noise_rot_rad ** 2] * 3)
+        self.floor_prior = np.diag([cfg.prior_trans_floor_m ** 2] * 3
+                                   + [cfg.prior_rot_floor_rad ** 2] * 3)
+        self.floor_bridge = np.diag([cfg.bridge_min_sigma_trans_m ** 2] * 3
+                                    + [cfg.bridge_min_sigma_rot_rad ** 2] * 3)
+        self.records: list[FrameRecord] = []
+        self.poses = np.zeros((n, 4, 4))
+        self.pose_covs = np.zeros((n, 6, 6))
+        self.motion_covs = np.zeros((n, 6, 6))
+        self.offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
+                                      cfg.disparity_offset_prior_sigma_px,
+                                      cfg.disparity_offset_max_px,
+                                      cfg.disparity_offset_min_disparity_px,
+                                      cfg.disparity_offset_max_chi2_dof)
+        self.last_motion = np.eye(4)   # T_prev_curr of the previous frame (constant velocity)
+        self.last_cov = None           # its covariance, rotvec_left; None before the first one
+        self.own_ms = 0.0              # ms spent in this tracker's own stages
+
+    def first(self, timestamp: float, counts: dict, t: dict) -> FrameRecord:
+        """Frame 0: the identity."""
+        for s in STAGES[2:]:
+            t[s] = 0.0
+        self.poses[0] = np.eye(4)
+        rec = FrameRecord(0, timestamp, "first", "", n_matches=0, n_landmarks=0,
+                          n_hypotheses=0, n_inliers=0, iterations=0, p_inlier=-1.0, method="",
+                          motion=np.eye(4), motion_cov=np.zeros((6, 6)), pose=np.eye(4),
+                          pose_cov=np.zeros((6, 6)), timings_ms=t,
+                          disparity_offset_px=self.offset.value, **counts)
+        self.records.append(rec)
+        return rec
+
+    def step(self, k: int, timestamp: float, raw_matches: Matches, counts: dict,
+             t: dict) -> FrameRecord:
+        """Frame k >= 1 from its raw quad matches with frame k-1; ``t`` holds the front end's
+        timings (load, extract, match) and receives this tracker's (landmarks, hypotheses,
+        select; ``total`` = front + own)."""
+        cfg, calib, mc = self.cfg, self.calib, self.cfg.matcher
+        t0 = time.perf_counter()
+        d_used = self.offset.value
+        matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
+                              calib, self.max_depth)
+        t3 = time.perf_counter()
+        t["match"] += (t3 - t0) * 1e3
+        lms = (landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches)
+               else None)
+        t4 = time.perf_counter()
+        t["landmarks"] = (t4 - t3) * 1e3
+        n_lms = 0 if lms is None else len(lms)
+
+        prior = None
+        if self.last_cov is not None:
+            pc = self.last_cov + self.sig_d + self.floor_prior
+            prior = Prior(SE3.from_matrix(self.last_motion), pc, "rotvec_left")
+
+        est, motion, cov, n_h, reason = None, None, None, 0, ""
+        if n_lms < cfg.min_landmarks:
+            reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
+            t["hypotheses"] = t["select"] = 0.0
+        else:
+            try:
+                est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior,
+                                                          self.rng, t)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
+                est, motion, cov, reason = None, None, None, f"estimator error: {e}"
+                t.setdefault("hypotheses", 0.0)
+                t.setdefault("select", 0.0)
+        n_inl = iters = 0
+        p_in = -1.0
+        method = cfg.selector
+        if est is not None:
+            method = est.method
+            n_inl = int(np.sum(est.inliers))
+            iters = int(est.iterations)
+            pi = est.diagnostics.get("p_inlier")
+            p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
+        if motion is None:
+            status = "bridged"
+            motion = self.last_motion.copy()
+            base = self.last_cov if self.last_cov is not None else np.zeros((6, 6))
+            cov = cfg.bridge_cov_inflation * (base + self.sig_d) + self.floor_bridge
+        else:
+            status = "ok"
+        pose = self.poses[k - 1] @ motion
+        pcov = compose_cov(self.poses[k - 1], self.pose_covs[k - 1], motion, cov)
+        self.poses[k], self.pose_covs[k], self.motion_covs[k] = pose, pcov, cov
+        if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
+            self.last_motion, self.last_cov = motion, cov
+            if cfg.estimate_disparity_offset:
+                t5 = time.perf_counter()
+                # the offset-0 disparities of the quads used (same rows as the inlier mask)
+                shift = np.array([0.0, 0.0, d_used, 0.0])
+                m0 = Matches(matches.prev + shift, matches.curr + shift, matches.cov_prev,
+                             matches.cov_curr)
+                self.offset.update(m0, est.inliers, est.motion, calib, cfg.bias_correction,
+                                   mc.min_disparity_px)
+                t["select"] += (time.perf_counter() - t5) * 1e3
+        own = (time.perf_counter() - t0) * 1e3
+        self.own_ms += own
+        t["total"] = t.get("front", 0.0) + own
+        t.pop("front", None)
+        rec = FrameRecord(k, timestamp, status, reason,
+                          n_matches=len(matches), n_landmarks=n_lms, n_hypotheses=n_h,
+                          n_inliers=n_inl, iterations=iters, p_inlier=p_in, method=method,
+                          motion=motion, motion_cov=cov, pose=pose, pose_cov=pcov,
+                          timings_ms=t, disparity_offset_px=d_used, **counts)
+        self.records.append(rec)
+        return rec
+
+    def result(self, timestamps: np.ndarray, wall_s: float) -> RunResult:
+        n = len(self.records)
+        return RunResult(tuple(self.records), self.poses[:n], self.pose_covs[:n],
+                         self.motion_covs[:n], np.asarray(timestamps, float)[:n].copy(), wall_s,
+                         n / wall_s if wall_s > 0 else 0.0, self.cfg)
+
+
+def run_trackers(seq, configs: list[RunConfig],
+                 on_frame: Callable[[int, FrameRecord], None] | None = None) -> list[RunResult]:
+    """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
+
+    Each frame is loaded, its features extracted and matched to frame k-1 once (with the
+    matcher of ``configs[0]``; all configs must have the same ``matcher``), then every tracker
+    (:class:`Tracker`) estimates its own motion from the same raw quad matches. A tracker's
+    records equal those of ``run_sequence`` with its config alone.
+
+    Parameters
+    ----------
+    seq : Sequence   (or any object with ``calib``, ``timestamps`` (N,), ``__len__`` and
+        ``load(i) -> (left, right)`` uint8 (H, W))
+    configs : list of RunConfig
+    on_frame : callable(tracker index, FrameRecord), optional   called as each record is done
+
+    Returns
+    -------
+    list of RunResult, one per config. With one config ``wall_s`` is the pass's wall time; with
+    several it is the shared front end's time plus the tracker's own (what a run of that tracker
+    alone would have taken, without the other trackers).
+    """
+    if not configs:
+        raise ValueError("run_trackers needs at least one config")
+    mc = configs[0].matcher
+    if any(c.matcher != mc for c in configs[1:]):
+        raise ValueError("trackers sharing a front end need the same matcher config")
+    calib = seq.calib
+    n = len(seq)
+    trackers = [Tracker(c, calib, n) for c in configs]
+    prefetch = configs[0].prefetch
+    prev_feat: FrameFeatures | None = None
+    front_ms = 0.0
+
+    def front(i: int):
+        """Load and extract frame i: (features, load ms, extract ms)."""
+        a = time.perf_counter()
+        left, right = seq.load(i)
+        b = time.perf_counter()
+        f = extract_frame(left, right, calib, mc)
+        return f, (b - a) * 1e3, (time.perf_counter() - b) * 1e3
+
+    # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
+    # releases the GIL); results are identical to the sequential order
+    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n > 1 else None
+    nxt = pool.submit(front, 0) if pool is not None else None
+    run_t0 = time.perf_counter()
+    tk = run_t0
+    try:
+        for k in range(n):  # a loop over frames
+            t: dict[str, float] = {}
+            if pool is not None:
+                feat, t["load"], t["extract"] = nxt.result()
+                if k + 1 < n:
+                    nxt = pool.submit(front, k + 1)
+            else:
+                feat, t["load"], t["extract"] = front(k)
+            counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
+            ts = float(seq.timestamps[k])
+            if k == 0:
+                now = time.perf_counter()
+                t["total"] = (now - tk) * 1e3
+                front_ms += t["total"]
+                tk = now
+                for i, tr in enumerate(trackers):
+                    rec = tr.first(ts, counts, dict(t))
+                    if on_frame is not None:
+                        on_frame(i, rec)
+                prev_feat = feat
+                continue
+            t2 = time.perf_counter()
+            raw_matches = match_frames(prev_feat, feat, mc)
+            now = time.perf_counter()
+            t["match"] = (now - t2) * 1e3
+            t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
+            front_ms += t["front"]
+            for i, tr in enumerate(trackers):
+                rec = tr.step(k, ts, raw_matches, counts, dict(t))
+                if on_frame is not None:
+                    on_frame(i, rec)
+            tk = time.perf_counter()
+            prev_feat = feat
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    wall = time.perf_counter() - run_t0
+    if len(trackers) == 1:
+        return [trackers[0].result(seq.timestamps, wall)]
+    return [tr.result(seq.timestamps, (front_ms + tr.own_ms) * 1e-3) for tr in trackers]
+
+
 def run_sequence(seq, config: RunConfig = RunConfig(),
                  on_frame: Callable[[FrameRecord], None] | None = None) -> RunResult:
-    """Estimate the trajectory of a stereo sequence (module docstring).
+    """Estimate the trajectory of a stereo sequence (module docstring): :func:`run_trackers`
+    with one tracker.
 
     Parameters
     ----------
@@ -355,147 +573,8 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
     ------
     UserError   from loading (a missing or unreadable image) or the matcher (size mismatch).
     """
-    cfg = config
-    calib = seq.calib
-    limits = [m for m in (cfg.max_depth_m, None if cfg.max_depth_baselines is None
-                          else cfg.max_depth_baselines * calib.baseline) if m is not None]
-    max_depth = min(limits) if limits else None
-    n = len(seq)
-    rng = np.random.default_rng(cfg.seed)
-    mc = cfg.matcher
-    sig_d = np.diag([cfg.process_noise_trans_m ** 2] * 3 + [cfg.process_noise_rot_rad ** 2] * 3)
-    floor_prior = np.diag([cfg.prior_trans_floor_m ** 2] * 3 + [cfg.prior_rot_floor_rad ** 2] * 3)
-    floor_bridge = np.diag([cfg.bridge_min_sigma_trans_m ** 2] * 3
-                           + [cfg.bridge_min_sigma_rot_rad ** 2] * 3)
-    records: list[FrameRecord] = []
-    poses = np.zeros((n, 4, 4))
-    pose_covs = np.zeros((n, 6, 6))
-    motion_covs = np.zeros((n, 6, 6))
-    prev_feat: FrameFeatures | None = None
-    offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
-                             cfg.disparity_offset_prior_sigma_px, cfg.disparity_offset_max_px,
-                             cfg.disparity_offset_min_disparity_px,
-                             cfg.disparity_offset_max_chi2_dof)
-    last_motion = np.eye(4)        # T_prev_curr of the previous frame (constant velocity)
-    last_cov = None                # its covariance, rotvec_left; None before the first estimate
-
-    def front(i: int):
-        """Load and extract frame i: (features, load ms, extract ms)."""
-        a = time.perf_counter()
-        left, right = seq.load(i)
-        b = time.perf_counter()
-        f = extract_frame(left, right, calib, mc)
-        return f, (b - a) * 1e3, (time.perf_counter() - b) * 1e3
-
-    # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
-    # releases the GIL); results are identical to the sequential order
-    pool = ThreadPoolExecutor(max_workers=1) if cfg.prefetch and n > 1 else None
-    nxt = pool.submit(front, 0) if pool is not None else None
-    run_t0 = time.perf_counter()
-    tk = run_t0
-    try:
-        for k in range(n):  # a loop over frames
-            t: dict[str, float] = {}
-            if pool is not None:
-                feat, t["load"], t["extract"] = nxt.result()
-                if k + 1 < n:
-                    nxt = pool.submit(front, k + 1)
-            else:
-                feat, t["load"], t["extract"] = front(k)
-            t2 = time.perf_counter()
-            counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
-            if k == 0:
-                for s in STAGES[2:]:
-                    t[s] = 0.0
-                tk = _close(t, tk)
-                poses[0] = np.eye(4)
-                rec = FrameRecord(0, float(seq.timestamps[0]), "first", "", n_matches=0,
-                                  n_landmarks=0, n_hypotheses=0, n_inliers=0, iterations=0,
-                                  p_inlier=-1.0, method="", motion=np.eye(4),
-                                  motion_cov=np.zeros((6, 6)), pose=np.eye(4),
-                                  pose_cov=np.zeros((6, 6)), timings_ms=t,
-                                  disparity_offset_px=offset.value, **counts)
-                records.append(rec)
-                prev_feat = feat
-                if on_frame is not None:
-                    on_frame(rec)
-                continue
-            raw_matches = match_frames(prev_feat, feat, mc)
-            d_used = offset.value
-            matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
-                                  calib, max_depth)
-            t3 = time.perf_counter()
-            t["match"] = (t3 - t2) * 1e3
-            lms = (landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches)
-                   else None)
-            t4 = time.perf_counter()
-            t["landmarks"] = (t4 - t3) * 1e3
-            n_lms = 0 if lms is None else len(lms)
-
-            prior = None
-            if last_cov is not None:
-                pc = last_cov + sig_d + floor_prior
-                prior = Prior(SE3.from_matrix(last_motion), pc, "rotvec_left")
-
-            est, motion, cov, n_h, reason = None, None, None, 0, ""
-            if n_lms < cfg.min_landmarks:
-                reason = f"{n_lms} landmarks < min_landmarks {cfg.min_landmarks}"
-                t["hypotheses"] = t["select"] = 0.0
-            else:
-                try:
-                    est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior,
-                                                              rng, t)
-                except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
-                    est, motion, cov, reason = None, None, None, f"estimator error: {e}"
-                    t.setdefault("hypotheses", 0.0)
-                    t.setdefault("select", 0.0)
-            n_inl = iters = 0
-            p_in = -1.0
-            method = cfg.selector
-            if est is not None:
-                method = est.method
-                n_inl = int(np.sum(est.inliers))
-                iters = int(est.iterations)
-                pi = est.diagnostics.get("p_inlier")
-                p_in = float(pi) if pi is not None and np.isfinite(pi) else -1.0
-            if motion is None:
-                status = "bridged"
-                motion = last_motion.copy()
-                base = last_cov if last_cov is not None else np.zeros((6, 6))
-                cov = cfg.bridge_cov_inflation * (base + sig_d) + floor_bridge
-            else:
-                status = "ok"
-            pose = poses[k - 1] @ motion
-            pcov = compose_cov(poses[k - 1], pose_covs[k - 1], motion, cov)
-            poses[k], pose_covs[k], motion_covs[k] = pose, pcov, cov
-            if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
-                last_motion, last_cov = motion, cov
-                if cfg.estimate_disparity_offset:
-                    t5 = time.perf_counter()
-                    # the offset-0 disparities of the quads used (same rows as the inlier mask)
-                    shift = np.array([0.0, 0.0, d_used, 0.0])
-                    m0 = Matches(matches.prev + shift, matches.curr + shift, matches.cov_prev,
-                                 matches.cov_curr)
-                    offset.update(m0, est.inliers, est.motion, calib, cfg.bias_correction,
-                                  mc.min_disparity_px)
-                    t["select"] += (time.perf_counter() - t5) * 1e3
-            tk = _close(t, tk)
-            rec = FrameRecord(k, float(seq.timestamps[k]), status, reason,
-                              n_matches=len(matches), n_landmarks=n_lms, n_hypotheses=n_h,
-                              n_inliers=n_inl, iterations=iters, p_inlier=p_in, method=method,
-                              motion=motion, motion_cov=cov, pose=pose, pose_cov=pcov,
-                              timings_ms=t, disparity_offset_px=d_used, **counts)
-            records.append(rec)
-            prev_feat = feat
-            if on_frame is not None:
-                on_frame(rec)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-    wall = time.perf_counter() - run_t0
-    return RunResult(tuple(records), poses, pose_covs, motion_covs,
-                     np.asarray(seq.timestamps, float).copy(), wall,
-                     n / wall if wall > 0 else 0.0, cfg)
+    cb = None if on_frame is None else (lambda i, rec: on_frame(rec))
+    return run_trackers(seq, [config], cb)[0]
 
 
 def build_report(result: RunResult, seq=None) -> dict:

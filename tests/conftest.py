@@ -1,6 +1,7 @@
 """Shared test fixtures. Real data is read from ../shared/data beside the checkout (never copied)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -9,10 +10,19 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
+#: set by .ci/run: there an absent ../shared/data fails the suite instead of skipping
+REQUIRE_SHARED = os.environ.get("EMSE3_REQUIRE_SHARED", "") not in ("", "0")
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """Path of ../shared/data; the suite needs it (CI lays a copy of shared/ beside the clone)."""
-    assert SHARED_DATA.is_dir(), f"{SHARED_DATA} missing: tests read the real data from ../shared/data"
+    """Path of ../shared/data. Absent: the test skips (fails under EMSE3_REQUIRE_SHARED=1, as
+    in CI, which lays a copy of shared/ beside the clone)."""
+    if not SHARED_DATA.is_dir():
+        msg = f"{SHARED_DATA} absent: this test reads the real data in ../shared/data"
+        if REQUIRE_SHARED:
+            pytest.fail(msg + " (EMSE3_REQUIRE_SHARED is set)")
+        pytest.skip(msg)
     return SHARED_DATA
 
 

@@ -1,8 +1,12 @@
 """``emse3 compare``: EM-SE(3) against RANSAC and the OpenCV peer on one real stereo sequence.
 
-Every selector is a complete ``emse3 run`` (:func:`emse3_cli.commands.run.execute_run`) into
-``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json`` and
-``DIR/compare_top.png``. Logs and progress on stderr, the comparison table on stdout.
+One pass over the frames (:func:`emse3_cli.commands.run.execute_runs`): each frame is loaded,
+matched and triangulated once, and every selector estimates its own motion from the same quad
+matches, with its own prior, random stream, disparity-offset estimate and chained trajectory
+(so each equals ``emse3 run --selector`` with the same config). Each selector gets a complete run
+folder ``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json`` and
+``DIR/compare_top.png``. A selector's ``fps`` is what it would reach alone: the shared front end's
+time plus its own. Logs and progress on stderr, the comparison table on stdout.
 """
 from __future__ import annotations
 
@@ -17,7 +21,7 @@ from rich.table import Table
 
 from .. import __version__
 from ..errors import UserError
-from .run import CALIB_OPTION, GT_OPTION, execute_run, load_run_config
+from .run import CALIB_OPTION, GT_OPTION, execute_runs, load_run_config
 
 DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
 
@@ -108,10 +112,10 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     has_gt = seq.gt_poses is not None
     err.print(f"emse3 {__version__} compare: {seq.name} ({seq.layout}, {len(seq)} frames), "
               f"selectors {', '.join(selectors)} -> {outdir}")
+    cfgs = [load_run_config(config_path, sel, fast) for sel in selectors]
+    reps = execute_runs(seq, cfgs, [outdir / sel for sel in selectors], err)
     rows, trajectories = [], {}
-    for i, sel in enumerate(selectors, 1):
-        err.rule(f"[bold]{i}/{len(selectors)}: {sel}[/]")
-        rep = execute_run(sequence, calib, config_path, gt, str(outdir / sel), sel, fast, err)
+    for sel, rep in zip(selectors, reps):
         rows.append(_row(rep, has_gt))
         trajectories[sel] = read_kitti(outdir / sel / "poses.txt")
     columns = list(BASE_COLUMNS) + (list(GT_COLUMNS) if has_gt else []) + ["run_dir"]
@@ -181,7 +185,8 @@ def compare_table(result: dict) -> Table:
 def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo SEQUENCE folder.
 
-    Runs `emse3 run` once per selector into OUT/<selector>/ (each a complete run folder), then
+    One pass over the frames (features and matches once, every selector on the same matches)
+    into OUT/<selector>/ (each a complete run folder, as `emse3 run` writes it), then
     writes OUT/compare.csv and OUT/compare.json (one row per selector: frames, bridged and
     fallback frames, distance, loop closure, fps, and with ground truth end-point error, RPE,
     ATE and the KITTI metric) and OUT/compare_top.png (top view, every trajectory and the

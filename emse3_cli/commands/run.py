@@ -6,6 +6,7 @@ summary table on stdout.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -83,10 +84,7 @@ def _summary_table(rep: dict) -> Table:
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
                 out: str | None, selector: str | None, fast: bool, err: Console) -> dict:
     """Open, run, write; returns the report dict. Raises UserError for user mistakes."""
-    from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
-    from ..pipeline import build_report, run_sequence
-    from ..plots_run import trajectory_top_view
     cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
@@ -94,35 +92,58 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     err.print(_calib_line(seq))
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
               f"{cfg.hypotheses} hypotheses, ground truth: {seq.gt_source or 'none'}")
-    writer = ResultWriter(outdir, {"emse3_version": __version__, **to_dict(cfg)})
-    fps_text = {"v": "-"}
+    return execute_runs(seq, [cfg], [outdir], err)[0]
+
+
+def execute_runs(seq, cfgs: list, outdirs: list[Path], err: Console) -> list[dict]:
+    """Run one or more configs over ``seq`` in one pass (shared front end,
+    :func:`emse3_cli.pipeline.run_trackers`), each into its own run folder; returns the reports.
+
+    Every folder is exactly what ``emse3 run`` writes, rows and poses written as the run goes.
+    """
+    from ..io.results import ResultWriter
+    from ..pipeline import build_report, run_trackers
+    from ..plots_run import trajectory_top_view
+    writers = []
     try:
-        with Progress(TextColumn("[bold]run[/]"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("frames"), TextColumn("{task.fields[fps]} fps"),
-                      TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
-                      TimeRemainingColumn(), console=err) as prog:
+        for cfg, outdir in zip(cfgs, outdirs):
+            writers.append(ResultWriter(outdir, {"emse3_version": __version__, **to_dict(cfg)}))
+        names = ", ".join(c.selector for c in cfgs)
+        with Progress(TextColumn(f"[bold]run[/] {names if len(cfgs) > 1 else ''}"), BarColumn(),
+                      MofNCompleteColumn(), TextColumn("frames"),
+                      TextColumn("{task.fields[fps]} fps"), TextColumn("{task.fields[status]}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
             task = prog.add_task("run", total=len(seq), fps="-", status="")
-            state = {"n": 0, "ms": 0.0, "bridged": 0}
+            state = {"n": 0, "ms": 0.0, "bridged": [0] * len(cfgs)}
+            last = len(cfgs) - 1
 
-            def on_frame(rec):
-                writer.frame(rec)
+            def on_frame(i, rec):
+                writers[i].frame(rec)
+                state["bridged"][i] += rec.status == "bridged"
+                if i != last:
+                    return
                 state["n"] += 1
-                state["ms"] += rec.timings_ms.get("total", 0.0)
-                state["bridged"] += rec.status == "bridged"
-                fps_text["v"] = f"{1e3 * state['n'] / max(state['ms'], 1e-9):.1f}"
-                prog.update(task, advance=1, fps=fps_text["v"],
-                            status=f"{state['bridged']} bridged" if state["bridged"] else "")
+                state["ms"] = time.perf_counter() - t_start
+                fps = state["n"] / max(state["ms"], 1e-9)
+                nb = sum(state["bridged"])
+                prog.update(task, advance=1, fps=f"{fps:.1f}",
+                            status=f"{nb} bridged" if nb else "")
 
-            result = run_sequence(seq, cfg, on_frame=on_frame)
+            t_start = time.perf_counter()
+            results = run_trackers(seq, list(cfgs), on_frame=on_frame)
     finally:
-        writer.close()
-    rep = build_report(result, seq)
-    writer.finish(result, rep)
-    trajectory_top_view(result.poses, outdir / "trajectory_top.png", gt=seq.gt_poses,
-                        bridged=np.array([f.status == "bridged" for f in result.frames]),
-                        title=f"{seq.name}: {cfg.selector} ({cfg.matcher.detector})")
-    rep["out"] = str(outdir)
-    return rep
+        for w in writers:
+            w.close()
+    reps = []
+    for cfg, outdir, w, result in zip(cfgs, outdirs, writers, results):
+        rep = build_report(result, seq)
+        w.finish(result, rep)
+        trajectory_top_view(result.poses, outdir / "trajectory_top.png", gt=seq.gt_poses,
+                            bridged=np.array([f.status == "bridged" for f in result.frames]),
+                            title=f"{seq.name}: {cfg.selector} ({cfg.matcher.detector})")
+        rep["out"] = str(outdir)
+        reps.append(rep)
+    return reps
 
 
 def print_summary(rep: dict, err: Console) -> None:

@@ -2,8 +2,9 @@
 
 Two presets share these defaults and differ only in the loop and its length:
 
-- ``demo``: a 60 m x 40 m block with 12 m corners (about 239 m of loop, 275 frames at 10 Hz);
-- ``long``: a 360 m x 150 m block with 15 m corners (about 1.11 km, about 1150 frames at 10 Hz).
+- ``demo``: straights of 44 m and 12 m with 10 m corners: a 174.8 m loop, 311 frames at 10 Hz
+  (sized so that the whole ``emse3 demo`` fits in about three minutes on 2 cores);
+- ``long``: straights of 360 m and 150 m with 15 m corners: a 1114 m loop, 1321 frames.
 
 The frame rate defaults to KITTI's 10 Hz rather than the paper's 30 Hz: at urban speeds it gives
 KITTI-like motions of about 1 m per frame, and a loop of a few hundred metres in a few hundred
@@ -51,9 +52,9 @@ class CameraConfig:
 class LoopConfig:
     """The closed street loop: a rounded rectangle driven clockwise (right turns) seen from above."""
 
-    length_x_m: float = 60.0        # m, straight part of the east-west sides
-    length_z_m: float = 40.0        # m, straight part of the north-south sides
-    corner_radius_m: float = 12.0   # m, radius of the four corners (of the driven lane)
+    length_x_m: float = 44.0        # m, straight part of the east-west sides
+    length_z_m: float = 12.0        # m, straight part of the north-south sides
+    corner_radius_m: float = 10.0   # m, radius of the four corners (of the driven lane)
     lane_width_m: float = 3.5       # m, the vehicle drives the centre of the right lane of two
     sidewalk_m: float = 3.0         # m, sidewalk between road edge and facades
 
@@ -69,12 +70,13 @@ class DriveConfig:
     """The vehicle's speed profile and body motion along the loop."""
 
     rate_hz: float = 10.0           # Hz, frame rate (KITTI's; the paper's rig ran at 30 Hz)
-    cruise_mps: float = 10.0        # m/s on the straights (36 km/h)
-    corner_mps: float = 5.0         # m/s in the corners (lateral acceleration ~2 m/s^2)
-    accel_mps2: float = 1.5         # m/s^2, largest acceleration
-    brake_mps2: float = 2.5         # m/s^2, largest deceleration
-    stops_m: tuple[float, ...] = (110.0,)  # m along the loop where the vehicle stops
-    stop_s: float = 3.0             # s standing at each stop
+    cruise_mps: float = 12.0        # m/s on the straights (43 km/h)
+    corner_mps: float = 6.5         # m/s in the corners (lateral acceleration 4 m/s^2 at 10 m)
+    accel_mps2: float = 2.5         # m/s^2, largest acceleration
+    brake_mps2: float = 3.0         # m/s^2, largest deceleration
+    stops_m: tuple[float, ...] = (50.0,)  # m along the loop where the vehicle stops (walkers
+    #                                 cross 8 m ahead of each stop)
+    stop_s: float = 2.0             # s standing at each stop
     start_standing_s: float = 0.3   # s standing before driving off (and after arriving)
     pitch_per_mps2_deg: float = 0.4  # deg of pitch (nose down) per m/s^2 of deceleration
     roll_per_mps2_deg: float = 0.5  # deg of roll per m/s^2 of lateral acceleration
@@ -174,11 +176,12 @@ class RenderConfig:
 
 
 PRESETS: dict[str, RenderConfig] = {
-    "demo": RenderConfig(),
+    "demo": RenderConfig(),     # the defaults above
     "long": RenderConfig(
         preset="long",
         loop=LoopConfig(length_x_m=360.0, length_z_m=150.0, corner_radius_m=15.0),
-        drive=DriveConfig(cruise_mps=12.0, corner_mps=5.5, stops_m=(200.0, 640.0)),
+        drive=DriveConfig(corner_mps=5.5, accel_mps2=1.5, brake_mps2=2.5,
+                          stops_m=(200.0, 640.0), stop_s=3.0),
         city=CityConfig(open_squares=6),
         traffic=TrafficConfig(oncoming_cars=20, crossing_pedestrians=6)),
 }

@@ -128,25 +128,27 @@ class LoopPath:
         corner arcs, the others to the nearer straight.
         """
         a, b, R = self.a, self.b, self.R
-        x = np.asarray(x, float)
-        z = np.asarray(z, float)
+        x = np.asarray(x)
+        z = np.asarray(z)
         qx, qz = np.abs(x) - a, np.abs(z) - b
-        corner = (qx > 0) & (qz > 0)
-        ew = ~corner & (qx > qz)       # west or east straight
-        l = np.where(corner, np.hypot(np.maximum(qx, 0), np.maximum(qz, 0)) - R,
-                     np.where(ew, qx - R, qz - R))
         q = np.pi * R / 2
         L = self.length
-        # arcs: heading from the corner centre, psi = atan2(dz, -dx) in [0, 2 pi)
-        cx, cz = np.sign(x) * a, np.sign(z) * b
-        psi = np.mod(np.arctan2(z - cz, -(x - cx)), 2 * np.pi)
-        s_arc = np.select([(x < 0) & (z > 0), (x > 0) & (z > 0), (x > 0) & (z < 0)],
-                          [b + R * psi, b + q + 2 * a + R * (psi - np.pi / 2),
-                           3 * b + 2 * q + 2 * a + R * (psi - np.pi)],
-                          3 * b + 3 * q + 4 * a + R * (psi - 1.5 * np.pi))
-        s_ew = np.where(x < 0, np.mod(z, L), b + 2 * q + 2 * a + (b - z))
-        s_ns = np.where(z > 0, b + q + (x + a), 3 * b + 3 * q + 2 * a + (a - x))
-        s = np.where(corner, s_arc, np.where(ew, s_ew, s_ns))
+        ew = qx > qz                   # nearer to the west or east straight
+        l = np.where(ew, qx, qz) - R
+        s = np.where(ew, np.where(x < 0, z, b + 2 * q + 2 * a + (b - z)),
+                     np.where(z > 0, b + q + (x + a), 3 * b + 3 * q + 2 * a + (a - x)))
+        corner = np.flatnonzero(((qx > 0) & (qz > 0)).ravel())
+        if len(corner):               # corner regions map to the arcs
+            xc, zc = x.ravel()[corner], z.ravel()[corner]
+            cx, cz = np.where(xc > 0, a, -a), np.where(zc > 0, b, -b)
+            l.ravel()[corner] = np.hypot(xc - cx, zc - cz) - R
+            # heading on the arc: psi = atan2(dz, -dx) in [0, 2 pi)
+            psi = np.mod(np.arctan2(zc - cz, cx - xc), 2 * np.pi)
+            s.ravel()[corner] = np.select(
+                [(xc < 0) & (zc > 0), (xc > 0) & (zc > 0), (xc > 0) & (zc < 0)],
+                [b + R * psi, b + q + 2 * a + R * (psi - np.pi / 2),
+                 3 * b + 2 * q + 2 * a + R * (psi - np.pi)],
+                3 * b + 3 * q + 4 * a + R * (psi - 1.5 * np.pi))
         return np.mod(s, L), l
 
 
@@ -168,7 +170,7 @@ def _speed_profile(path: LoopPath, d: DriveConfig, ds: float = 0.05):
     n = int(np.ceil(L / ds))
     s = np.linspace(0.0, L, n + 1)
     curv = path.curvature(s)
-    vmax = np.where(curv > 0, d.corner_mps, d.cruise_mps)
+    vmax = np.where(curv > 0, float(d.corner_mps), float(d.cruise_mps))
     vmax[0] = vmax[-1] = 0.0
     stop_idx = [int(np.argmin(np.abs(s - x))) for x in d.stops_m if 0 < x < L]
     vmax[stop_idx] = 0.0

@@ -15,13 +15,13 @@ from .config import MovingObject, RenderConfig
 from .path import Drive, LoopPath, heading_matrix
 
 __all__ = ["Quads", "Scene", "build_scene", "GROUND", "FACADE", "VEHICLE", "PERSON",
-           "OBJECT_SIZES"]
+           "OBJECT_SIZES", "BRICKS", "WINDOWS", "ADVERT"]
 
 GROUND, FACADE, VEHICLE, PERSON = 0, 1, 2, 3
 #: (width across, height, length along the heading), m
 OBJECT_SIZES = {"car": (1.8, 1.5, 4.5), "truck": (2.5, 3.5, 10.0), "pedestrian": (0.6, 1.8, 0.4)}
-#: texture pattern bits
-BRICKS, WINDOWS = 1, 2
+#: texture pattern bits (ADVERT: a lorry's printed sides and back, rich in features)
+BRICKS, WINDOWS, ADVERT = 1, 2, 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,7 +166,8 @@ class Scene:
             o = self.objects[i]
             mat = PERSON if o.kind == "pedestrian" else VEHICLE
             parts.append(_box_quads(pose[0], pose[1], OBJECT_SIZES[o.kind], mat,
-                                    float(self.object_albedo[i]), self.object_offset[i], 0, i))
+                                    float(self.object_albedo[i]), self.object_offset[i],
+                                    ADVERT if o.kind == "truck" else 0, i))
         return Quads.concat(parts)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .path import LoopPath
 from .raster import ViewBuffers
-from .scene import BRICKS, FACADE, GROUND, PERSON, VEHICLE, WINDOWS, Quads
+from .scene import ADVERT, BRICKS, FACADE, GROUND, PERSON, VEHICLE, WINDOWS, Quads
 
 __all__ = ["NoiseBank", "shade"]
 
@@ -36,14 +36,18 @@ class NoiseBank:
     def _remap(self, i: int, u: np.ndarray, v: np.ndarray, interp: int) -> np.ndarray:
         n = u.size
         if n == 0:
-            return np.zeros(0)
+            return np.zeros(0, np.float32)
         cols = 1024
         rows = -(-n // cols)
         mx = np.zeros(rows * cols, np.float32)
         my = np.zeros(rows * cols, np.float32)
-        uu, vv = u.ravel(), v.ravel()
-        mx[:n] = uu - _LATTICE * np.floor(uu * (1.0 / _LATTICE))   # wrap in float64 first
-        my[:n] = vv - _LATTICE * np.floor(vv * (1.0 / _LATTICE))
+        mx[:n] = u.ravel()
+        my[:n] = v.ravel()
+        # cv2.remap wraps any coordinate (BORDER_WRAP) but holds it in 16 bits: wrap the rare
+        # larger ones first
+        for m in (mx, my):
+            if np.abs(m).max() > 30000:
+                m -= _LATTICE * np.floor(m * (1.0 / _LATTICE))
         out = cv2.remap(self.grids[i % len(self.grids)], mx.reshape(rows, cols),
                         my.reshape(rows, cols), interp, borderMode=cv2.BORDER_WRAP)
         return out.ravel()[:n].reshape(u.shape)
@@ -59,11 +63,15 @@ class NoiseBank:
     def fbm(self, u, v, fp, scales, amps, first: int = 0) -> np.ndarray:
         """Sum of octaves of cell size ``scales`` (m) and amplitude ``amps``, band-limited by fp."""
         out = np.zeros_like(u)
+        fmin, fmax = float(fp.min()) if fp.size else 1.0, float(fp.max()) if fp.size else 1.0
         for k, (s, a) in enumerate(zip(scales, amps)):
-            w = np.clip((s / fp - 1.5) / 1.5, 0.0, 1.0)
-            if not np.any(w > 0):
-                continue
-            out += a * w * self.octave(first + k, u / s, v / s)
+            if s <= 1.5 * fmin:
+                continue                    # too fine everywhere: faded out
+            oct_ = self.octave(first + k, u * (1.0 / s), v * (1.0 / s))
+            if s >= 3.0 * fmax:
+                out += a * oct_             # resolved everywhere: full weight
+            else:
+                out += a * np.clip((s / fp - 1.5) * (1 / 1.5), 0.0, 1.0) * oct_
         return out
 
 
@@ -193,7 +201,11 @@ def shade(buf: ViewBuffers, quads: Quads, nb: NoiseBank, path: LoopPath, lane: f
         elif m == FACADE:
             val = _facade(nb, u, v, f, albedo[q], quads.pattern[q], height[q])
         elif m == VEHICLE:
-            val = _vehicle(nb, u, v, f, albedo[q], height[q], np.abs(nw[q, 1]) < 0.5)
+            wall = np.abs(nw[q, 1]) < 0.5
+            val = _vehicle(nb, u, v, f, albedo[q], height[q], wall)
+            ad = wall & ((quads.pattern[q] & ADVERT) != 0)
+            if np.any(ad):
+                val[ad] = _blotches(nb, u[ad], v[ad], f[ad], albedo[q][ad], (0.08, 0.25, 0.6), 1)
         else:
             val = _blotches(nb, u, v, f, albedo[q], (0.05, 0.15, 0.4), 3)
         flat[idx] = val * light[q]
