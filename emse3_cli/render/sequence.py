@@ -32,7 +32,8 @@ from .raster import Intrinsics, ViewBuffers, rasterize
 from .scene import Scene, build_scene
 from .textures import NoiseBank, shade
 
-__all__ = ["Renderer", "StereoFrame", "render_sequence", "is_complete", "write_ground_truth"]
+__all__ = ["Renderer", "StereoFrame", "RenderedSequence", "render_sequence", "is_complete",
+           "write_ground_truth"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,6 +121,35 @@ class Renderer:
         moving = (bl.qid >= 0) & (quads.obj[np.maximum(bl.qid, 0)] >= 0)
         return StereoFrame(self._sensor(il, k, 0), self._sensor(ir, k, 1), bl, br,
                            float(moving.mean()))
+
+
+class RenderedSequence:
+    """A rendered sequence in memory, with the interface of ``io.sequences.Sequence`` that
+    :func:`emse3_cli.pipeline.run_sequence` needs (``calib``, ``timestamps``, ``gt_poses``,
+    ``len``, ``load(i)``); frames are rendered on demand. ``moving_share(i)`` is the share of
+    left-image pixels on moving objects."""
+
+    def __init__(self, cfg: RenderConfig):
+        from ..types import StereoCalib
+        self.renderer = r = Renderer(cfg)
+        cam = cfg.camera
+        self.calib = StereoCalib(cam.f, r.K.cx, r.K.cy, cam.baseline, cam.width, cam.height)
+        self.timestamps = np.arange(len(r)) / cfg.drive.rate_hz
+        self.gt_poses = r.poses
+        self.name = f"rendered-{cfg.preset}"
+        self._last: tuple[int, StereoFrame] | None = None
+
+    def __len__(self) -> int:
+        return len(self.renderer)
+
+    def frame(self, i: int) -> StereoFrame:
+        if self._last is None or self._last[0] != i:
+            self._last = (i, self.renderer.frame(i))
+        return self._last[1]
+
+    def load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        fr = self.frame(i)
+        return fr.left, fr.right
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
