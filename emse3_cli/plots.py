@@ -14,6 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .io.output import atomic_savefig  # noqa: E402
+
 __all__ = ["synth_errors", "synth_failure_rate", "synth_nees", "synth_timing"]
 
 _CHI2_6_95 = 12.591587243743977
@@ -49,8 +51,10 @@ def _save(fig, path: str | Path, legend_from=None) -> Path:
         fig.tight_layout(rect=(0, 0.035 + 0.045 * rows, 1, 1))
     else:
         fig.tight_layout()
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
+    try:
+        atomic_savefig(fig, p, dpi=120)
+    finally:
+        plt.close(fig)
     return p
 
 

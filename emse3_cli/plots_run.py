@@ -9,6 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .io.output import atomic_savefig  # noqa: E402
+
 __all__ = ["trajectory_top_view"]
 
 
@@ -39,7 +41,8 @@ def trajectory_top_view(poses: np.ndarray, path: str | Path, gt: np.ndarray | No
 
 
 def finish_top_view(fig, ax, path, title: str | None) -> None:
-    """Axes, grid, legend and title of a top view (x right, z forward); save to ``path`` and close."""
+    """Axes, grid, legend and title of a top view (x right, z forward); save to ``path``
+    (atomically) and close."""
     ax.set_xlabel("x (m, right)")
     ax.set_ylabel("z (m, forward)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -48,5 +51,7 @@ def finish_top_view(fig, ax, path, title: str | None) -> None:
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        atomic_savefig(fig, path)
+    finally:
+        plt.close(fig)

@@ -17,7 +17,9 @@ from rich.table import Table
 
 from .. import __version__
 from ..errors import UserError
-from .run import CALIB_OPTION, GT_OPTION, execute_run, load_run_config
+from ..io.output import shown
+from .run import (CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION, effective_config_path, execute_run,
+                  load_run_config)
 
 DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
 
@@ -86,14 +88,19 @@ def _csv_value(v) -> str:
 
 def execute_compare(sequence: str, selectors: list[str], calib: str | None,
                     config_path: str | None, gt: str | None, out: str | None, fast: bool,
-                    err: Console) -> dict:
+                    err: Console, overwrite: bool = False) -> dict:
     """Run every selector into ``out/<selector>/`` and write the comparison; returns it as a dict.
+
+    ``out`` is checked before any run (:func:`emse3_cli.io.output.prepare_output_dir`, command
+    "compare"); ``overwrite`` replaces an earlier comparison's files there (and, through each
+    run, the files of its run folders), never other files.
 
     Returns
     -------
     dict   ``sequence``, ``out``, ``has_gt``, ``columns`` and ``rows`` (one dict per selector,
         keys ``columns`` + ``run_dir``; undefined figures None). Raises UserError for user mistakes.
     """
+    from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
     from ..io.results import json_clean
     from ..io.sequences import open_sequence
     from ..io.trajectory import read_kitti
@@ -101,21 +108,21 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     outdir = Path(out) if out is not None else Path("emse3_compare") / seq.name
-    try:
-        outdir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"{outdir}: cannot create the output folder ({e.strerror})") from None
+    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    od = prepare_output_dir(outdir, "compare", inputs, overwrite,
+                            writes=("compare.csv", "compare.json", "compare_top.png", *selectors))
     has_gt = seq.gt_poses is not None
-    err.print(f"emse3 {__version__} compare: {seq.name} ({seq.layout}, {len(seq)} frames), "
-              f"selectors {', '.join(selectors)} -> {outdir}")
+    err.print(f"emse3 {__version__} compare: {shown(seq.name)} ({seq.layout}, {len(seq)} frames), "
+              f"selectors {', '.join(selectors)} -> {shown(outdir)}", markup=False, highlight=False)
     rows, trajectories = [], {}
     for i, sel in enumerate(selectors, 1):
         err.rule(f"[bold]{i}/{len(selectors)}: {sel}[/]")
-        rep = execute_run(sequence, calib, config_path, gt, str(outdir / sel), sel, fast, err)
+        rep = execute_run(sequence, calib, config_path, gt, str(od.subdir(sel)), sel, fast, err,
+                          overwrite=overwrite)
         rows.append(_row(rep, has_gt))
         trajectories[sel] = read_kitti(outdir / sel / "poses.txt")
     columns = list(BASE_COLUMNS) + (list(GT_COLUMNS) if has_gt else []) + ["run_dir"]
-    with (outdir / "compare.csv").open("w", newline="") as fh:
+    with atomic_open(od.file("compare.csv"), newline="") as fh:
         w = csv.writer(fh)
         w.writerow(columns)
         for r in rows:
@@ -125,9 +132,9 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
                            "gt_source": seq.gt_source},
               "out": str(outdir), "has_gt": has_gt, "fast": fast, "config": config_path,
               "columns": columns, "rows": rows}
-    (outdir / "compare.json").write_text(json.dumps(json_clean(result), indent=2) + "\n")
-    compare_top_view(trajectories, outdir / "compare_top.png",
-                     gt=seq.gt_poses, title=f"{seq.name}: emse3 compare ({rows[0]['detector']})")
+    atomic_write_text(od.file("compare.json"), json.dumps(json_clean(result), indent=2) + "\n")
+    compare_top_view(trajectories, od.file("compare_top.png"), gt=seq.gt_poses,
+                     title=f"{shown(seq.name)}: emse3 compare ({rows[0]['detector']})")
     return result
 
 
@@ -140,7 +147,8 @@ def compare_table(result: dict) -> Table:
     (none when all selectors tie)."""
     rows = result["rows"]
     cols = [c for c in _TABLE if c[0] in result["columns"]]
-    t = Table(title=f"emse3 compare: {result['sequence']['name']} ({rows[0]['detector'] if rows else ''})",
+    name = shown(result["sequence"]["name"])
+    t = Table(title=f"emse3 compare: {name} ({rows[0]['detector'] if rows else ''})",
               caption="* best value of the column (bold green)")
     t.add_column("selector")
     for _, head, _, _ in cols:
@@ -178,7 +186,9 @@ def compare_table(result: dict) -> Table:
 @click.option("--fast", is_flag=True, default=False,
               help="Fast feature mode for every selector: tracked corners (KLT) instead of SIFT "
                    "(configs/run_fast.yaml unless --config is given).")
-def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool) -> None:
+@OVERWRITE_OPTION
+def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool,
+                overwrite: bool) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo SEQUENCE folder.
 
     Runs `emse3 run` once per selector into OUT/<selector>/ (each a complete run folder), then
@@ -190,11 +200,12 @@ def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast
     err = Console(stderr=True)
     try:
         names = parse_selectors(selectors)
-        result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err)
+        result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err,
+                                 overwrite)
     except UserError as e:
         raise click.ClickException(str(e)) from None
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)
     out_console.print(compare_table(result))
-    err.print(f"wrote {result['out']}")
+    err.print(f"wrote {result['out']}", markup=False, highlight=False)

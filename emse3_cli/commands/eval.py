@@ -9,7 +9,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from .. import __version__
 from ..errors import UserError
+from ..io.output import atomic_write_text, check_no_overlap, shown
 from ..evaluation import associate_tum, evaluate
 from ..io.trajectory import read_kitti, read_tum
 
@@ -36,6 +38,28 @@ def _fmt(v) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return f"{v:.6f}"
+
+
+#: the "command" field of the JSON emse3 eval writes: how it knows a file is its own.
+JSON_MARK = "emse3 eval"
+
+
+def check_json_target(json_path: str, inputs: list[str], overwrite: bool) -> None:
+    """Refuse a --json path that is an input, or an existing file emse3 eval did not write
+    (unless ``overwrite``)."""
+    check_no_overlap([json_path], inputs)
+    p = Path(json_path)
+    if not p.exists():
+        return
+    if p.is_dir():
+        raise UserError(f"{shown(p)}: is a folder (pass a file name for --json)")
+    try:
+        ours = json.loads(p.read_text(encoding="utf-8")).get("command") == JSON_MARK
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        ours = False
+    if not ours and not overwrite:
+        raise UserError(f"{shown(p)}: exists and was not written by emse3 eval (pass a new file "
+                        "name, or --overwrite to replace it)")
 
 
 def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -68,7 +92,11 @@ def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.
               default=None, help="Also write the metrics to this JSON file (null = undefined).")
 @click.option("--max-diff", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
               help="TUM only: largest timestamp difference, in seconds, for a matched pair.")
-def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float) -> None:
+@click.option("--overwrite", is_flag=True, default=False,
+              help="Replace an existing --json file that emse3 eval did not write (one it wrote "
+                   "is replaced without this flag).")
+def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float,
+             overwrite: bool) -> None:
     """Compare the estimated trajectory EST with the ground truth GT.
 
     Prints the end-point error, frame-to-frame RPE (as evo_rpe), ATE without and with SE(3)
@@ -76,6 +104,8 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     Both trajectories are T_world_cam poses in metres, starting in the same world frame.
     """
     try:
+        if json_path is not None:
+            check_json_target(json_path, [gt, est], overwrite)
         G, E, extra = _load(gt, est, fmt, max_diff)
         metrics = evaluate(G, E)
     except UserError as e:
@@ -95,9 +125,9 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     Console(width=100).print(table)
 
     if json_path is not None:
-        doc = {"gt": str(gt), "est": str(est), "format": fmt, **extra, "metrics": metrics}
+        doc = {"command": JSON_MARK, "emse3_version": __version__, "gt": shown(gt),
+               "est": shown(est), "format": fmt, **extra, "metrics": metrics}
         try:
-            Path(json_path).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
-                                       encoding="utf-8")
+            atomic_write_text(json_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
         except OSError as e:
             raise click.ClickException(f"{json_path}: cannot write ({e.strerror})") from None

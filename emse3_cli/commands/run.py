@@ -29,8 +29,7 @@ FAST_CONFIG = REPO_ROOT / "configs" / "run_fast.yaml"
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
     from ..run_config import RunConfig, fast_matcher
-    if config_path is None and fast and FAST_CONFIG.is_file():
-        config_path = str(FAST_CONFIG)
+    config_path = effective_config_path(config_path, fast)
     if config_path is not None:
         cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
     else:
@@ -80,9 +79,24 @@ def _summary_table(rep: dict) -> Table:
     return t
 
 
+def effective_config_path(config_path: str | None, fast: bool) -> str | None:
+    """The YAML a run reads: ``--config``, else configs/run_fast.yaml with ``--fast``, else none."""
+    if config_path is None and fast and FAST_CONFIG.is_file():
+        return str(FAST_CONFIG)
+    return config_path
+
+
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
-                out: str | None, selector: str | None, fast: bool, err: Console) -> dict:
-    """Open, run, write; returns the report dict. Raises UserError for user mistakes."""
+                out: str | None, selector: str | None, fast: bool, err: Console,
+                overwrite: bool = False) -> dict:
+    """Open, run, write; returns the report dict. Raises UserError for user mistakes.
+
+    The output folder is checked before anything is written (:func:`prepare_output_dir`):
+    ``overwrite`` replaces an earlier run's files there (only those). report.json says
+    ``"status": "partial"`` while the run goes, ``"complete"`` at the end and ``"failed"`` when
+    it stops on an error.
+    """
+    from ..io.output import prepare_output_dir, shown
     from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
     from ..pipeline import build_report, run_sequence
@@ -90,11 +104,17 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
-    err.print(f"emse3 {__version__} run: {seq.name} ({seq.layout}, {len(seq)} frames) -> {outdir}")
-    err.print(_calib_line(seq))
+    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
+    err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
+              f"{shown(outdir)}", markup=False, highlight=False)
+    err.print(_calib_line(seq), markup=False)
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
-              f"{cfg.hypotheses} hypotheses, ground truth: {seq.gt_source or 'none'}")
-    writer = ResultWriter(outdir, {"emse3_version": __version__, **to_dict(cfg)})
+              f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}",
+              markup=False)
+    writer = ResultWriter(od, to_dict(cfg), meta={
+        "sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                     "frames": len(seq)}})
     fps_text = {"v": "-"}
     try:
         with Progress(TextColumn("[bold]run[/]"), BarColumn(), MofNCompleteColumn(),
@@ -114,13 +134,17 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
                             status=f"{state['bridged']} bridged" if state["bridged"] else "")
 
             result = run_sequence(seq, cfg, on_frame=on_frame)
+        rep = build_report(result, seq)
+        writer.finish(result)
+        trajectory_top_view(result.poses, od.file("trajectory_top.png"), gt=seq.gt_poses,
+                            bridged=np.array([f.status == "bridged" for f in result.frames]),
+                            title=f"{shown(seq.name)}: {cfg.selector} ({cfg.matcher.detector})")
+        rep = writer.write_report(rep, "complete")
+    except Exception as e:
+        writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+        raise
     finally:
         writer.close()
-    rep = build_report(result, seq)
-    writer.finish(result, rep)
-    trajectory_top_view(result.poses, outdir / "trajectory_top.png", gt=seq.gt_poses,
-                        bridged=np.array([f.status == "bridged" for f in result.frames]),
-                        title=f"{seq.name}: {cfg.selector} ({cfg.matcher.detector})")
     rep["out"] = str(outdir)
     return rep
 
@@ -132,7 +156,8 @@ def print_summary(rep: dict, err: Console) -> None:
     out_console.print(_summary_table(rep))
     for b in rep.get("bridged", [])[:10]:
         err.print(f"[yellow]frame {b['frame']} bridged[/]: {b['reason']}")
-    err.print(f"wrote {rep['out']}")
+    from ..io.output import shown
+    err.print(f"wrote {shown(rep['out'])}", markup=False, highlight=False)
 
 
 #: Options `run` shares with `compare` (one definition, one help text).
@@ -143,6 +168,12 @@ GT_OPTION = click.option(
     "--gt", type=click.Path(dir_okay=False), default=None,
     help="Ground truth (KITTI poses or TUM) to score against; found automatically for KITTI "
          "odometry and EuRoC when present.")
+#: --overwrite, shared by every command that writes a result folder.
+OVERWRITE_OPTION = click.option(
+    "--overwrite", is_flag=True, default=False,
+    help="Replace an earlier emse3 result in the output folder (only the files emse3 wrote, "
+         "listed in its .emse3.json), or write into a non-empty folder beside its files "
+         "(never replacing them).")
 
 
 @click.command("run")
@@ -160,7 +191,9 @@ GT_OPTION = click.option(
 @click.option("--fast", is_flag=True, default=False,
               help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
-def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) -> None:
+@OVERWRITE_OPTION
+def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
+            overwrite: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -170,7 +203,7 @@ def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) ->
     """
     err = Console(stderr=True)
     try:
-        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err)
+        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     except UserError as e:
         raise click.ClickException(str(e)) from None
     print_summary(rep, err)

@@ -7,7 +7,6 @@ Writes a self-describing folder: ``trials.csv``, ``summary.csv``, ``config_resol
 from __future__ import annotations
 
 import csv
-import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +23,12 @@ from .. import synth as S
 from ..config import from_dict, override, read_yaml_mapping, to_dict
 from ..errors import UserError
 from ..geometry import FILE_CONVENTION_TEXT
+from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
+from .run import OVERWRITE_OPTION
+
+#: every file an ``emse3 synth`` folder may hold (checked up front against a user's files).
+SYNTH_FILES = ("config_resolved.yaml", "trials.csv", "summary.csv", "README.md", "timing.csv",
+               "fig2_errors.png", "failure_rate.png", "nees.png", "fig3_timing.png")
 
 _FIGURES = {
     "fig2_errors.png": "Fig. 2 pair: mean translation / rotation error (eq. 21, 22) vs outlier ratio, log y",
@@ -74,13 +79,11 @@ def _fmt(v: Any) -> Any:
 
 
 def _write_csv(path: Path, rows: Sequence[dict], columns: Sequence[str]) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
+    with atomic_open(path, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         w.writeheader()
         for r in rows:
             w.writerow({k: _fmt(r.get(k, "")) for k in columns})
-    os.replace(tmp, path)
 
 
 def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: bool) -> str:
@@ -173,8 +176,9 @@ def _table(summary: Sequence[dict], default: str) -> Table:
 @click.option("--timing", is_flag=True, default=False,
               help="Also time em, ransac and the default against hypotheses and landmarks "
                    "(Fig. 3): timing.csv and fig3_timing.png.")
+@OVERWRITE_OPTION
 def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, landmarks,
-              selectors, workers, seed, timing: bool) -> None:
+              selectors, workers, seed, timing: bool, overwrite: bool) -> None:
     """Reproduce the paper's synthetic experiment (Fig. 2, 3) for every selector.
 
     Uniform 3D points in front of a KITTI-like stereo camera, a share moved by the true motion
@@ -199,11 +203,11 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
             raise click.BadParameter(msg, param_hint="'--selectors'")
         raise click.ClickException(f"{config_path}: selectors: {msg}")
     n_proc = S.n_workers(cfg.workers)
-    outdir = Path(out)
     try:
-        outdir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise click.ClickException(f"--out {out}: cannot create the folder ({e.strerror})") from None
+        od = prepare_output_dir(out, "synth", [config_path], overwrite, writes=SYNTH_FILES)
+    except UserError as e:
+        raise click.ClickException(str(e)) from None
+    outdir = od.path
 
     resolved = {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
                 "workers": n_proc}
@@ -211,14 +215,14 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
               f"# emse3_cli.select.SelectConfig). emse3 {__version__}. Lengths m, angles deg, image\n"
               "# noise px. default_selector is informational (the core's DEFAULT_SELECTOR).\n"
               "# Reproduce: emse3 synth --config config_resolved.yaml --out DIR\n")
-    (outdir / "config_resolved.yaml").write_text(
-        header + yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None))
+    atomic_write_text(od.file("config_resolved.yaml"),
+                      header + yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None))
 
     err = Console(stderr=True)
-    trials_path = outdir / "trials.csv"
+    trials_path = od.file("trials.csv")     # streamed per trial, then rewritten sorted
     t_start = time.perf_counter()
     n_tasks = len(cfg.ratios) * cfg.trials
-    with trials_path.open("w", newline="") as fh, Progress(
+    with trials_path.open("w", newline="", encoding="utf-8") as fh, Progress(
             TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(),
             TextColumn("trials"), TimeElapsedColumn(), console=err, transient=False) as prog:
         w = csv.DictWriter(fh, fieldnames=list(S.TRIAL_COLUMNS), extrasaction="ignore")
@@ -234,13 +238,13 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
         rows = S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial)
     _write_csv(trials_path, rows, S.TRIAL_COLUMNS)   # again, sorted (arrival order varies)
     summary = S.summarize(rows, cfg.failure_pct)
-    _write_csv(outdir / "summary.csv", summary, S.SUMMARY_COLUMNS)
+    _write_csv(od.file("summary.csv"), summary, S.SUMMARY_COLUMNS)
 
     from .. import plots
-    plots.synth_errors(summary, outdir / "fig2_errors.png", default=default)
-    plots.synth_failure_rate(summary, outdir / "failure_rate.png", default=default,
+    plots.synth_errors(summary, od.file("fig2_errors.png"), default=default)
+    plots.synth_failure_rate(summary, od.file("failure_rate.png"), default=default,
                              failure_pct=cfg.failure_pct)
-    plots.synth_nees(summary, outdir / "nees.png", default=default)
+    plots.synth_nees(summary, od.file("nees.png"), default=default)
 
     if timing:
         registry = [s for s in S.selector_names() if s not in S.REFERENCES]
@@ -250,11 +254,11 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
                       TimeElapsedColumn(), console=err) as prog:
             task = prog.add_task("timing", total=len(tc.hypotheses) + len(tc.landmarks))
             trows = S.run_timing(cfg, tsel, on_point=lambda: prog.advance(task))
-        _write_csv(outdir / "timing.csv", trows, S.TIMING_COLUMNS)
-        plots.synth_timing(trows, outdir / "fig3_timing.png", default=default)
+        _write_csv(od.file("timing.csv"), trows, S.TIMING_COLUMNS)
+        plots.synth_timing(trows, od.file("fig3_timing.png"), default=default)
 
     wall = time.perf_counter() - t_start
-    (outdir / "README.md").write_text(_readme(cfg, chosen, default, wall, timing))
+    atomic_write_text(od.file("README.md"), _readme(cfg, chosen, default, wall, timing))
     out_console = Console()
     if not out_console.is_terminal:   # files and pipes: wide enough for the whole table
         out_console = Console(width=150)

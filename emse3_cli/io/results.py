@@ -9,26 +9,28 @@ Files (see :data:`README_TEXT`, which is also written into the folder as ``READM
 - ``trajectory_tum.txt``: TUM format with the frames' timestamps and a header comment.
 - ``covariances.npz``: ``motion_covs`` (N, 6, 6), ``pose_covs`` (N, 6, 6), ``timestamps`` (N,),
   ``convention`` (string), ``status`` (N,) strings.
-- ``report.json``: summary figures (and ``gt`` when ground truth exists).
+- ``report.json``: ``status`` (partial while running, complete, failed), emse3 version, config
+  hash, summary figures (and ``gt`` when ground truth exists).
+- ``.emse3.json``: the manifest (command and every file written; see :mod:`.output`).
 - ``config_resolved.yaml``: the full configuration; ``emse3 run --config`` on it reproduces the run.
 """
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from ..errors import UserError
+from .. import __version__
 from ..geometry import FILE_CONVENTION_TEXT
+from .output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text
 from .trajectory import TUM_HEADER, write_kitti, write_tum
 
-__all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean"]
+__all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean", "config_hash"]
 
 #: frames.csv columns, in order (timings in milliseconds per stage).
 FRAME_COLUMNS = ("frame", "timestamp_s", "status", "reason", "features_left", "features_right",
@@ -53,13 +55,16 @@ README_TEXT = f"""# emse3 run results
   disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
   when `estimate_disparity_offset`), time per stage in ms (load, extract, match, landmarks,
   hypotheses, select incl. the offset update, total).
-- `report.json`: frames, bridged_frames, fallback_frames (estimated by the fallback selector),
+- `report.json`: status (`partial` while the run goes, `complete`, or `failed` with `error`),
+  emse3_version, config_sha256 (SHA-256 of config_resolved.yaml's parameters as sorted JSON),
+  frames, bridged_frames, fallback_frames (estimated by the fallback selector),
   disparity_offset_px (final), distance_m (estimated
   path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
 - `config_resolved.yaml`: every parameter of the run.
 - `trajectory_top.png`: top view (x-z) with the ground truth.
+- `.emse3.json`: the manifest: the command and every file it wrote (`--overwrite` deletes only these).
 """
 
 
@@ -82,30 +87,54 @@ def _fmt(v: Any) -> Any:
     return v
 
 
+def config_hash(config_dict: dict) -> str:
+    """SHA-256 (hex) of a resolved configuration, canonical JSON (sorted keys): two runs with the
+    same hash used the same parameters."""
+    text = json.dumps(json_clean(config_dict), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 class ResultWriter:
     """Writes the output folder; :meth:`frame` per frame (flushed), :meth:`finish` at the end.
 
+    ``report.json`` exists from the start with ``"status": "partial"``; :meth:`write_report`
+    replaces it with ``"complete"`` at the end, :meth:`fail` with ``"failed"`` when the run
+    stops on an error. Every file is recorded in the folder's manifest before it is written and
+    every final file is written atomically (:mod:`emse3_cli.io.output`).
+
     Parameters
     ----------
-    out : path   the folder (created; existing result files in it are overwritten)
-    config_dict : dict   the resolved configuration (written at once)
+    out : OutputDir   the prepared folder (:func:`emse3_cli.io.output.prepare_output_dir`)
+    config_dict : dict   the resolved configuration (written at once, and hashed)
+    meta : dict, optional   extra fields of every report.json (the sequence, ...)
     """
 
-    def __init__(self, out: str | os.PathLike, config_dict: dict) -> None:
-        self.out = Path(out)
-        try:
-            self.out.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise UserError(f"{self.out}: cannot create the output folder ({e.strerror})") from None
-        (self.out / "config_resolved.yaml").write_text(
-            "# emse3 run: resolved configuration (units in configs/run.yaml)\n"
-            + yaml.safe_dump(config_dict, sort_keys=False))
-        (self.out / "README.md").write_text(README_TEXT)
-        self._csv_fh = (self.out / "frames.csv").open("w", newline="")
+    #: every file an ``emse3 run`` folder may hold (for the up-front name check).
+    FILES = ("config_resolved.yaml", "README.md", "report.json", "frames.csv",
+             "poses_partial.txt", "poses.txt", "trajectory_tum.txt", "covariances.npz",
+             "trajectory_top.png")
+
+    def __init__(self, out: OutputDir, config_dict: dict, meta: dict | None = None) -> None:
+        self.dir = out
+        self.out = out.path
+        self._head = {"status": "partial", "command": "run", "emse3_version": __version__,
+                      "config_sha256": config_hash(config_dict), **(meta or {})}
+        self._rows = 0
+        self.write_report({}, "partial")
+        atomic_write_text(out.file("config_resolved.yaml"),
+                          "# emse3 run: resolved configuration (units in configs/run.yaml)\n"
+                          + yaml.safe_dump({"emse3_version": __version__, **config_dict},
+                                           sort_keys=False))
+        atomic_write_text(out.file("README.md"), README_TEXT)
+        self._csv_fh = out.file("frames.csv").open("w", newline="", encoding="utf-8")
         self._csv = csv.writer(self._csv_fh)
         self._csv.writerow(FRAME_COLUMNS)
         self._csv_fh.flush()
-        self._poses_fh = (self.out / "poses_partial.txt").open("w")
+        self._poses_fh = out.file("poses_partial.txt").open("w", encoding="utf-8")
+
+    @property
+    def config_sha256(self) -> str:
+        return self._head["config_sha256"]
 
     def frame(self, rec) -> None:
         """Append one :class:`~emse3_cli.pipeline.FrameRecord` to frames.csv and the pose log."""
@@ -120,25 +149,52 @@ class ResultWriter:
         self._csv_fh.flush()
         write_kitti(self._poses_fh, rec.pose[None])
         self._poses_fh.flush()
+        self._rows += 1
 
-    def finish(self, result, report: dict) -> None:
-        """Write poses.txt, trajectory_tum.txt, covariances.npz and report.json; close files."""
+    def finish(self, result) -> None:
+        """Write poses.txt, trajectory_tum.txt and covariances.npz (atomically); close the
+        per-frame files. The final files hold exactly the rows frames.csv holds."""
         self.close()
+        n = len(result.poses)
+        if n != self._rows or len(result.frames) != n:
+            raise RuntimeError(f"internal error: {n} poses and {len(result.frames)} frame records "
+                               f"but {self._rows} rows written to frames.csv")
         for name, arr in (("poses", result.poses), ("pose_covs", result.pose_covs),
                           ("motion_covs", result.motion_covs)):
             if not np.all(np.isfinite(arr)):
                 raise RuntimeError(f"internal error: non-finite values in {name}")
-        write_kitti(self.out / "poses.txt", result.poses)
+        with atomic_open(self.dir.file("poses.txt")) as fh:
+            write_kitti(fh, result.poses)
         (self.out / "poses_partial.txt").unlink(missing_ok=True)
-        write_tum(self.out / "trajectory_tum.txt", result.timestamps, result.poses,
-                  header=TUM_HEADER + "\nwritten by emse3 run; frame 0 is the identity")
-        np.savez(self.out / "covariances.npz", motion_covs=result.motion_covs,
-                 pose_covs=result.pose_covs, timestamps=result.timestamps,
-                 convention=np.array(FILE_CONVENTION_TEXT),
-                 status=np.array([f.status for f in result.frames]))
-        (self.out / "report.json").write_text(json.dumps(json_clean(report), indent=2) + "\n")
+        with atomic_open(self.dir.file("trajectory_tum.txt")) as fh:
+            write_tum(fh, result.timestamps, result.poses,
+                      header=TUM_HEADER + "\nwritten by emse3 run; frame 0 is the identity")
+        atomic_save_npz(self.dir.file("covariances.npz"), motion_covs=result.motion_covs,
+                        pose_covs=result.pose_covs, timestamps=result.timestamps,
+                        convention=np.array(FILE_CONVENTION_TEXT),
+                        status=np.array([f.status for f in result.frames]))
+
+    def write_report(self, report: dict, status: str = "complete", error: str | None = None) -> dict:
+        """Write report.json (atomically): ``status`` ("complete" | "partial" | "failed"), the
+        emse3 version, the config hash, then ``report``; returns the document written."""
+        if status not in ("complete", "partial", "failed"):
+            raise ValueError(f"report status must be complete, partial or failed, got {status!r}")
+        doc = {**self._head, "status": status}
+        if status != "partial":          # a partial report is written once, at the start
+            doc["frames_written"] = self._rows
+        if error is not None:
+            doc["error"] = error
+        doc.update(report)
+        atomic_write_text(self.dir.file("report.json"),
+                          json.dumps(json_clean(doc), indent=2) + "\n")
+        return doc
+
+    def fail(self, error: str) -> None:
+        """Close the per-frame files and mark the folder failed (report.json status "failed")."""
+        self.close()
+        self.write_report({}, "failed", error=error)
 
     def close(self) -> None:
-        for fh in (self._csv_fh, self._poses_fh):
-            if not fh.closed:
+        for fh in (getattr(self, "_csv_fh", None), getattr(self, "_poses_fh", None)):
+            if fh is not None and not fh.closed:
                 fh.close()

@@ -1,0 +1,311 @@
+"""Issue 10, "nothing lost, nothing overwritten, every mistake a clear line": one CLI test per case.
+
+Each refusal asserts the exit code, exactly one ``error:`` line naming the file or key, no
+traceback, and that the user's files already there are byte-identical afterwards. Inputs are
+generated in tmp_path; where real images are needed, a few frames of KITTI 06 are copied there.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from emse3_cli.cli import main
+from emse3_cli.io.output import (MANIFEST_NAME, atomic_open, atomic_write_text, check_no_overlap,
+                                 prepare_output_dir)
+from emse3_cli.errors import UserError
+
+#: exit code of a refused input (click.ClickException today)
+INPUT_ERROR = 1
+
+CALIB = """f: 707.0912
+cx: 601.8873
+cy: 183.1104
+baseline: 0.53716
+width: 1226
+height: 370
+rate_hz: 10
+"""
+TINY_CALIB = "f: 50.0\ncx: 32.0\ncy: 24.0\nbaseline: 0.5\nwidth: 64\nheight: 48\n"
+SYNTH_TINY = ["--trials", "1", "--ratios", "0", "--hypotheses", "20", "--landmarks", "30",
+              "--workers", "1", "--selectors", "em"]
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+def invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """{relative path: sha256} of every file under ``folder``."""
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def assert_refused(res, code: int, *needles: str) -> str:
+    """Exit ``code``, one error line holding every needle, no traceback; returns the line."""
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    lines = [ln for ln in res.output.splitlines() if "error:" in ln.lower()]
+    assert len(lines) == 1, res.output
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def user_files(folder: Path) -> dict[str, str]:
+    """A folder holding a user's own files (not an emse3 result); returns its snapshot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "notes.txt").write_text("my notes, not emse3's\n")
+    (folder / "poses.txt").write_bytes(b"my own poses\x00\x01")
+    return snapshot(folder)
+
+
+@pytest.fixture()
+def tiny_seq(tmp_path) -> Path:
+    """A generic-layout sequence of three 64x48 noise frames (opens fine; nothing to track)."""
+    root = tmp_path / "tiny"
+    rng = np.random.default_rng(0)
+    for side in ("left", "right"):
+        (root / side).mkdir(parents=True)
+        for i in range(3):
+            cv2.imwrite(str(root / side / f"{i:04d}.png"),
+                        rng.integers(0, 255, (48, 64), dtype=np.uint8))
+    (root / "calib.yaml").write_text(TINY_CALIB)
+    return root
+
+
+@pytest.fixture(scope="module")
+def kitti3(shared_data, tmp_path_factory) -> Path:
+    """Three real frames of KITTI 06 copied into a generic-layout folder."""
+    src = shared_data / "kitti_odometry" / "sequences" / "06"
+    root = tmp_path_factory.mktemp("hard") / "kitti06"
+    for side, cam in (("left", "image_0"), ("right", "image_1")):
+        (root / side).mkdir(parents=True)
+        for i in range(3):
+            shutil.copy(src / cam / f"{i:06d}.png", root / side / f"{i:06d}.png")
+    (root / "calib.yaml").write_text(CALIB)
+    return root
+
+
+@pytest.fixture(scope="module")
+def kitti3_result(kitti3, tmp_path_factory) -> Path:
+    """A complete `emse3 run` result of kitti3 (copy it before changing it)."""
+    out = tmp_path_factory.mktemp("hardres") / "run"
+    res = invoke("run", kitti3, "--out", out)
+    assert res.exit_code == 0, res.output
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. output safety
+# ---------------------------------------------------------------------------------------------
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    p = tmp_path / "result.txt"
+    p.write_text("old complete result\n")
+    with pytest.raises(RuntimeError):
+        with atomic_open(p) as fh:
+            fh.write("half a new res")
+            raise RuntimeError("disk gone")
+    assert p.read_text() == "old complete result\n"
+    assert [q.name for q in tmp_path.iterdir()] == ["result.txt"]      # no temp file left
+    atomic_write_text(p, "new\n")
+    assert p.read_text() == "new\n"
+
+
+def test_overlap_rules_on_resolved_paths(tmp_path):
+    (tmp_path / "seq").mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "seq")
+    for out in (tmp_path / "seq", link, tmp_path / "seq" / "out", link / "x" / ".." / "out",
+                tmp_path):
+        with pytest.raises(UserError, match="the output"):
+            check_no_overlap([out], [tmp_path / "seq"])
+    check_no_overlap([tmp_path / "out"], [tmp_path / "seq", None])
+
+
+def test_run_refuses_a_non_empty_folder_that_is_not_a_result(tiny_seq, tmp_path):
+    out = tmp_path / "mine"
+    before = user_files(out)
+    res = invoke("run", tiny_seq, "--out", out)
+    assert_refused(res, INPUT_ERROR, str(out), "not empty", "--overwrite")
+    assert snapshot(out) == before and not (out / MANIFEST_NAME).exists()
+
+
+def test_run_overwrite_never_replaces_a_users_file(tiny_seq, tmp_path):
+    out = tmp_path / "mine"
+    before = user_files(out)
+    res = invoke("run", tiny_seq, "--out", out, "--overwrite")
+    assert_refused(res, INPUT_ERROR, str(out / "poses.txt"), "not written by emse3")
+    assert snapshot(out) == before
+
+
+def test_run_refuses_an_earlier_result_without_overwrite(kitti3, kitti3_result, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(kitti3_result, out)
+    before = snapshot(out)
+    res = invoke("run", kitti3, "--out", out)
+    assert_refused(res, INPUT_ERROR, str(out), "earlier emse3 run result", "--overwrite")
+    assert snapshot(out) == before
+
+
+def test_run_overwrite_replaces_only_emse3s_files(kitti3, kitti3_result, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(kitti3_result, out)
+    (out / "my_notes.txt").write_text("keep me\n")
+    (out / "plots").mkdir()
+    (out / "plots" / "mine.png").write_bytes(b"\x89PNG mine")
+    mine = {k: v for k, v in snapshot(out).items() if k in ("my_notes.txt", "plots/mine.png")}
+    (out / "report.json").write_text('{"status": "complete", "stale": true}')
+    res = invoke("run", kitti3, "--out", out, "--overwrite")
+    assert res.exit_code == 0, res.output
+    after = snapshot(out)
+    assert {k: after[k] for k in mine} == mine
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "complete" and "stale" not in rep
+    assert rep["emse3_version"] and len(rep["config_sha256"]) == 64
+    manifest = json.loads((out / MANIFEST_NAME).read_text())
+    assert manifest["command"] == "run"
+    assert "my_notes.txt" not in manifest["files"] and "report.json" in manifest["files"]
+    assert len(np.loadtxt(out / "poses.txt")) == len((out / "frames.csv").read_text().splitlines()) - 1
+
+
+def test_interrupted_overwrite_leaves_no_older_complete_report(kitti3, kitti3_result, tmp_path,
+                                                               monkeypatch):
+    from emse3_cli import pipeline
+    out = tmp_path / "run"
+    shutil.copytree(kitti3_result, out)
+    real = pipeline.run_sequence
+
+    def interrupted(seq, cfg, on_frame=None):
+        def cb(rec):
+            on_frame(rec)
+            if rec.index == 1:
+                raise KeyboardInterrupt
+        return real(seq, cfg, on_frame=cb)
+
+    monkeypatch.setattr(pipeline, "run_sequence", interrupted)
+    res = invoke("run", kitti3, "--out", out, "--overwrite")
+    assert res.exit_code != 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "partial" and "gt" not in rep
+    assert not (out / "poses.txt").exists() and not (out / "covariances.npz").exists()
+    assert len((out / "poses_partial.txt").read_text().splitlines()) == 2
+
+
+def test_failed_run_says_failed_in_its_report(kitti3, tmp_path):
+    seq = tmp_path / "seq"
+    shutil.copytree(kitti3, seq)
+    (seq / "left" / "000002.png").write_bytes(b"not a png")
+    out = tmp_path / "out"
+    res = invoke("run", seq, "--out", out)
+    assert_refused(res, INPUT_ERROR, "000002.png", "unreadable image")
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "failed" and "000002.png" in rep["error"]
+    assert rep["frames_written"] == 2
+
+
+@pytest.mark.parametrize("where", ["inside", "equal", "contains"])
+def test_run_output_overlapping_the_input_is_refused(tiny_seq, tmp_path, where):
+    before = snapshot(tiny_seq)
+    if where == "inside":
+        out = tiny_seq / "results"
+    elif where == "equal":
+        out = tiny_seq
+    else:
+        out = tmp_path
+    res = invoke("run", tiny_seq, "--out", out)
+    assert_refused(res, INPUT_ERROR, str(out), str(tiny_seq))
+    assert snapshot(tiny_seq) == before and not (tiny_seq / "results").exists()
+
+
+def test_run_config_inside_the_output_is_refused(tiny_seq, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "cfg.yaml").write_text("hypotheses: 50\n")
+    before = snapshot(out)
+    res = invoke("run", tiny_seq, "--config", out / "cfg.yaml", "--out", out, "--overwrite")
+    assert_refused(res, INPUT_ERROR, str(out), "contains the input")
+    assert snapshot(out) == before
+
+
+def test_synth_refuses_a_users_folder_and_an_earlier_result(tmp_path):
+    out = tmp_path / "mine"
+    before = user_files(out)
+    assert_refused(invoke("synth", "--out", out, *SYNTH_TINY), INPUT_ERROR, str(out), "not empty")
+    assert snapshot(out) == before
+    out2 = tmp_path / "synth"
+    assert invoke("synth", "--out", out2, *SYNTH_TINY).exit_code == 0
+    first = snapshot(out2)
+    assert_refused(invoke("synth", "--out", out2, *SYNTH_TINY), INPUT_ERROR, "earlier emse3 synth")
+    assert snapshot(out2) == first
+    (out2 / "keep.txt").write_text("mine\n")
+    res = invoke("synth", "--out", out2, *SYNTH_TINY, "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert (out2 / "keep.txt").read_text() == "mine\n" and (out2 / "summary.csv").is_file()
+
+
+def test_synth_refuses_a_run_result_folder(tmp_path):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / MANIFEST_NAME).write_text(json.dumps({"program": "emse3", "command": "run",
+                                                 "files": ["poses.txt"]}))
+    (out / "poses.txt").write_text("x\n")
+    before = snapshot(out)
+    res = invoke("synth", "--out", out, *SYNTH_TINY, "--overwrite")
+    assert_refused(res, INPUT_ERROR, str(out), "emse3 run result, not a synth result")
+    assert snapshot(out) == before
+
+
+def test_compare_refuses_a_users_folder_before_any_run(tiny_seq, tmp_path):
+    out = tmp_path / "mine"
+    before = user_files(out)
+    res = invoke("compare", tiny_seq, "--selectors", "em", "--out", out)
+    assert_refused(res, INPUT_ERROR, str(out), "not an emse3 compare result")
+    assert snapshot(out) == before
+
+
+def test_eval_json_refuses_a_file_it_did_not_write(shared_data, tmp_path):
+    d = shared_data / "reference_trajectories"
+    gt, est = d / "KITTI_00_gt.txt", d / "KITTI_00_ORB.txt"
+    js = tmp_path / "m.json"
+    js.write_text('{"mine": 1}\n')
+    before = js.read_bytes()
+    assert_refused(invoke("eval", gt, est, "--json", js), INPUT_ERROR, str(js),
+                   "not written by emse3 eval", "--overwrite")
+    assert js.read_bytes() == before
+    assert invoke("eval", gt, est, "--json", js, "--overwrite").exit_code == 0
+    assert json.loads(js.read_text())["command"] == "emse3 eval"
+    assert invoke("eval", gt, est, "--json", js).exit_code == 0   # its own file: replaced
+
+
+def test_eval_json_onto_an_input_is_refused(tmp_path):
+    from emse3_cli.io.trajectory import write_kitti
+    gt = tmp_path / "gt.txt"
+    write_kitti(gt, np.tile(np.eye(4), (3, 1, 1)))
+    before = gt.read_bytes()
+    res = invoke("eval", gt, gt, "--json", gt, "--overwrite")
+    assert_refused(res, INPUT_ERROR, str(gt), "is the input")
+    assert gt.read_bytes() == before
+
+
+def test_prepare_output_dir_clears_only_listed_files(tmp_path):
+    out = tmp_path / "o"
+    od = prepare_output_dir(out, "run")
+    od.file("a.txt").write_text("a")
+    (out / "user.txt").write_text("u")
+    (out / ".a.txt.emse3-tmp-xyz").write_text("leftover")
+    od2 = prepare_output_dir(out, "run", overwrite=True)
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST_NAME, "user.txt"]
+    assert od2.files == ()
