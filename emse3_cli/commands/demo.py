@@ -11,7 +11,7 @@ import click
 from rich.console import Console
 
 from ..errors import UserError
-from .run import REPO_ROOT, execute_run, print_summary
+from .run import OVERWRITE_OPTION, REPO_ROOT, execute_run, print_summary
 
 #: The bundled default sequence, relative to the repository root.
 DEMO_SEQUENCE = Path("..") / "shared" / "data" / "kitti_odometry" / "sequences" / "06"
@@ -30,11 +30,13 @@ def demo_sequence() -> Path:
 @click.command("demo")
 @click.option("--out", type=click.Path(file_okay=False), default="emse3_demo", show_default=True,
               help="Output folder (created).")
-def demo_cmd(out: str) -> None:
+@OVERWRITE_OPTION
+def demo_cmd(out: str, overwrite: bool) -> None:
     """Run the default pipeline on the bundled KITTI 06 clip, scored against its ground truth."""
     err = Console(stderr=True)
     try:
-        rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err)
+        rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err,
+                          overwrite)
     except UserError as e:
         raise click.ClickException(str(e)) from None
     print_summary(rep, err)
