@@ -1,9 +1,20 @@
-"""User-facing errors: the CLI prints ``str(err)`` on one line and exits non-zero, no traceback.
+"""User-facing errors: the CLI prints ``emse3: error: str(err)`` on one line, no traceback.
 
 Raise ``UserError`` for anything a user can fix (a wrong path, a malformed calibration, a bad
-flag value). The message names the file or key and says what to do.
+flag value): exit code 2. The message names the file or key and says what to do, in the form
+``<path or key>: <what is wrong> (<what to do>)``. Raise ``RunFailed`` when the input was
+accepted but the run's result is not fit for use (too many bridged frames): exit code 1.
 """
 
 
 class UserError(Exception):
     """A mistake in the user's input; the message is a one-line explanation with the fix."""
+
+    #: process exit code of the CLI (2: usage or input error)
+    exit_code = 2
+
+
+class RunFailed(UserError):
+    """The run went through but failed a check on its result; exit code 1."""
+
+    exit_code = 1

@@ -95,7 +95,7 @@ def test_compare_bad_input_one_line(args, needle, clip, tmp_path):
     assert res.exit_code != 0
     assert "Traceback" not in res.output
     assert res.exception is None or isinstance(res.exception, SystemExit)
-    msg = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+    msg = [ln for ln in res.output.splitlines() if ln.startswith("emse3: error:")]
     assert len(msg) == 1 and needle in msg[0], res.output
     assert not (tmp_path / "o" / "compare.csv").exists()
 

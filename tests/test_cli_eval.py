@@ -61,7 +61,7 @@ def _assert_one_line_error(res, name):
     assert res.exception is None or isinstance(res.exception, SystemExit)
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1, res.output
-    assert lines[0].startswith("Error:") and name in lines[0]
+    assert lines[0].startswith("emse3: error:") and name in lines[0]
     assert "Traceback" not in res.output
 
 

@@ -162,7 +162,7 @@ def test_bad_input_one_line_error(args, needle, kitti_clip, tmp_path):
     assert res.exit_code != 0
     assert "Traceback" not in res.output and not isinstance(res.exception, Exception) or \
         isinstance(res.exception, SystemExit)
-    msg = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+    msg = [ln for ln in res.output.splitlines() if ln.startswith("emse3: error:")]
     assert len(msg) == 1 and needle in msg[0], res.output
 
 

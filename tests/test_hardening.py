@@ -21,8 +21,8 @@ from emse3_cli.io.output import (MANIFEST_NAME, atomic_open, atomic_write_text, 
                                  prepare_output_dir)
 from emse3_cli.errors import UserError
 
-#: exit code of a refused input (click.ClickException today)
-INPUT_ERROR = 1
+#: exit code of a refused input (usage or input error)
+INPUT_ERROR = 2
 
 CALIB = """f: 707.0912
 cx: 601.8873
@@ -309,3 +309,78 @@ def test_prepare_output_dir_clears_only_listed_files(tmp_path):
     od2 = prepare_output_dir(out, "run", overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == [MANIFEST_NAME, "user.txt"]
     assert od2.files == ()
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. no traceback for a user's mistake
+# ---------------------------------------------------------------------------------------------
+
+def _eval_pair(tmp_path) -> tuple[Path, Path]:
+    from emse3_cli.io.trajectory import write_kitti
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, 2, 3] = np.arange(4.0)
+    write_kitti(tmp_path / "gt.txt", T)
+    write_kitti(tmp_path / "est.txt", T)
+    return tmp_path / "gt.txt", tmp_path / "est.txt"
+
+
+def test_permission_denied_is_one_line_exit_2(tmp_path, monkeypatch):
+    import errno
+    from emse3_cli.io import output
+    gt, est = _eval_pair(tmp_path)
+
+    def denied(*a, **k):
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp_path))
+    monkeypatch.setattr(output.tempfile, "mkstemp", denied)
+    res = invoke("eval", gt, est, "--json", tmp_path / "m.json")
+    line = assert_refused(res, 2, str(tmp_path / "m.json"), "permission denied", "permissions")
+    assert line.startswith("emse3: error: ")
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_disk_full_is_a_run_failure_exit_1_and_keeps_the_old_file(tmp_path, monkeypatch):
+    import errno
+    from emse3_cli.io import output
+    gt, est = _eval_pair(tmp_path)
+    js = tmp_path / "m.json"
+    assert invoke("eval", gt, est, "--json", js).exit_code == 0
+    before = js.read_bytes()
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(output.os, "fsync", full)
+    res = invoke("eval", gt, est, "--json", js)
+    assert_refused(res, 1, str(js), "no space left on device", "free some space")
+    assert js.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["est.txt", "gt.txt", "m.json"]
+
+
+def test_unexpected_exception_is_a_bug_line_and_debug_shows_the_traceback(tmp_path, monkeypatch):
+    from emse3_cli.commands import eval as eval_mod
+    gt, est = _eval_pair(tmp_path)
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("float division by zero")
+    monkeypatch.setattr(eval_mod, "evaluate", broken)
+    res = invoke("eval", gt, est)
+    assert_refused(res, 1, "ZeroDivisionError", "this is a bug", "--debug")
+    res = CliRunner().invoke(main, ["--debug", "eval", str(gt), str(est)])
+    assert res.exit_code == 1 and "Traceback" in res.output and "this is a bug" in res.output
+
+
+def test_click_usage_errors_keep_exit_2_and_usage_line(tmp_path):
+    res = invoke("run", tmp_path, "--selector")
+    assert res.exit_code == 2 and "requires an argument" in res.output
+    assert "Traceback" not in res.output
+    res = invoke("run")
+    assert res.exit_code == 2 and "Usage:" in res.output and "SEQUENCE" in res.output
+    res = invoke("synth", "--out", tmp_path / "o", "--trials", "0")
+    assert res.exit_code == 2 and "--trials" in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_demo_missing_clip_uses_the_same_one_line_format(tmp_path, monkeypatch):
+    from emse3_cli.commands import demo
+    monkeypatch.setattr(demo, "REPO_ROOT", tmp_path / "repo")
+    res = invoke("demo", "--out", tmp_path / "o")
+    assert_refused(res, 2, "demo clip (KITTI odometry 06) is not there")

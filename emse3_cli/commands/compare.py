@@ -198,12 +198,8 @@ def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast
     ground truth). The table is printed on stdout, the best value of each column highlighted.
     """
     err = Console(stderr=True)
-    try:
-        names = parse_selectors(selectors)
-        result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err,
-                                 overwrite)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    names = parse_selectors(selectors)
+    result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err, overwrite)
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)

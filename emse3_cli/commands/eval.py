@@ -108,10 +108,8 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
             check_json_target(json_path, [gt, est], overwrite)
         G, E, extra = _load(gt, est, fmt, max_diff)
         metrics = evaluate(G, E)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
     except ValueError as e:  # shapes the readers let through (kept one-line for the user)
-        raise click.ClickException(f"{gt} vs {est}: {e}") from None
+        raise UserError(f"{shown(gt)} vs {shown(est)}: {e}") from None
 
     table = Table(title=f"{Path(est).name} vs {Path(gt).name} ({fmt})")
     table.add_column("metric")
@@ -127,7 +125,4 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     if json_path is not None:
         doc = {"command": JSON_MARK, "emse3_version": __version__, "gt": shown(gt),
                "est": shown(est), "format": fmt, **extra, "metrics": metrics}
-        try:
-            atomic_write_text(json_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
-        except OSError as e:
-            raise click.ClickException(f"{json_path}: cannot write ({e.strerror})") from None
+        atomic_write_text(json_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")

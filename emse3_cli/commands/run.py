@@ -202,8 +202,5 @@ def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
     report.json, config_resolved.yaml and trajectory_top.png to --out.
     """
     err = Console(stderr=True)
-    try:
-        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     print_summary(rep, err)

@@ -186,27 +186,21 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
     every selector gets the same landmarks and hypotheses. Writes per-trial and summary CSVs,
     the resolved config and figures to --out, and prints the summary table.
     """
-    try:
-        cfg = _load_config(config_path)
-        cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
-                       hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
-                       workers=workers, seed=seed)
-        known = S.selector_names()
-        default = S.default_selector()
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    cfg = _load_config(config_path)
+    cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
+                   hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
+                   workers=workers, seed=seed)
+    known = S.selector_names()
+    default = S.default_selector()
     chosen = tuple(cfg.selectors) or tuple(known)
     unknown = [s for s in chosen if s not in known]
     if unknown:
         msg = f"unknown selector {unknown[0]!r}; known: {', '.join(known)}"
         if selectors:
             raise click.BadParameter(msg, param_hint="'--selectors'")
-        raise click.ClickException(f"{config_path}: selectors: {msg}")
+        raise UserError(f"{config_path}: selectors: {msg}")
     n_proc = S.n_workers(cfg.workers)
-    try:
-        od = prepare_output_dir(out, "synth", [config_path], overwrite, writes=SYNTH_FILES)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    od = prepare_output_dir(out, "synth", [config_path], overwrite, writes=SYNTH_FILES)
     outdir = od.path
 
     resolved = {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),

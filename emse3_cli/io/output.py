@@ -94,7 +94,10 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", encoding: str = "utf-8
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open: mode must be 'w' or 'wb', got {mode!r}")
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}{_TMP_TAG}", dir=target.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}{_TMP_TAG}", dir=target.parent)
+    except OSError as e:         # name the file the user asked for, not the temporary one
+        raise OSError(e.errno, e.strerror, os.fspath(target)) from None
     try:
         if mode == "wb":
             fh = os.fdopen(fd, "wb")
@@ -105,11 +108,13 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", encoding: str = "utf-8
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and (e.filename is None or e.filename == tmp):
+            raise OSError(e.errno, e.strerror, os.fspath(target)) from None
         raise
     _fsync_dir(target.parent)
 
