@@ -13,6 +13,8 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -23,7 +25,12 @@ from .errors import UserError
 
 T = TypeVar("T")
 
-__all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "override"]
+__all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override"]
+
+
+def _key(where: str, key: str) -> str:
+    """``file`` + ``key`` -> ``file: key``; ``file: a.b`` + ``key`` -> ``file: a.b.key``."""
+    return f"{where}.{key}" if ": " in where else f"{where}: {key}"
 
 
 def _convert(tp: Any, value: Any, where: str) -> Any:
@@ -32,10 +39,13 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise UserError(f"{where}: expected a mapping, got {type(value).__name__}")
-        return from_dict(tp, value, where)
+        return _from_dict(tp, value, where)
     if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
         if value is None and type(None) in args:
             return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:              # Optional[X]: X's own message
+            return _convert(real[0], value, where)
         for a in args:
             if a is type(None):
                 continue
@@ -52,6 +62,8 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UserError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise UserError(f"{where} is {value!r}; set it to a finite number")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -69,21 +81,36 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 
 
 def from_dict(cls: type[T], data: dict | None, where: str = "config") -> T:
-    """Build the frozen dataclass ``cls`` from ``data``; unknown keys raise UserError naming them."""
+    """Build the frozen dataclass ``cls`` from ``data``; unknown keys raise UserError naming them.
+
+    ``where`` names the source (a file, "command-line flags"); messages read
+    ``<where>: <key path> is <value>; set it to <what>``.
+    """
+    return _from_dict(cls, data, where)
+
+
+_FIELD_MSG = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*) ")
+
+
+def _from_dict(cls: type[T], data: dict | None, where: str) -> T:
     data = data or {}
     if not isinstance(data, dict):
         raise UserError(f"{where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(set(map(str, data)) - names)
     if unknown:
-        raise UserError(f"{where}: unknown key(s) {', '.join(map(str, unknown))}; "
+        raise UserError(f"{where}: unknown key(s) {', '.join(unknown)}; "
                         f"known: {', '.join(sorted(names))}")
-    kwargs = {k: _convert(hints[k], v, f"{where}.{k}") for k, v in data.items()}
+    kwargs = {k: _convert(hints[k], v, _key(where, k)) for k, v in data.items()}
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
-        raise UserError(f"{where}: {e}") from None
+        msg = str(e)
+        m = _FIELD_MSG.match(msg)
+        if m and m.group(1) in names:        # "chunk is 0; ..." -> "file: select.ransac.chunk is 0; ..."
+            raise UserError(f"{_key(where, m.group(1))}{msg[m.end(1):]}") from None
+        raise UserError(f"{where}: {msg}") from None
 
 
 def to_dict(obj: Any) -> Any:
@@ -97,21 +124,37 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def read_text_file(path: str | Path, what: str = "text file") -> str:
+    """The text of a UTF-8 file; a binary or otherwise non-UTF-8 file is a UserError naming it."""
+    p = Path(path)
+    raw = p.read_bytes()
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise UserError(f"{_shown(p)}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset "
+                        f"{e.start}; pass a {what})") from None
+
+
+def _shown(p) -> str:
+    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def read_yaml_mapping(path: str | Path) -> dict:
     """Read a YAML file that must hold a mapping; errors name the file."""
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: config file not found; pass an existing YAML file")
+        raise UserError(f"{_shown(p)}: config file not found; pass an existing YAML file")
+    text = read_text_file(p, "YAML file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise UserError(f"{p}: not valid YAML{at}; fix the syntax") from None
+        raise UserError(f"{_shown(p)}: not valid YAML{at}; fix the syntax") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise UserError(f"{p}: expected a YAML mapping at the top level")
+        raise UserError(f"{_shown(p)}: expected a YAML mapping at the top level")
     return data
 
 

@@ -62,6 +62,7 @@ from typing import Callable, NamedTuple
 import cv2
 import numpy as np
 
+from .checks import at_least, optional_positive, positive, require
 from .errors import UserError
 from .types import Matches, StereoCalib
 
@@ -151,6 +152,12 @@ class MatcherConfig:
             raise ValueError("klt_quality_level must be in (0, 1), klt_min_distance_px >= 0")
         if not self.klt_max_roundtrip_px > 0:
             raise ValueError(f"klt_max_roundtrip_px must be > 0, got {self.klt_max_roundtrip_px}")
+        optional_positive(self, "max_descriptor_distance")
+        positive(self, "sift_contrast_threshold")
+        require(-1.0 <= self.subpixel_min_zncc <= 1.0, "subpixel_min_zncc", self.subpixel_min_zncc,
+                "a correlation between -1 and 1")
+        at_least(self, 0, "orb_subpixel_radius_px")
+        at_least(self, 1, "orb_fast_threshold", "min_image_size_px")
 
     @property
     def descriptor_threshold(self) -> float:

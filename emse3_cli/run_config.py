@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .checks import at_least, in_open_unit, non_negative, optional_positive, positive, require
 from .matcher import MatcherConfig
 from .select import DEFAULT_SELECTOR, SelectConfig
 
@@ -21,6 +22,13 @@ class PnpConfig:
     iterations: int = 2000            # robust-estimator iterations at most
     confidence: float = 0.999         # 1, RANSAC confidence
     sigma_px: float = 0.5             # px, image noise for its first-order covariance
+
+    def __post_init__(self) -> None:
+        require(self.method in ("magsac", "default"), "method", self.method,
+                "'magsac' or 'default'")
+        positive(self, "threshold_px", "sigma_px")
+        at_least(self, 1, "iterations")
+        in_open_unit(self, "confidence")
 
 
 @dataclass(frozen=True)
@@ -80,14 +88,18 @@ class RunConfig:
         for name in (self.selector, self.fallback_selector):
             if name is not None and name not in known:
                 raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
-        if self.hypotheses < 1 or self.hypothesis_k < 3:
-            raise ValueError("hypotheses must be >= 1 and hypothesis_k >= 3")
+        at_least(self, 1, "hypotheses")
+        at_least(self, 3, "hypothesis_k", "min_inliers")
+        at_least(self, 0, "seed")
         if self.min_landmarks < self.hypothesis_k:
             raise ValueError(f"min_landmarks must be >= hypothesis_k ({self.hypothesis_k})")
-        for name in ("process_noise_trans_m", "process_noise_rot_rad", "bridge_cov_inflation",
-                     "max_trans_m", "max_rot_rad"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        positive(self, "process_noise_trans_m", "process_noise_rot_rad", "bridge_cov_inflation",
+                 "max_trans_m", "max_rot_rad", "disparity_offset_step_px",
+                 "disparity_offset_prior_sigma_px", "disparity_offset_max_chi2_dof",
+                 "prior_trans_floor_m", "prior_rot_floor_rad", "bridge_min_sigma_trans_m",
+                 "bridge_min_sigma_rot_rad")
+        non_negative(self, "disparity_offset_max_px", "disparity_offset_min_disparity_px")
+        optional_positive(self, "max_depth_m", "max_depth_baselines")
 
 
 def fast_matcher(m: MatcherConfig) -> MatcherConfig:

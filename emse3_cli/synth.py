@@ -52,6 +52,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from .checks import at_least, in_open_unit, non_negative, positive, require
 from .geometry import SE3, convert_cov
 from .geometry import quaternion as Q
 from .select import SelectConfig
@@ -84,6 +85,12 @@ class CameraConfig:
     width: int = 1241         # px
     height: int = 376         # px
 
+    def __post_init__(self) -> None:
+        positive(self, "f", "baseline")
+        at_least(self, 1, "width", "height")
+        require(0 <= self.cx <= self.width, "cx", self.cx, f"a pixel column in 0..width ({self.width})")
+        require(0 <= self.cy <= self.height, "cy", self.cy, f"a pixel row in 0..height ({self.height})")
+
     def calib(self) -> StereoCalib:
         return StereoCalib(self.f, self.cx, self.cy, self.baseline, self.width, self.height)
 
@@ -104,6 +111,7 @@ class VolumeConfig:
                 raise ValueError(f"volume.{name} must be [low, high] with low < high, got {list(v)}")
         if self.z_m[1] <= 0:
             raise ValueError("volume.z_m must reach in front of the camera (high > 0)")
+        positive(self, "min_disparity_px")
 
 
 @dataclass(frozen=True)
@@ -124,6 +132,7 @@ class MotionConfig:
         if not np.linalg.norm(self.trans_max_m) > 0 or not np.linalg.norm(self.rot_max_deg) > 0:
             raise ValueError("motion: the true motion must translate and rotate (eq. 21, 22 divide "
                              "by its size)")
+        non_negative(self, "outlier_trans_m", "outlier_rot_deg")
 
 
 @dataclass(frozen=True)
@@ -134,6 +143,11 @@ class PnpConfig:
     iterations: int = 2000        # maximum RANSAC iterations
     confidence: float = 0.999
     refine_lm: bool = True        # Levenberg-Marquardt refine on the inliers
+
+    def __post_init__(self) -> None:
+        positive(self, "threshold_px")
+        at_least(self, 1, "iterations")
+        in_open_unit(self, "confidence")
 
 
 @dataclass(frozen=True)
@@ -146,6 +160,19 @@ class TimingConfig:
     outlier_ratio: float = 0.3
     trials: int = 5                  # repetitions per point (the median is plotted)
     trial: int = 25                  # motion of this trial index (of SynthConfig.trials)
+
+    def __post_init__(self) -> None:
+        for name in ("hypotheses", "landmarks"):
+            v = getattr(self, name)
+            require(len(v) > 0 and all(isinstance(n, int) and n >= 1 for n in v), name, list(v),
+                    "a non-empty list of integers >= 1")
+        require(all(n >= 10 for n in self.landmarks), "landmarks", list(self.landmarks),
+                "landmark counts >= 10")
+        at_least(self, 10, "landmarks_fixed")
+        at_least(self, 1, "trials")
+        at_least(self, 0, "trial")
+        require(0.0 <= self.outlier_ratio < 1.0, "outlier_ratio", self.outlier_ratio,
+                "a ratio in [0, 1)")
 
 
 @dataclass(frozen=True)
@@ -186,6 +213,11 @@ class SynthConfig:
             raise ValueError(f"workers must be >= 0 (0: all cores), got {self.workers}")
         if not self.pixel_sigma_px > 0:
             raise ValueError(f"pixel_sigma_px must be > 0, got {self.pixel_sigma_px}")
+        at_least(self, 0, "seed")
+        at_least(self, 3, "sample_size")
+        require(self.landmarks >= self.sample_size, "landmarks", self.landmarks,
+                f"at least sample_size ({self.sample_size})")
+        positive(self, "failure_pct")
 
 
 # ---------------------------------------------------------------------------------------------

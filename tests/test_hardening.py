@@ -384,3 +384,67 @@ def test_demo_missing_clip_uses_the_same_one_line_format(tmp_path, monkeypatch):
     monkeypatch.setattr(demo, "REPO_ROOT", tmp_path / "repo")
     res = invoke("demo", "--out", tmp_path / "o")
     assert_refused(res, 2, "demo clip (KITTI odometry 06) is not there")
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. validation at the door
+# ---------------------------------------------------------------------------------------------
+
+BINARY = b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe binary"
+
+
+def test_binary_config_names_the_file(tiny_seq, tmp_path):
+    cfg = tmp_path / "run.yaml"
+    cfg.write_bytes(BINARY)
+    res = invoke("run", tiny_seq, "--config", cfg, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(cfg), "not UTF-8 text", "YAML file")
+    assert not (tmp_path / "o").exists()
+    res = invoke("synth", "--config", cfg, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(cfg), "not UTF-8 text")
+
+
+def test_binary_calibration_names_the_file(tiny_seq, tmp_path):
+    cal = tmp_path / "calib.yaml"
+    cal.write_bytes(BINARY)
+    res = invoke("run", tiny_seq, "--calib", cal, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(cal), "not UTF-8 text")
+    (tiny_seq / "calib.yaml").write_bytes(b"f: 50\xff\n")       # the sequence's own
+    res = invoke("run", tiny_seq, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(tiny_seq / "calib.yaml"), "not UTF-8 text")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("yaml_text, needles", [
+    ("max_depth_baselines: 0\n", ("max_depth_baselines is 0.0", "> 0, or null")),
+    ("max_depth_baselines: -40\n", ("max_depth_baselines is -40.0",)),
+    ("max_depth_m: 0\n", ("max_depth_m is 0.0",)),
+    ("seed: -1\n", ("seed is -1", "integer >= 0")),
+    ("pnp:\n  method: ransac\n", ("pnp.method is 'ransac'", "'magsac' or 'default'")),
+    ("select:\n  ransac:\n    chunk: 0\n", ("select.ransac.chunk is 0", "integer >= 1")),
+    ("select:\n  em:\n    max_iter: 0\n", ("select.em.max_iter is 0",)),
+    ("select:\n  refine:\n    consistency_p: 1.5\n", ("select.refine.consistency_p is 1.5",)),
+    ("process_noise_trans_m: .nan\n", ("process_noise_trans_m is nan", "finite number")),
+    ("bridge_min_sigma_rot_rad: -1\n", ("bridge_min_sigma_rot_rad is -1.0",)),
+    ("matcher:\n  orb_fast_threshold: 0\n", ("matcher.orb_fast_threshold is 0",)),
+    ("hypotheses: .inf\n", ("hypotheses", "expected an integer")),
+])
+def test_nonsensical_run_config_names_key_and_value(tiny_seq, tmp_path, yaml_text, needles):
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml_text)
+    res = invoke("run", tiny_seq, "--config", cfg, "--out", tmp_path / "o")
+    assert_refused(res, 2, f"{cfg}: ", *needles)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--seed", "-3"], ("seed is -3", "integer >= 0")),
+    (["--config", "{cfg}"], ("select.ransac.chunk is 0",)),
+    (["--config", "{cfg_timing}"], ("timing.trials is 0",)),
+])
+def test_nonsensical_synth_config_names_key_and_value(tmp_path, args, needles):
+    (tmp_path / "c.yaml").write_text("select:\n  ransac:\n    chunk: 0\n")
+    (tmp_path / "t.yaml").write_text("timing:\n  trials: 0\n")
+    args = [a.format(cfg=tmp_path / "c.yaml", cfg_timing=tmp_path / "t.yaml") for a in args]
+    res = invoke("synth", "--out", tmp_path / "o", *args)
+    assert_refused(res, 2, *needles)
+    assert not (tmp_path / "o").exists()

@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import at_least, in_open_unit, positive, require
 from ..geometry import SE3
 
 __all__ = ["EMConfig", "RansacConfig", "RefineConfig", "SelectConfig", "Prior"]
@@ -39,8 +40,11 @@ class EMConfig:
             raise ValueError(f"outlier_density must be 'seed_box', 'robust_box', 'hull_box' or "
                              f"'inlier_box', "
                              f"got {self.outlier_density!r}")
-        if not (0.0 < self.p_inlier_start < 1.0):
-            raise ValueError("p_inlier_start must be in (0, 1)")
+        in_open_unit(self, "p_inlier_start")
+        at_least(self, 1, "max_iter", "mean_iter")
+        at_least(self, 0, "prior_min_support")
+        positive(self, "tol", "box_sigmas", "box_floor_trans_m", "box_floor_rot", "seed_radius",
+                 "scale_radius", "cov_floor_trans_m", "cov_floor_rot")
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,10 @@ class RansacConfig:
 
     bhattacharyya_threshold: float = 1.5  # inlier if D < threshold (eq. 20)
     chunk: int = 512                      # hypotheses scored per batch (bounds memory to ~40 MB at 1000 landmarks)
+
+    def __post_init__(self) -> None:
+        positive(self, "bhattacharyya_threshold")
+        at_least(self, 1, "chunk")
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,14 @@ class RefineConfig:
     min_consistent: int = 5       # wanted number of self-consistent hypotheses
     max_hypotheses: int = 12000   # cap on the adaptive total
     min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
+
+    def __post_init__(self) -> None:
+        positive(self, "gate_chi2")
+        in_open_unit(self, "consistency_p")
+        at_least(self, 1, "max_rounds", "min_consistent", "max_hypotheses")
+        at_least(self, 3, "min_inliers")
+        require(isinstance(self.adaptive, bool) and isinstance(self.fused_covariances, bool),
+                "adaptive", self.adaptive, "true or false")
 
 
 @dataclass(frozen=True)
