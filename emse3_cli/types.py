@@ -42,6 +42,9 @@ class StereoCalib:
     height: int
 
     def __post_init__(self) -> None:
+        if not all(np.isfinite(v) for v in (self.f, self.cx, self.cy, self.baseline)):
+            raise ValueError(f"invalid stereo calibration: f={self.f}, cx={self.cx}, cy={self.cy}, "
+                             f"baseline={self.baseline} (all must be finite numbers)")
         if not (self.f > 0 and self.baseline > 0 and self.width > 0 and self.height > 0):
             raise ValueError(f"invalid stereo calibration: f={self.f}, baseline={self.baseline}, "
                              f"size={self.width}x{self.height} (all must be > 0)")

@@ -448,3 +448,94 @@ def test_nonsensical_synth_config_names_key_and_value(tmp_path, args, needles):
     res = invoke("synth", "--out", tmp_path / "o", *args)
     assert_refused(res, 2, *needles)
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("calib_text, needles", [
+    (TINY_CALIB.replace("f: 50.0", "f: .nan"), ("f is nan", "finite number")),
+    (TINY_CALIB.replace("baseline: 0.5", "baseline: .inf"), ("baseline is inf",)),
+    (TINY_CALIB.replace("baseline: 0.5", "baseline: 0"), ("baseline is 0", "metres (> 0)")),
+    (TINY_CALIB.replace("baseline: 0.5", "baseline: -0.5"), ("baseline is -0.5",)),
+    (TINY_CALIB.replace("cx: 32.0", "cx: 640.0"), ("principal point (640, 24)", "64x48")),
+    (TINY_CALIB.replace("cy: 24.0", "cy: -3"), ("principal point (32, -3)",)),
+])
+def test_bad_calibration_values_are_refused(tiny_seq, tmp_path, calib_text, needles):
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(calib_text)
+    res = invoke("run", tiny_seq, "--calib", cal, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(cal), *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_kitti_calibration_with_nan_is_refused(tmp_path, shared_data):
+    seq = tmp_path / "sequences" / "06"
+    src = shared_data / "kitti_odometry" / "sequences" / "06"
+    for cam in ("image_0", "image_1"):
+        (seq / cam).mkdir(parents=True)
+        shutil.copy(src / cam / "000000.png", seq / cam / "000000.png")
+    lines = (src / "calib.txt").read_text().splitlines()
+    lines[1] = "P1: nan" + lines[1][lines[1].index(" ", 4):]
+    (seq / "calib.txt").write_text("\n".join(lines) + "\n")
+    res = invoke("run", seq, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(seq / "calib.txt"), "P1", "finite")
+
+
+def test_implausible_baseline_warns_and_runs(kitti3, tmp_path):
+    cal = tmp_path / "cal.yaml"
+    cal.write_text(CALIB.replace("baseline: 0.53716", "baseline: 0.005"))
+    res = invoke("run", kitti3, "--calib", cal, "--out", tmp_path / "o")
+    warn = [ln for ln in res.output.splitlines() if "emse3: warning:" in ln]
+    assert len(warn) == 1 and str(cal) in warn[0] and "baseline 0.005 m" in warn[0], res.output
+    assert "Traceback" not in res.output
+    assert json.loads((tmp_path / "o" / "report.json").read_text())["status"] == "complete"
+
+
+def _gt_file(tmp_path, mutate) -> Path:
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, 2, 3] = [0.0, 0.8, 1.6]
+    mutate(T)
+    gt = tmp_path / "gt.txt"
+    np.savetxt(gt, T[:, :3, :].reshape(3, 12))
+    return gt
+
+
+@pytest.mark.parametrize("mutate, needles", [
+    (lambda T: T.__setitem__((1, 0, 0), 2.0), ("pose 1", "not orthonormal")),
+    (lambda T: T.__setitem__((2, 1, 1), -1.0), ("pose 2", "not orthonormal", "det -1")),
+    (lambda T: T.__setitem__((2, 0, 3), np.nan), ("pose 2", "NaN or inf")),
+])
+def test_bad_ground_truth_is_refused_before_the_first_frame(tiny_seq, tmp_path, mutate, needles):
+    gt = _gt_file(tmp_path, mutate)
+    res = invoke("run", tiny_seq, "--gt", gt, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(gt), *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_tum_ground_truth_with_a_zero_quaternion_is_refused(tiny_seq, tmp_path):
+    gt = tmp_path / "gt.tum"
+    gt.write_text("0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 0\n2 0 0 2 0 0 0 1\n")
+    res = invoke("run", tiny_seq, "--gt", gt, "--out", tmp_path / "o")
+    assert_refused(res, 2, str(gt), "data line 2", "unit quaternion")
+
+
+def test_sequence_path_with_non_utf8_bytes_runs(kitti3, tmp_path):
+    import os
+    import subprocess
+    import sys
+    base = os.fsencode(tmp_path) + b"/seq\xff\xfe"
+    shutil.copytree(kitti3, os.fsdecode(base))
+    out = os.fsencode(tmp_path) + b"/out\xff"
+    r = subprocess.run([sys.executable, "-c", "from emse3_cli.cli import main; main()", b"run",
+                        base, b"--out", out], capture_output=True, timeout=120)
+    text = (r.stdout + r.stderr).decode("utf-8", "replace")
+    assert r.returncode == 0, text             # was a segfault (-11) in cv2.imread
+    assert "seq\\xff\\xfe" in text and "Traceback" not in text
+    rep = json.loads(open(out + b"/report.json", encoding="utf-8").read())
+    assert rep["status"] == "complete" and rep["sequence"]["name"] == "seq\\xff\\xfe"
+    bad = os.fsdecode(base) + "/left/000001.png"
+    Path(bad).write_bytes(b"broken")
+    r = subprocess.run([sys.executable, "-c", "from emse3_cli.cli import main; main()", b"run",
+                        base, b"--out", out + b"2"], capture_output=True, timeout=120)
+    err = r.stderr.decode("utf-8", "replace")
+    assert r.returncode == 2 and "Traceback" not in err
+    line = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(line) == 1 and "seq\\xff\\xfe/left/000001.png: unreadable image" in line[0]

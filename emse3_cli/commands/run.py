@@ -19,6 +19,7 @@ from rich.table import Table
 from .. import __version__
 from ..config import from_dict, read_yaml_mapping, to_dict
 from ..errors import UserError
+from ..io.output import shown
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: The configs shipped in the repository.
@@ -48,12 +49,12 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
 def _calib_line(seq) -> str:
     c = seq.calib
     return (f"calibration: f {c.f:.4f} px, cx {c.cx:.4f} px, cy {c.cy:.4f} px, baseline "
-            f"{c.baseline:.6f} m, size {c.width}x{c.height} px (from {seq.calib_source}"
+            f"{c.baseline:.6f} m, size {c.width}x{c.height} px (from {shown(seq.calib_source)}"
             f"{', rectified by emse3' if seq.rectifier is not None else ''})")
 
 
 def _summary_table(rep: dict) -> Table:
-    t = Table(title=f"emse3 run: {rep.get('sequence', {}).get('name', '')} "
+    t = Table(title=f"emse3 run: {shown(rep.get('sequence', {}).get('name', ''))} "
                     f"({rep['selector']}, {rep['detector']})")
     t.add_column("figure")
     t.add_column("value", justify="right")
@@ -96,7 +97,8 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     ``"status": "partial"`` while the run goes, ``"complete"`` at the end and ``"failed"`` when
     it stops on an error.
     """
-    from ..io.output import prepare_output_dir, shown
+    from ..io.calibration import calibration_warnings
+    from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
     from ..pipeline import build_report, run_sequence
@@ -109,6 +111,9 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
               f"{shown(outdir)}", markup=False, highlight=False)
     err.print(_calib_line(seq), markup=False)
+    for w in calibration_warnings(seq.calib, seq.calib_source):
+        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
+                  soft_wrap=True)
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
               f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}",
               markup=False)
@@ -156,7 +161,6 @@ def print_summary(rep: dict, err: Console) -> None:
     out_console.print(_summary_table(rep))
     for b in rep.get("bridged", [])[:10]:
         err.print(f"[yellow]frame {b['frame']} bridged[/]: {b['reason']}")
-    from ..io.output import shown
     err.print(f"wrote {shown(rep['out'])}", markup=False, highlight=False)
 
 

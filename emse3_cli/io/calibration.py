@@ -43,15 +43,42 @@ import cv2
 import numpy as np
 import yaml
 
-from ..config import from_dict, read_yaml_mapping
+from ..config import from_dict, read_text_file, read_yaml_mapping
 from ..errors import UserError
 from ..types import StereoCalib, frozen_array
 
 __all__ = [
     "Rectifier", "CalibrationFile", "load_calibration", "read_calibration", "stereo_rectify",
+    "check_calibration", "calibration_warnings", "BASELINE_PLAUSIBLE_M",
     "read_kitti_calib_file", "kitti_calib_matrix", "calib_from_projections", "read_euroc_sensor",
     "EurocCamera",
 ]
+
+
+#: (low, high) m: a baseline outside is accepted with a warning (a unit mistake, mm or cm for m?)
+BASELINE_PLAUSIBLE_M = (0.01, 5.0)
+
+
+def _shown(p) -> str:
+    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def check_calibration(calib: StereoCalib, where: str) -> None:
+    """UserError when the principal point lies outside the image (a calibration of other images,
+    or the size and the intrinsics in different units)."""
+    if not (0.0 <= calib.cx <= calib.width and 0.0 <= calib.cy <= calib.height):
+        raise UserError(f"{_shown(where)}: principal point ({calib.cx:g}, {calib.cy:g}) px lies "
+                        f"outside the {calib.width}x{calib.height} image (use the calibration of "
+                        "these images; cx, cy are in pixels)")
+
+
+def calibration_warnings(calib: StereoCalib, where: str) -> list[str]:
+    """One-line warnings for an accepted but implausible calibration (the baseline's size)."""
+    lo, hi = BASELINE_PLAUSIBLE_M
+    if calib.baseline > hi or calib.baseline < lo:
+        return [f"{_shown(where)}: baseline {calib.baseline:g} m is outside the plausible "
+                f"{lo:g}..{hi:g} m (is it in metres? check the calibration)"]
+    return []
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,6 +154,11 @@ def stereo_rectify(K_left: np.ndarray, D_left: np.ndarray, K_right: np.ndarray,
     K_left, K_right = np.asarray(K_left, float), np.asarray(K_right, float)
     D_left, D_right = np.asarray(D_left, float).ravel(), np.asarray(D_right, float).ravel()
     T_lr = np.asarray(T_left_right, float)
+    for name, a in (("left intrinsics", K_left), ("right intrinsics", K_right),
+                    ("left distortion", D_left), ("right distortion", D_right),
+                    ("T_left_right", T_lr)):
+        if not np.all(np.isfinite(a)):
+            raise UserError(f"{_shown(where)}: {name} hold NaN or inf (give finite numbers)")
     if T_lr.shape != (4, 4) or not np.allclose(T_lr[3], [0, 0, 0, 1]):
         raise UserError(f"{where}: T_left_right must be a 4x4 rigid transform with last row 0 0 0 1")
     Rm = T_lr[:3, :3]
@@ -212,6 +244,8 @@ def _camera_matrix(cam: _CameraYaml, where: str) -> tuple[np.ndarray, np.ndarray
         raise UserError(f"{where}.distortion: expected radial-tangential [k1, k2, p1, p2] or "
                         f"[k1, k2, p1, p2, k3], got {len(cam.distortion)} numbers")
     fx, fy, cx, cy = cam.intrinsics
+    if not np.all(np.isfinite(list(cam.intrinsics) + list(cam.distortion))):
+        raise UserError(f"{where}: intrinsics and distortion must be finite numbers")
     if fx <= 0 or fy <= 0:
         raise UserError(f"{where}.intrinsics: fx and fy must be > 0")
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -290,6 +324,11 @@ def read_calibration(path: str | Path) -> CalibrationFile:
     if missing:
         raise UserError(f"{where}: missing {', '.join(missing)} (rectified calibration needs "
                         "f, cx, cy, baseline, width, height)")
+    if not cfg.baseline > 0:
+        raise UserError(f"{where}: baseline is {cfg.baseline:g}; set it to the distance from the "
+                        "left to the right optical centre in metres (> 0)")
+    if not f > 0:
+        raise UserError(f"{where}: f is {f:g}; set it to the focal length in pixels (> 0)")
     try:
         calib = StereoCalib(f=float(f), cx=float(cfg.cx), cy=float(cfg.cy),
                             baseline=float(cfg.baseline), width=cfg.width, height=cfg.height)
@@ -403,7 +442,8 @@ def read_euroc_sensor(path: str | Path) -> EurocCamera:
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: EuRoC camera calibration missing; each mav0/camN needs sensor.yaml")
-    text = "\n".join(ln for ln in p.read_text().splitlines() if not ln.startswith("%YAML"))
+    text = "\n".join(ln for ln in read_text_file(p, "EuRoC sensor.yaml").splitlines()
+                     if not ln.startswith("%YAML"))
     try:
         d = yaml.safe_load(text)
         K_vals = [float(v) for v in d["intrinsics"]]
@@ -422,6 +462,8 @@ def read_euroc_sensor(path: str | Path) -> EurocCamera:
     if len(K_vals) != 4 or len(D_vals) not in (4, 5):
         raise UserError(f"{p}: intrinsics must be [fu, fv, cu, cv] and distortion_coefficients "
                         "[k1, k2, p1, p2]")
+    if not np.all(np.isfinite(K_vals + D_vals)) or not np.all(np.isfinite(T)):
+        raise UserError(f"{p}: intrinsics, distortion_coefficients and T_BS must be finite numbers")
     fx, fy, cx, cy = K_vals
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     return EurocCamera(K=frozen_array(K), D=frozen_array(D_vals), T_BS=frozen_array(T), size=size, rate_hz=rate)

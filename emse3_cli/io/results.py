@@ -69,7 +69,8 @@ README_TEXT = f"""# emse3 run results
 
 
 def json_clean(v: Any) -> Any:
-    """Recursively replace non-finite floats by None and numpy scalars by Python ones."""
+    """Recursively replace non-finite floats by None, numpy scalars by Python ones and
+    undecodable path bytes in strings by ``\\xNN`` escapes."""
     if isinstance(v, dict):
         return {k: json_clean(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -78,6 +79,8 @@ def json_clean(v: Any) -> Any:
         v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
         return None
+    if isinstance(v, str):     # a path with bytes that are not UTF-8: \xNN escapes, valid JSON
+        return v.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
     return v
 
 

@@ -46,10 +46,12 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from ..config import read_text_file
 from ..errors import UserError
 from ..geometry.quaternion import matrix_to_q, q_to_matrix, qcanon, qconj, qexp, qlog, qmul
 from ..types import StereoCalib, frozen_array
-from .calibration import (CalibrationFile, Rectifier, calib_from_projections, kitti_calib_matrix,
+from .calibration import (CalibrationFile, Rectifier, calib_from_projections, check_calibration,
+                          kitti_calib_matrix,
                           read_calibration, read_euroc_sensor, read_kitti_calib_file,
                           stereo_rectify)
 
@@ -137,14 +139,22 @@ class Sequence:
         return left, right
 
 
+def _shown(p) -> str:
+    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def _read_gray(path: Path, size: tuple[int, int] | None = None, calib_source: str = "") -> np.ndarray:
+    """An image as gray uint8. Read by numpy and decoded by OpenCV from memory: cv2.imread cannot
+    take a path that is not UTF-8 (it crashes the process on one)."""
     if not path.is_file():
-        raise UserError(f"{path}: image file missing; restore it or remove the frame")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        raise UserError(f"{_shown(path)}: image file missing; restore it or remove the frame")
+    buf = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
     if img is None:
-        raise UserError(f"{path}: unreadable image (corrupt or not an image); replace the file")
+        raise UserError(f"{_shown(path)}: unreadable image (corrupt or not an image); replace the "
+                        "file")
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        raise UserError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
+        raise UserError(f"{_shown(path)}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
                         f"{calib_source} is for {size[0]}x{size[1]}; use the calibration of "
                         "this sequence")
     return img
@@ -209,7 +219,29 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
         raise UserError(f"{p}: not a KITTI pose file (12 numbers a line, got {a.shape[1]})")
     T = np.tile(np.eye(4), (a.shape[0], 1, 1))
     T[:, :3, :] = a.reshape(-1, 3, 4)
+    _check_poses(T, p)
     return T
+
+
+#: largest |R R^T - I| (any entry) accepted in a ground-truth rotation (files print 6-9 digits)
+GT_ORTHONORMAL_TOL = 1e-3
+
+
+def _check_poses(T: np.ndarray, where) -> None:
+    """UserError when a ground-truth pose holds NaN/inf or its rotation is not orthonormal."""
+    bad = np.flatnonzero(~np.all(np.isfinite(T.reshape(len(T), -1)), axis=1))
+    if bad.size:
+        raise UserError(f"{_shown(where)}: pose {bad[0]} (data line {bad[0] + 1}) holds NaN or inf "
+                        f"({bad.size} poses do; fix or regenerate the ground truth)")
+    R = T[:, :3, :3]
+    err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((err > GT_ORTHONORMAL_TOL) | (det < 0))
+    if bad.size:
+        i = bad[0]
+        raise UserError(f"{_shown(where)}: pose {i} (data line {i + 1}) has a rotation that is not "
+                        f"orthonormal (|R R^T - I| = {err[i]:.2g}, det {det[i]:.3g}; {bad.size} poses "
+                        "are; is it a pose file of this format? fix or regenerate the ground truth)")
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -223,6 +255,16 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise UserError(f"{p}: not a TUM trajectory (t tx ty tz qx qy qz qw a line)") from None
     if a.shape[1] != 8 or a.shape[0] == 0:
         raise UserError(f"{p}: not a TUM trajectory (8 numbers a line, got {a.shape[1]})")
+    bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+    if bad.size:
+        raise UserError(f"{_shown(p)}: data line {bad[0] + 1} holds NaN or inf ({bad.size} lines do; "
+                        "fix or regenerate the ground truth)")
+    norm = np.linalg.norm(a[:, 4:8], axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-2)
+    if bad.size:
+        raise UserError(f"{_shown(p)}: data line {bad[0] + 1} has a quaternion of norm "
+                        f"{norm[bad[0]]:.3g}, not a rotation ({bad.size} lines; qx qy qz qw must be "
+                        "a unit quaternion)")
     a = a[np.argsort(a[:, 0], kind="stable")]
     q = a[:, [7, 4, 5, 6]]
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -351,7 +393,8 @@ def _kitti_raw(p: Path) -> _Found:
     ts = None
     tpath = p / "image_00" / "timestamps.txt"
     if tpath.is_file():
-        lines = [ln.strip() for ln in tpath.read_text().splitlines() if ln.strip()]
+        lines = [ln.strip() for ln in read_text_file(tpath, "timestamps file").splitlines()
+                 if ln.strip()]
         try:
             t = np.array([np.datetime64(ln.replace(" ", "T"), "ns") for ln in lines])
         except ValueError:
@@ -374,7 +417,7 @@ def _read_euroc_list(cam: Path) -> dict[int, Path]:
     csv = cam / "data.csv"
     if csv.is_file():
         names = []
-        for ln in csv.read_text().splitlines():
+        for ln in read_text_file(csv, "EuRoC data.csv").splitlines():
             if not ln.strip() or ln.lstrip().startswith("#"):
                 continue
             parts = [s.strip() for s in ln.split(",")]
@@ -491,6 +534,7 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
     if cal is None:
         raise UserError(f"{p}: calibration missing; expected {_CALIB_HINT[layout]}, "
                         "or pass an emse3 calibration YAML (configs/calib_*.yaml) as calib_path")
+    check_calibration(cal.calib, cal.source)
     raw_size = cal.rectifier.size if cal.rectifier is not None else (cal.calib.width,
                                                                      cal.calib.height)
     _read_gray(found.left[0], raw_size, cal.source)
