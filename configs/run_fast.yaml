@@ -38,6 +38,8 @@ bridge_cov_inflation: 10.0   # 1, a bridged motion's covariance = this x (last e
 bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
 bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
 prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
+max_bridged_share: 0.5       # 1, more bridged frames than this share (frame 0 aside): a loud
+                             # warning and exit code 1 (emse3 run/compare --allow-bridged accept it)
 
 matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md section 1)
   detector: klt              # sift | orb | klt (tracked corners: the fast mode)

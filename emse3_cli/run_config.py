@@ -78,6 +78,9 @@ class RunConfig:
     bridge_min_sigma_trans_m: float = 0.5  # m, σ floor of a bridged motion per axis
     bridge_min_sigma_rot_rad: float = 0.05  # rad, σ floor of a bridged rotation per axis
     prefetch: bool = True             # load + extract frame k+1 in a thread while k is estimated
+    max_bridged_share: float = 0.5    # 1, a run whose share of bridged frames (of all but frame 0)
+    #                                   exceeds this warns loudly and exits 1 (emse3 run
+    #                                   --allow-bridged accepts it)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)
@@ -100,6 +103,8 @@ class RunConfig:
                  "bridge_min_sigma_rot_rad")
         non_negative(self, "disparity_offset_max_px", "disparity_offset_min_disparity_px")
         optional_positive(self, "max_depth_m", "max_depth_baselines")
+        require(0.0 <= self.max_bridged_share <= 1.0, "max_bridged_share", self.max_bridged_share,
+                "a share between 0 and 1 (1: never fail on bridged frames)")
 
 
 def fast_matcher(m: MatcherConfig) -> MatcherConfig:

@@ -539,3 +539,43 @@ def test_sequence_path_with_non_utf8_bytes_runs(kitti3, tmp_path):
     assert r.returncode == 2 and "Traceback" not in err
     line = [ln for ln in err.splitlines() if "error:" in ln]
     assert len(line) == 1 and "seq\\xff\\xfe/left/000001.png: unreadable image" in line[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. exit codes: a mostly bridged run fails
+# ---------------------------------------------------------------------------------------------
+
+def test_mostly_bridged_run_warns_and_exits_1(tiny_seq, tmp_path):
+    out = tmp_path / "o"
+    res = invoke("run", tiny_seq, "--out", out)
+    assert_refused(res, 1, str(out), "2 of 2 frames (100 %) were bridged",
+                   "max_bridged_share 0.5", "--allow-bridged")
+    assert "WARNING" in res.output and "mostly a guess" in res.output
+    rep = json.loads((out / "report.json").read_text())       # the result is still written
+    assert rep["status"] == "complete" and rep["bridged_share_exceeded"] is True
+    assert rep["bridged_share"] == 1.0 and rep["max_bridged_share"] == 0.5
+    assert (out / "poses.txt").is_file()
+
+
+def test_allow_bridged_and_the_config_key(tiny_seq, tmp_path):
+    res = invoke("run", tiny_seq, "--out", tmp_path / "a", "--allow-bridged")
+    assert res.exit_code == 0, res.output
+    assert "mostly a guess" in res.output                     # still warned
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("max_bridged_share: 1.0\n")
+    res = invoke("run", tiny_seq, "--out", tmp_path / "b", "--config", cfg)
+    assert res.exit_code == 0, res.output
+    assert "mostly a guess" not in res.output
+    cfg.write_text("max_bridged_share: 1.5\n")
+    res = invoke("run", tiny_seq, "--out", tmp_path / "c", "--config", cfg)
+    assert_refused(res, 2, str(cfg), "max_bridged_share is 1.5", "between 0 and 1")
+
+
+def test_compare_writes_everything_then_exits_1_on_a_bridged_run(tiny_seq, tmp_path):
+    out = tmp_path / "cmp"
+    res = invoke("compare", tiny_seq, "--selectors", "em,ransac", "--out", out)
+    assert_refused(res, 1, str(out / "em"), "were bridged", "--allow-bridged")
+    assert (out / "compare.csv").is_file() and (out / "ransac" / "report.json").is_file()
+    res = invoke("compare", tiny_seq, "--selectors", "em", "--out", out, "--overwrite",
+                 "--allow-bridged")
+    assert res.exit_code == 0, res.output

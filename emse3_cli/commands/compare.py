@@ -18,8 +18,8 @@ from rich.table import Table
 from .. import __version__
 from ..errors import UserError
 from ..io.output import shown
-from .run import (CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION, effective_config_path, execute_run,
-                  load_run_config)
+from .run import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
+                  effective_config_path, enforce_bridged_share, execute_run, load_run_config)
 
 DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
 
@@ -98,7 +98,8 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     Returns
     -------
     dict   ``sequence``, ``out``, ``has_gt``, ``columns`` and ``rows`` (one dict per selector,
-        keys ``columns`` + ``run_dir``; undefined figures None). Raises UserError for user mistakes.
+        keys ``columns`` + ``run_dir``; undefined figures None) and ``reports`` (each run's
+        report dict). Raises UserError for user mistakes.
     """
     from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
     from ..io.results import json_clean
@@ -114,12 +115,13 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     has_gt = seq.gt_poses is not None
     err.print(f"emse3 {__version__} compare: {shown(seq.name)} ({seq.layout}, {len(seq)} frames), "
               f"selectors {', '.join(selectors)} -> {shown(outdir)}", markup=False, highlight=False)
-    rows, trajectories = [], {}
+    rows, trajectories, reports = [], {}, []
     for i, sel in enumerate(selectors, 1):
         err.rule(f"[bold]{i}/{len(selectors)}: {sel}[/]")
         rep = execute_run(sequence, calib, config_path, gt, str(od.subdir(sel)), sel, fast, err,
                           overwrite=overwrite)
         rows.append(_row(rep, has_gt))
+        reports.append(rep)
         trajectories[sel] = read_kitti(outdir / sel / "poses.txt")
     columns = list(BASE_COLUMNS) + (list(GT_COLUMNS) if has_gt else []) + ["run_dir"]
     with atomic_open(od.file("compare.csv"), newline="") as fh:
@@ -133,6 +135,7 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
               "out": str(outdir), "has_gt": has_gt, "fast": fast, "config": config_path,
               "columns": columns, "rows": rows}
     atomic_write_text(od.file("compare.json"), json.dumps(json_clean(result), indent=2) + "\n")
+    result["reports"] = reports           # each run's report (not in compare.json)
     compare_top_view(trajectories, od.file("compare_top.png"), gt=seq.gt_poses,
                      title=f"{shown(seq.name)}: emse3 compare ({rows[0]['detector']})")
     return result
@@ -187,8 +190,9 @@ def compare_table(result: dict) -> Table:
               help="Fast feature mode for every selector: tracked corners (KLT) instead of SIFT "
                    "(configs/run_fast.yaml unless --config is given).")
 @OVERWRITE_OPTION
+@ALLOW_BRIDGED_OPTION
 def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool,
-                overwrite: bool) -> None:
+                overwrite: bool, allow_bridged: bool) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo SEQUENCE folder.
 
     Runs `emse3 run` once per selector into OUT/<selector>/ (each a complete run folder), then
@@ -205,3 +209,4 @@ def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast
         out_console = Console(width=160)
     out_console.print(compare_table(result))
     err.print(f"wrote {result['out']}", markup=False, highlight=False)
+    enforce_bridged_share(result["reports"], allow_bridged)

@@ -18,7 +18,7 @@ from rich.table import Table
 
 from .. import __version__
 from ..config import from_dict, read_yaml_mapping, to_dict
-from ..errors import UserError
+from ..errors import RunFailed, UserError
 from ..io.output import shown
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -95,7 +95,8 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
     ``"status": "partial"`` while the run goes, ``"complete"`` at the end and ``"failed"`` when
-    it stops on an error.
+    it stops on an error. More bridged frames than ``max_bridged_share`` print a loud warning and
+    set ``bridged_share_exceeded``; the caller decides the exit code (:func:`enforce_bridged_share`).
     """
     from ..io.calibration import calibration_warnings
     from ..io.output import prepare_output_dir
@@ -140,6 +141,9 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
 
             result = run_sequence(seq, cfg, on_frame=on_frame)
         rep = build_report(result, seq)
+        share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0 is never estimated
+        rep.update(bridged_share=share, max_bridged_share=cfg.max_bridged_share,
+                   bridged_share_exceeded=bool(share > cfg.max_bridged_share))
         writer.finish(result)
         trajectory_top_view(result.poses, od.file("trajectory_top.png"), gt=seq.gt_poses,
                             bridged=np.array([f.status == "bridged" for f in result.frames]),
@@ -151,7 +155,26 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     finally:
         writer.close()
     rep["out"] = str(outdir)
+    if rep["bridged_share_exceeded"]:
+        err.rule("[bold red]WARNING[/]", style="red")
+        err.print(f"emse3: warning: {rep['bridged_frames']} of the {rep['frames'] - 1} frames after "
+                  f"the first ({100 * share:.0f} %) were bridged with the constant-velocity "
+                  f"prediction, more than max_bridged_share {cfg.max_bridged_share:g}: this "
+                  "trajectory is mostly a guess", style="bold red", markup=False, highlight=False,
+                  soft_wrap=True)
+        err.rule(style="red")
     return rep
+
+
+def enforce_bridged_share(reports: list[dict], allow_bridged: bool) -> None:
+    """RunFailed (exit 1) when a run bridged more than its max_bridged_share, unless allowed."""
+    bad = [r for r in reports if r.get("bridged_share_exceeded")]
+    if bad and not allow_bridged:
+        r = bad[0]
+        raise RunFailed(f"{shown(r['out'])}: {r['bridged_frames']} of {r['frames'] - 1} frames "
+                        f"({100 * r['bridged_share']:.0f} %) were bridged, more than "
+                        f"max_bridged_share {r['max_bridged_share']:g} (check the images and the "
+                        "calibration; pass --allow-bridged to accept the result)")
 
 
 def print_summary(rep: dict, err: Console) -> None:
@@ -178,6 +201,10 @@ OVERWRITE_OPTION = click.option(
     help="Replace an earlier emse3 result in the output folder (only the files emse3 wrote, "
          "listed in its .emse3.json), or write into a non-empty folder beside its files "
          "(never replacing them).")
+ALLOW_BRIDGED_OPTION = click.option(
+    "--allow-bridged", is_flag=True, default=False,
+    help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "
+         "prediction (default: a loud warning and exit code 1).")
 
 
 @click.command("run")
@@ -196,8 +223,9 @@ OVERWRITE_OPTION = click.option(
               help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
 @OVERWRITE_OPTION
+@ALLOW_BRIDGED_OPTION
 def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool) -> None:
+            overwrite: bool, allow_bridged: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -208,3 +236,4 @@ def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
     err = Console(stderr=True)
     rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     print_summary(rep, err)
+    enforce_bridged_share([rep], allow_bridged)
