@@ -19,7 +19,7 @@ import traceback
 import click
 
 from . import __version__
-from .errors import UserError
+from .errors import UserError, shown
 
 #: errno -> (exit code, what to do) for OSError; others: exit 2, check the path.
 _OS_HINTS = {
@@ -39,8 +39,7 @@ _OS_HINTS = {
 
 def _shown(text) -> str:
     """One printable line: surrogate-escaped bytes as \\xNN, newlines as spaces."""
-    s = str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
-    return " ".join(s.split("\n")).strip()
+    return " ".join(shown(text).split("\n")).strip()
 
 
 def describe_error(e: BaseException) -> tuple[str, int] | None:

@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 import yaml
 
 from .errors import UserError
+from .errors import shown as _shown
 
 T = TypeVar("T")
 
@@ -133,10 +134,6 @@ def read_text_file(path: str | Path, what: str = "text file") -> str:
     except UnicodeDecodeError as e:
         raise UserError(f"{_shown(p)}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset "
                         f"{e.start}; pass a {what})") from None
-
-
-def _shown(p) -> str:
-    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 def read_yaml_mapping(path: str | Path) -> dict:

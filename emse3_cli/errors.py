@@ -7,6 +7,16 @@ accepted but the run's result is not fit for use (too many bridged frames): exit
 """
 
 
+import os
+
+
+def shown(path: "str | os.PathLike") -> str:
+    """A path (or any text) as printable text: bytes that are not UTF-8, which Python keeps as
+    surrogates, appear as ``\\xNN`` escapes, so messages and JSON never fail on them."""
+    s = os.fspath(path) if isinstance(path, os.PathLike) else str(path)
+    return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 class UserError(Exception):
     """A mistake in the user's input; the message is a one-line explanation with the fix."""
 

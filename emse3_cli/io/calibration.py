@@ -45,6 +45,7 @@ import yaml
 
 from ..config import from_dict, read_text_file, read_yaml_mapping
 from ..errors import UserError
+from ..errors import shown as _shown
 from ..types import StereoCalib, frozen_array
 
 __all__ = [
@@ -57,10 +58,6 @@ __all__ = [
 
 #: (low, high) m: a baseline outside is accepted with a warning (a unit mistake, mm or cm for m?)
 BASELINE_PLAUSIBLE_M = (0.01, 5.0)
-
-
-def _shown(p) -> str:
-    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 def check_calibration(calib: StereoCalib, where: str) -> None:

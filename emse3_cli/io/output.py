@@ -32,7 +32,7 @@ from typing import IO, Iterable, Iterator
 import numpy as np
 
 from .. import __version__
-from ..errors import UserError
+from ..errors import UserError, shown
 
 __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap",
            "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
@@ -41,13 +41,6 @@ __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap
 #: The manifest file that marks a folder as an emse3 result.
 MANIFEST_NAME = ".emse3.json"
 _TMP_TAG = ".emse3-tmp-"
-
-
-def shown(path: str | os.PathLike) -> str:
-    """A path as printable text: bytes that are not UTF-8 (kept by Python as surrogates) appear as
-    ``\\xNN`` escapes, so messages and JSON never fail on them."""
-    s = os.fspath(path)
-    return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 def _resolved(p: str | os.PathLike) -> Path:

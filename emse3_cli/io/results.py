@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from .. import __version__
+from ..errors import shown
 from ..geometry import FILE_CONVENTION_TEXT
 from .output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text
 from .trajectory import TUM_HEADER, write_kitti, write_tum
@@ -80,7 +81,7 @@ def json_clean(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
     if isinstance(v, str):     # a path with bytes that are not UTF-8: \xNN escapes, valid JSON
-        return v.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        return shown(v)
     return v
 
 

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..config import read_text_file
 from ..errors import UserError
+from ..errors import shown as _shown
 from ..geometry.quaternion import matrix_to_q, q_to_matrix, qcanon, qconj, qexp, qlog, qmul
 from ..types import StereoCalib, frozen_array
 from .calibration import (CalibrationFile, Rectifier, calib_from_projections, check_calibration,
@@ -137,10 +138,6 @@ class Sequence:
         if self.rectifier is not None:
             left, right = self.rectifier.rectify(left, right)
         return left, right
-
-
-def _shown(p) -> str:
-    return str(p).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 def _read_gray(path: Path, size: tuple[int, int] | None = None, calib_source: str = "") -> np.ndarray:
