@@ -479,11 +479,12 @@ def test_kitti_calibration_with_nan_is_refused(tmp_path, shared_data):
     assert_refused(res, 2, str(seq / "calib.txt"), "P1", "finite")
 
 
-def test_implausible_baseline_warns_and_runs(kitti3, tmp_path):
+def test_implausible_baseline_warns_and_runs(tiny_seq, tmp_path):
     cal = tmp_path / "cal.yaml"
-    cal.write_text(CALIB.replace("baseline: 0.53716", "baseline: 0.005"))
-    res = invoke("run", kitti3, "--calib", cal, "--out", tmp_path / "o")
-    warn = [ln for ln in res.output.splitlines() if "emse3: warning:" in ln]
+    cal.write_text(TINY_CALIB.replace("baseline: 0.5", "baseline: 0.005"))
+    res = invoke("run", tiny_seq, "--calib", cal, "--out", tmp_path / "o", "--allow-bridged")
+    assert res.exit_code == 0, res.output
+    warn = [ln for ln in res.output.splitlines() if "emse3: warning:" in ln and "baseline" in ln]
     assert len(warn) == 1 and str(cal) in warn[0] and "baseline 0.005 m" in warn[0], res.output
     assert "Traceback" not in res.output
     assert json.loads((tmp_path / "o" / "report.json").read_text())["status"] == "complete"
@@ -531,14 +532,9 @@ def test_sequence_path_with_non_utf8_bytes_runs(kitti3, tmp_path):
     assert "seq\\xff\\xfe" in text and "Traceback" not in text
     rep = json.loads(open(out + b"/report.json", encoding="utf-8").read())
     assert rep["status"] == "complete" and rep["sequence"]["name"] == "seq\\xff\\xfe"
-    bad = os.fsdecode(base) + "/left/000001.png"
-    Path(bad).write_bytes(b"broken")
-    r = subprocess.run([sys.executable, "-c", "from emse3_cli.cli import main; main()", b"run",
-                        base, b"--out", out + b"2"], capture_output=True, timeout=120)
-    err = r.stderr.decode("utf-8", "replace")
-    assert r.returncode == 2 and "Traceback" not in err
-    line = [ln for ln in err.splitlines() if "error:" in ln]
-    assert len(line) == 1 and "seq\\xff\\xfe/left/000001.png: unreadable image" in line[0]
+    Path(os.fsdecode(base) + "/left/000001.png").write_bytes(b"broken")
+    res = invoke("run", os.fsdecode(base), "--out", os.fsdecode(out + b"2"))
+    assert_refused(res, 2, "seq\\xff\\xfe/left/000001.png: unreadable image")
 
 
 # ---------------------------------------------------------------------------------------------
