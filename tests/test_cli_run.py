@@ -162,16 +162,16 @@ def test_bad_input_one_line_error(args, needle, kitti_clip, tmp_path):
     assert res.exit_code != 0
     assert "Traceback" not in res.output and not isinstance(res.exception, Exception) or \
         isinstance(res.exception, SystemExit)
-    msg = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+    msg = [ln for ln in res.output.splitlines() if ln.startswith("emse3: error:")]
     assert len(msg) == 1 and needle in msg[0], res.output
 
 
-def test_demo_missing_clip_is_a_clear_error(monkeypatch, tmp_path):
+def test_demo_kitti_missing_clip_is_a_clear_error(monkeypatch, tmp_path):
     from emse3_cli.commands import demo
     monkeypatch.setattr(demo, "REPO_ROOT", tmp_path / "repo")
-    res = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "o")])
-    assert res.exit_code != 0
-    assert "demo clip (KITTI odometry 06) is not there" in res.output
+    res = CliRunner().invoke(main, ["demo", "--kitti", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "KITTI demo clip (KITTI odometry 06) is not there" in res.output
 
 
 def test_help_texts():

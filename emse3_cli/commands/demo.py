@@ -21,7 +21,8 @@ from rich.console import Console
 from rich.table import Table
 
 from ..errors import UserError
-from .run import REPO_ROOT, execute_run, print_summary
+from .run import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, REPO_ROOT, enforce_bridged_share,
+                  execute_run, print_summary)
 
 #: The KITTI clip of ``--kitti``, relative to the repository root.
 DEMO_SEQUENCE = Path("..") / "shared" / "data" / "kitti_odometry" / "sequences" / "06"
@@ -60,21 +61,32 @@ def loop_table(result: dict) -> Table:
     return t
 
 
+#: what a demo folder holds besides the run folders (one per selector)
+DEMO_FILES = ("sequence", "compare.csv", "compare.json", "compare_top.png")
+
+
 def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
-                 selectors=DEMO_SELECTORS) -> dict:
-    """Render (or reuse) the loop into ``out/sequence`` and compare ``selectors`` on it."""
+                 selectors=DEMO_SELECTORS, overwrite: bool = False) -> dict:
+    """Render (or reuse) the loop into ``out/sequence`` and compare ``selectors`` on it.
+
+    ``out`` is an emse3 ``demo`` result folder (:func:`emse3_cli.io.output.prepare_output_dir`);
+    with ``overwrite`` an earlier demo there is replaced, its rendered sequence reused when its
+    scene.yaml matches.
+    """
+    from ..io.output import prepare_output_dir
     from .compare import execute_compare
     from .render import execute_render, resolve_render_config
     t0 = time.perf_counter()
     cfg = resolve_render_config(preset_name, None, frames, None, None)
-    seq_dir = out / "sequence"
+    od = prepare_output_dir(out, "demo", [], overwrite, writes=DEMO_FILES + tuple(selectors))
+    seq_dir = od.subdir("sequence")
     err.rule("[bold]1/2: render the built-in loop[/]")
-    rs = execute_render(cfg, seq_dir, err, reuse=True)
+    rs = execute_render(cfg, seq_dir, err, reuse=True, overwrite=True)
     how = "reused" if rs["reused"] else f"rendered in {rs['wall_s']:.1f} s"
     err.print(f"{rs['frames']} frames of a {rs['loop_length_m']:.1f} m loop ({how})")
     err.rule(f"[bold]2/2: {', '.join(selectors)} on the same frames[/]")
     result = execute_compare(str(seq_dir), list(selectors), None, None, None, str(out), False,
-                             err)
+                             err, overwrite=overwrite, od=od)
     result["render"] = rs
     result["wall_s"] = time.perf_counter() - t0
     return result
@@ -92,23 +104,25 @@ def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
                    "close).")
 @click.option("--kitti", is_flag=True, default=False,
               help="Instead: `emse3 run` on KITTI odometry 06 from ../shared/data (when present).")
-def demo_cmd(out: str, preset_name: str, frames, kitti: bool) -> None:
+@OVERWRITE_OPTION
+@ALLOW_BRIDGED_OPTION
+def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool,
+             allow_bridged: bool) -> None:
     """Render the built-in street loop, run EM-SE(3) on it and compare it with RANSAC and PnP.
 
     Prints the paper's metric, the loop-closure error, per selector, with the end-point error,
     RPE, ATE and the KITTI devkit metric against the exact ground truth.
     """
     err = Console(stderr=True)
-    try:
-        if kitti:
-            rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err)
-            print_summary(rep, err)
-            return
-        if frames is not None and frames < 2:
-            raise UserError(f"--frames {frames}: give at least 2 frames")
-        result = execute_demo(Path(out), preset_name, frames, err)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    if kitti:
+        rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err,
+                          overwrite)
+        print_summary(rep, err)
+        enforce_bridged_share([rep], allow_bridged)
+        return
+    if frames is not None and frames < 2:
+        raise UserError(f"--frames {frames}: give at least 2 frames")
+    result = execute_demo(Path(out), preset_name, frames, err, overwrite=overwrite)
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)
@@ -116,3 +130,4 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool) -> None:
     err.print(f"figures: {Path(out) / 'compare_top.png'} and each run's trajectory_top.png; "
               f"tables: {Path(out) / 'compare.csv'}, {Path(out) / 'compare.json'}; "
               f"whole demo {result['wall_s']:.0f} s")
+    enforce_bridged_share(result["reports"], allow_bridged)

@@ -40,16 +40,29 @@ def resolve_render_config(preset_name: str, config_path: str | None, frames: int
         raise UserError(f"emse3 render: {e}") from None
 
 
-def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool = False) -> dict:
+#: what a render folder holds
+RENDER_FILES = ("left", "right", "calib.yaml", "groundtruth_kitti.txt", "groundtruth_tum.txt",
+                "scene.yaml")
+
+
+def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool = False,
+                   overwrite: bool = False, inputs=()) -> dict:
     """Render ``cfg`` into ``out`` with a progress bar; with ``reuse`` a complete render of the
-    same config is kept as it is. Returns the render summary (plus ``reused``, ``wall_s``)."""
+    same config is kept as it is. ``out`` must be new, empty or an earlier render (replaced with
+    ``overwrite``; :func:`emse3_cli.io.output.prepare_output_dir`). Returns the render summary
+    (plus ``reused``, ``wall_s``)."""
+    from ..io.output import _read_manifest, prepare_output_dir
     from ..render import is_complete, render_sequence
-    if reuse and is_complete(out, cfg):
+    man = _read_manifest(Path(out)) if Path(out).is_dir() else None
+    if reuse and man is not None and man.get("command") == "render" and is_complete(out, cfg):
         from ..render.sequence import Renderer
         err.print(f"using the rendered sequence in {out} (its scene.yaml matches)")
         r = Renderer(cfg)
         return {"frames": len(r), "loop_length_m": r.scene.drive.loop_length, "reused": True,
                 "wall_s": 0.0, "rate_hz": cfg.drive.rate_hz}
+    od = prepare_output_dir(out, "render", inputs, overwrite, writes=RENDER_FILES)
+    for name in RENDER_FILES:
+        (od.subdir if name in ("left", "right") else od.file)(name)
     t0 = time.perf_counter()
     try:
         with Progress(TextColumn("[bold]render[/]"), BarColumn(), MofNCompleteColumn(),
@@ -86,7 +99,10 @@ def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool =
                    "by an earlier render); the flags above override it.")
 @click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True,
               help="Processes rendering frames in parallel (the images do not depend on it).")
-def render_cmd(out, preset_name, frames, seed, disparity_bias, config_path, workers) -> None:
+@click.option("--overwrite", is_flag=True, default=False,
+              help="Replace an earlier render in --out (only the files emse3 wrote).")
+def render_cmd(out, preset_name, frames, seed, disparity_bias, config_path, workers,
+               overwrite) -> None:
     """Render a stereo sequence of the built-in street loop with exact ground truth."""
     err = Console(stderr=True)
     try:
@@ -100,9 +116,10 @@ def render_cmd(out, preset_name, frames, seed, disparity_bias, config_path, work
                   f"{cfg.camera.width}x{cfg.camera.height} px, baseline {cfg.camera.baseline} m, "
                   f"{cfg.drive.rate_hz:g} Hz, disparity bias {cfg.camera.disparity_bias_px} px "
                   f"-> {outdir}")
-        s = execute_render(cfg, outdir, err, workers=workers)
     except UserError as e:
         raise click.ClickException(str(e)) from None
+    s = execute_render(cfg, outdir, err, workers=workers, overwrite=overwrite,
+                       inputs=[config_path])
     click.echo(f"rendered {s['frames']} frames of a {s['loop_length_m']:.1f} m loop "
                f"({s['path_length_m']:.1f} m driven) in {s['wall_s']:.1f} s; "
                f"moving objects cover {100 * s['moving_share_mean']:.1f} % of the left images; "

@@ -1,6 +1,7 @@
 """``emse3 run``: a stereo sequence folder in, a self-describing result folder out.
 
-Thin over :func:`emse3_cli.pipeline.run_sequence`; the folder is written by
+Thin over :func:`emse3_cli.pipeline.run_trackers` (one tracker; ``compare`` and ``demo`` run
+several in one pass through :func:`execute_runs`); the folder is written by
 :class:`emse3_cli.io.results.ResultWriter` as the run goes. Logs and progress on stderr, the
 summary table on stdout.
 """
@@ -19,7 +20,8 @@ from rich.table import Table
 
 from .. import __version__
 from ..config import from_dict, read_yaml_mapping, to_dict
-from ..errors import UserError
+from ..errors import RunFailed, UserError
+from ..io.output import shown
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: The configs shipped in the repository.
@@ -30,8 +32,7 @@ FAST_CONFIG = REPO_ROOT / "configs" / "run_fast.yaml"
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
     from ..run_config import RunConfig, fast_matcher
-    if config_path is None and fast and FAST_CONFIG.is_file():
-        config_path = str(FAST_CONFIG)
+    config_path = effective_config_path(config_path, fast)
     if config_path is not None:
         cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
     else:
@@ -50,12 +51,12 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
 def _calib_line(seq) -> str:
     c = seq.calib
     return (f"calibration: f {c.f:.4f} px, cx {c.cx:.4f} px, cy {c.cy:.4f} px, baseline "
-            f"{c.baseline:.6f} m, size {c.width}x{c.height} px (from {seq.calib_source}"
+            f"{c.baseline:.6f} m, size {c.width}x{c.height} px (from {shown(seq.calib_source)}"
             f"{', rectified by emse3' if seq.rectifier is not None else ''})")
 
 
 def _summary_table(rep: dict) -> Table:
-    t = Table(title=f"emse3 run: {rep.get('sequence', {}).get('name', '')} "
+    t = Table(title=f"emse3 run: {shown(rep.get('sequence', {}).get('name', ''))} "
                     f"({rep['selector']}, {rep['detector']})")
     t.add_column("figure")
     t.add_column("value", justify="right")
@@ -81,40 +82,70 @@ def _summary_table(rep: dict) -> Table:
     return t
 
 
+def effective_config_path(config_path: str | None, fast: bool) -> str | None:
+    """The YAML a run reads: ``--config``, else configs/run_fast.yaml with ``--fast``, else none."""
+    if config_path is None and fast and FAST_CONFIG.is_file():
+        return str(FAST_CONFIG)
+    return config_path
+
+
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
-                out: str | None, selector: str | None, fast: bool, err: Console) -> dict:
-    """Open, run, write; returns the report dict. Raises UserError for user mistakes."""
+                out: str | None, selector: str | None, fast: bool, err: Console,
+                overwrite: bool = False) -> dict:
+    """Open, run, write; returns the report dict. Raises UserError for user mistakes.
+
+    The output folder is checked before anything is written (:func:`prepare_output_dir`):
+    ``overwrite`` replaces an earlier run's files there (only those). report.json says
+    ``"status": "partial"`` while the run goes, ``"complete"`` at the end and ``"failed"`` when
+    it stops on an error. More bridged frames than ``max_bridged_share`` print a loud warning and
+    set ``bridged_share_exceeded``; the caller decides the exit code (:func:`enforce_bridged_share`).
+    """
+    from ..io.calibration import calibration_warnings
+    from ..io.output import prepare_output_dir
+    from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
     cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
-    err.print(f"emse3 {__version__} run: {seq.name} ({seq.layout}, {len(seq)} frames) -> {outdir}")
-    err.print(_calib_line(seq))
+    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
+    err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
+              f"{shown(outdir)}", markup=False, highlight=False)
+    err.print(_calib_line(seq), markup=False)
+    for w in calibration_warnings(seq.calib, seq.calib_source):
+        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
+                  soft_wrap=True)
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
-              f"{cfg.hypotheses} hypotheses, ground truth: {seq.gt_source or 'none'}")
-    return execute_runs(seq, [cfg], [outdir], err)[0]
+              f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}",
+              markup=False)
+    return execute_runs(seq, [cfg], [od], err)[0]
 
 
-def execute_runs(seq, cfgs: list, outdirs: list[Path], err: Console) -> list[dict]:
+def execute_runs(seq, cfgs: list, ods: list, err: Console) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
-    :func:`emse3_cli.pipeline.run_trackers`), each into its own run folder; returns the reports.
+    :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
+    (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
 
-    Every folder is exactly what ``emse3 run`` writes, rows and poses written as the run goes.
+    Every folder is exactly what ``emse3 run`` writes, rows and poses written as the run goes;
+    on an error every folder is marked failed.
     """
     from ..io.results import ResultWriter
     from ..pipeline import build_report, run_trackers
     from ..plots_run import trajectory_top_view
     writers = []
+    meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                         "frames": len(seq)}}
+    reps = []
     try:
-        for cfg, outdir in zip(cfgs, outdirs):
-            writers.append(ResultWriter(outdir, {"emse3_version": __version__, **to_dict(cfg)}))
+        for cfg, od in zip(cfgs, ods):
+            writers.append(ResultWriter(od, to_dict(cfg), meta=meta))
         names = ", ".join(c.selector for c in cfgs)
         with Progress(TextColumn(f"[bold]run[/] {names if len(cfgs) > 1 else ''}"), BarColumn(),
                       MofNCompleteColumn(), TextColumn("frames"),
                       TextColumn("{task.fields[fps]} fps"), TextColumn("{task.fields[status]}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
             task = prog.add_task("run", total=len(seq), fps="-", status="")
-            state = {"n": 0, "ms": 0.0, "bridged": [0] * len(cfgs)}
+            state = {"n": 0, "bridged": [0] * len(cfgs)}
             last = len(cfgs) - 1
 
             def on_frame(i, rec):
@@ -123,27 +154,55 @@ def execute_runs(seq, cfgs: list, outdirs: list[Path], err: Console) -> list[dic
                 if i != last:
                     return
                 state["n"] += 1
-                state["ms"] = time.perf_counter() - t_start
-                fps = state["n"] / max(state["ms"], 1e-9)
+                fps = state["n"] / max(time.perf_counter() - t_start, 1e-9)
                 nb = sum(state["bridged"])
                 prog.update(task, advance=1, fps=f"{fps:.1f}",
                             status=f"{nb} bridged" if nb else "")
 
             t_start = time.perf_counter()
             results = run_trackers(seq, list(cfgs), on_frame=on_frame)
+        for cfg, od, writer, result in zip(cfgs, ods, writers, results):
+            rep = build_report(result, seq)
+            share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
+            rep.update(bridged_share=share, max_bridged_share=cfg.max_bridged_share,
+                       bridged_share_exceeded=bool(share > cfg.max_bridged_share))
+            writer.finish(result)
+            trajectory_top_view(result.poses, od.file("trajectory_top.png"), gt=seq.gt_poses,
+                                bridged=np.array([f.status == "bridged" for f in result.frames]),
+                                title=f"{shown(seq.name)}: {cfg.selector} "
+                                      f"({cfg.matcher.detector})")
+            rep = writer.write_report(rep, "complete")
+            rep["out"] = str(od.path)
+            reps.append(rep)
+    except Exception as e:
+        for writer in writers[len(reps):]:
+            writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+        raise
     finally:
-        for w in writers:
-            w.close()
-    reps = []
-    for cfg, outdir, w, result in zip(cfgs, outdirs, writers, results):
-        rep = build_report(result, seq)
-        w.finish(result, rep)
-        trajectory_top_view(result.poses, outdir / "trajectory_top.png", gt=seq.gt_poses,
-                            bridged=np.array([f.status == "bridged" for f in result.frames]),
-                            title=f"{seq.name}: {cfg.selector} ({cfg.matcher.detector})")
-        rep["out"] = str(outdir)
-        reps.append(rep)
+        for writer in writers:
+            writer.close()
+    for cfg, rep in zip(cfgs, reps):
+        if rep["bridged_share_exceeded"]:
+            share = rep["bridged_share"]
+            err.rule("[bold red]WARNING[/]", style="red")
+            err.print(f"emse3: warning: {cfg.selector}: {rep['bridged_frames']} of the "
+                      f"{rep['frames'] - 1} frames after the first ({100 * share:.0f} %) were "
+                      "bridged with the constant-velocity prediction, more than "
+                      f"max_bridged_share {cfg.max_bridged_share:g}: this trajectory is mostly "
+                      "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
+            err.rule(style="red")
     return reps
+
+
+def enforce_bridged_share(reports: list[dict], allow_bridged: bool) -> None:
+    """RunFailed (exit 1) when a run bridged more than its max_bridged_share, unless allowed."""
+    bad = [r for r in reports if r.get("bridged_share_exceeded")]
+    if bad and not allow_bridged:
+        r = bad[0]
+        raise RunFailed(f"{shown(r['out'])}: {r['bridged_frames']} of {r['frames'] - 1} frames "
+                        f"({100 * r['bridged_share']:.0f} %) were bridged, more than "
+                        f"max_bridged_share {r['max_bridged_share']:g} (check the images and the "
+                        "calibration; pass --allow-bridged to accept the result)")
 
 
 def print_summary(rep: dict, err: Console) -> None:
@@ -153,7 +212,7 @@ def print_summary(rep: dict, err: Console) -> None:
     out_console.print(_summary_table(rep))
     for b in rep.get("bridged", [])[:10]:
         err.print(f"[yellow]frame {b['frame']} bridged[/]: {b['reason']}")
-    err.print(f"wrote {rep['out']}")
+    err.print(f"wrote {shown(rep['out'])}", markup=False, highlight=False)
 
 
 #: Options `run` shares with `compare` (one definition, one help text).
@@ -164,6 +223,16 @@ GT_OPTION = click.option(
     "--gt", type=click.Path(dir_okay=False), default=None,
     help="Ground truth (KITTI poses or TUM) to score against; found automatically for KITTI "
          "odometry and EuRoC when present.")
+#: --overwrite, shared by every command that writes a result folder.
+OVERWRITE_OPTION = click.option(
+    "--overwrite", is_flag=True, default=False,
+    help="Replace an earlier emse3 result in the output folder (only the files emse3 wrote, "
+         "listed in its .emse3.json), or write into a non-empty folder beside its files "
+         "(never replacing them).")
+ALLOW_BRIDGED_OPTION = click.option(
+    "--allow-bridged", is_flag=True, default=False,
+    help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "
+         "prediction (default: a loud warning and exit code 1).")
 
 
 @click.command("run")
@@ -181,7 +250,10 @@ GT_OPTION = click.option(
 @click.option("--fast", is_flag=True, default=False,
               help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
-def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) -> None:
+@OVERWRITE_OPTION
+@ALLOW_BRIDGED_OPTION
+def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
+            overwrite: bool, allow_bridged: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -190,8 +262,6 @@ def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool) ->
     report.json, config_resolved.yaml and trajectory_top.png to --out.
     """
     err = Console(stderr=True)
-    try:
-        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err)
-    except UserError as e:
-        raise click.ClickException(str(e)) from None
+    rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     print_summary(rep, err)
+    enforce_bridged_share([rep], allow_bridged)
