@@ -26,8 +26,11 @@ __all__ = [
     "KITTI_LENGTHS_M", "KITTI_STEP_FRAMES",
     "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
     "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
-    "kitti_metrics", "evaluate", "associate_tum",
+    "kitti_metrics", "evaluate", "associate_tum", "motion_nees", "CHI2_6_95",
 ]
+
+#: chi2(6) 95 % quantile: an honest 6-dof covariance has 95 % of its NEES values below it
+CHI2_6_95 = 12.5916
 
 #: Segment lengths of the KITTI odometry devkit, metres.
 KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -372,6 +375,35 @@ def evaluate(gt, est, delta: int = 1) -> dict:
     for k, v in out.items():
         if isinstance(v, float) and not math.isfinite(v):
             out[k] = None
+    return out
+
+
+# covariance honesty ----------------------------------------------------------------------------
+def motion_nees(gt, est, motion_covs) -> np.ndarray:
+    """NEES of every frame-to-frame motion against the ground truth's, 6 dof.
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)   T_world_cam, frame by frame
+    motion_covs : array, shape (N, 6, 6)   covariance of ``T_prev_curr[k]`` (k >= 1),
+        ``rotvec_left``: error ``(t_est - t_gt, rotvec(R_est R_gt^T))``, metres and radians
+
+    Returns
+    -------
+    array, shape (N - 1,)   ``e^T C^-1 e`` for frames 1..N-1 (an honest covariance gives a mean
+        of 6 and 95 % below :data:`CHI2_6_95`); NaN where C is singular
+    """
+    G, E = _pair(gt, est)
+    C = np.asarray(motion_covs, float)[1:]
+    Mg = relative_poses(G)
+    Me = relative_poses(E)
+    dR = Me[:, :3, :3] @ np.transpose(Mg[:, :3, :3], (0, 2, 1))
+    e = np.concatenate([Me[:, :3, 3] - Mg[:, :3, 3], Q.q_to_rotvec(Q.matrix_to_q(dR))], axis=1)
+    out = np.full(len(e), np.nan)
+    for_solve = np.linalg.matrix_rank(C) == 6
+    if np.any(for_solve):
+        x = np.linalg.solve(C[for_solve], e[for_solve][..., None])[..., 0]
+        out[for_solve] = np.einsum("ij,ij->i", e[for_solve], x)
     return out
 
 

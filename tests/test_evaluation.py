@@ -271,3 +271,32 @@ def test_associate_tum_edges():
     assert i_g.size == 0 and i_e.size == 0
     i_g, i_e = ev.associate_tum([0.0, 1.0, 2.0], [-0.005, 2.009])
     assert i_g.tolist() == [0, 2] and i_e.tolist() == [0, 1]
+
+
+def test_motion_nees_is_chi2_6_for_errors_drawn_from_the_covariance():
+    """Monte-Carlo: motions perturbed by samples of their own covariance (rotvec_left) have
+    mean NEES 6 and 95 % below the chi2(6) quantile; a covariance 4x too small gives 4x."""
+    from scipy.spatial.transform import Rotation
+    from emse3_cli.evaluation import CHI2_6_95, motion_nees
+    rng = np.random.default_rng(3)
+    n = 4000
+    gt = np.tile(np.eye(4), (n + 1, 1, 1))
+    est = gt.copy()
+    L = np.diag([0.02, 0.01, 0.05, 0.002, 0.004, 0.001])
+    A = rng.normal(size=(6, 6)) * 0.3 + np.eye(6)
+    C = (L @ A) @ (L @ A).T
+    steps = rng.normal(size=(n, 6)) * [0.1, 0.05, 1.0, 0.01, 0.02, 0.01]
+    for k in range(1, n + 1):
+        M = np.eye(4)
+        M[:3, :3] = Rotation.from_rotvec(steps[k - 1, 3:]).as_matrix()
+        M[:3, 3] = steps[k - 1, :3]
+        e = np.linalg.cholesky(C) @ rng.normal(size=6)
+        Me = np.eye(4)
+        Me[:3, :3] = Rotation.from_rotvec(e[3:]).as_matrix() @ M[:3, :3]
+        Me[:3, 3] = M[:3, 3] + e[:3]
+        gt[k] = gt[k - 1] @ M
+        est[k] = est[k - 1] @ Me
+    covs = np.tile(C, (n + 1, 1, 1))
+    ne = motion_nees(gt, est, covs)
+    assert abs(ne.mean() - 6) < 0.3 and abs(np.mean(ne < CHI2_6_95) - 0.95) < 0.015
+    assert abs(motion_nees(gt, est, covs / 4).mean() / ne.mean() - 4) < 1e-6

@@ -185,3 +185,16 @@ def test_render_config_refuses_nonsense():
         replace(preset("demo").camera, baseline=0.0)
     with pytest.raises(ValueError):
         preset("nope")
+
+
+def test_noise_wraps_and_varies_far_from_the_origin():
+    """Texture lattices are periodic (256 cells) and vary everywhere, also thousands of cells
+    from the origin (cv2.remap's own wrap comes back constant there)."""
+    from emse3_cli.render.textures import NoiseBank
+    nb = NoiseBank(0)
+    v = np.full(64, 100.3, np.float32)
+    for u0 in (-3000.0, 0.0, 5000.0):
+        u = (u0 + np.linspace(0, 20, 64)).astype(np.float32)
+        a = nb.octave(0, u, v)
+        assert a.std() > 0.1
+        assert np.allclose(a, nb.octave(0, u + 256 * 7, v), atol=1e-4)

@@ -43,11 +43,10 @@ class NoiseBank:
         my = np.zeros(rows * cols, np.float32)
         mx[:n] = u.ravel()
         my[:n] = v.ravel()
-        # cv2.remap wraps any coordinate (BORDER_WRAP) but holds it in 16 bits: wrap the rare
-        # larger ones first
+        # wrap into the lattice here: cv2.remap's BORDER_WRAP only wraps coordinates near the
+        # image (far ones come back constant)
         for m in (mx, my):
-            if np.abs(m).max() > 30000:
-                m -= _LATTICE * np.floor(m * (1.0 / _LATTICE))
+            m -= _LATTICE * np.floor(m * (1.0 / _LATTICE))
         out = cv2.remap(self.grids[i % len(self.grids)], mx.reshape(rows, cols),
                         my.reshape(rows, cols), interp, borderMode=cv2.BORDER_WRAP)
         return out.ravel()[:n].reshape(u.shape)
@@ -97,8 +96,7 @@ def _ground(nb: NoiseBank, path: LoopPath, lane: float, stops, x, z, fp):
     out = np.empty_like(x)
     r = on_road
     xr, zr, fr, sr, lr = x[r], z[r], fp[r], s[r], l[r]
-    asphalt = 0.33 + nb.fbm(xr, zr, fr, (0.012, 0.035, 0.11, 0.4, 1.6),
-                            (0.10, 0.13, 0.12, 0.07, 0.07))
+    asphalt = 0.33 + nb.fbm(xr, zr, fr, (0.012, 0.035, 0.11, 0.5), (0.10, 0.13, 0.12, 0.09))
     # patches and stains: blobs of 0.3-1 m
     asphalt = asphalt * (1 + 0.25 * np.tanh(3.0 * nb.fbm(xr, zr, fr, (0.3, 1.1), (1.0, 0.6),
                                                          first=4)) * _fade(0.3, fr))
@@ -128,7 +126,7 @@ def _ground(nb: NoiseBank, path: LoopPath, lane: float, stops, x, z, fp):
 
 
 def _facade(nb: NoiseBank, su, sv, fp, albedo, pattern, height):
-    base = albedo * (1 + nb.fbm(su, sv, fp, (0.04, 0.15, 0.6, 2.5), (0.12, 0.18, 0.15, 0.12)))
+    base = albedo * (1 + nb.fbm(su, sv, fp, (0.04, 0.15, 0.6), (0.12, 0.18, 0.17)))
     # stains, posters and weathering: high-contrast blobs at 0.2-1 m (SIFT-scale structure)
     blob = np.tanh(3.0 * nb.fbm(su, sv, fp, (0.25, 0.9), (1.0, 0.7), first=5))
     base = base * (1 + 0.28 * blob * _fade(0.25, fp))
@@ -150,7 +148,7 @@ def _facade(nb: NoiseBank, su, sv, fp, albedo, pattern, height):
         frame = np.clip(_band(du, ww / 2 + 0.1, fp) * _band(dv, wh / 2 + 0.1, fp) - inside, 0, 1)
         rows_ok = (sv > 0.6) & (sv < height - 0.8)
         glass = 0.12 + 0.08 * nb.cell(3, (su - 1.5) / sx + 0.5, (sv - v0 - wh / 2) / sy + 0.5) \
-            + nb.fbm(su, sv, fp, (0.3, 1.0), (0.05, 0.05), first=4)
+            + nb.fbm(su, sv, fp, (0.5,), (0.07,), first=4)
         w = base * (1 - inside - frame) + glass * inside + 0.85 * frame
         base = np.where(win & rows_ok, w, base)
     return np.clip(base, 0, 1)

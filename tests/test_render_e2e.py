@@ -1,0 +1,100 @@
+"""End to end on short rendered sequences (made here, seconds each): the trajectory follows the
+exact ground truth, an injected disparity bias is self-calibrated without ground truth, moving
+objects carrying a third of the features do not pull the motion, and a selector in the shared
+pass of `compare` equals `emse3 run --selector`."""
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from emse3_cli.cli import main
+from emse3_cli.evaluation import evaluate
+from emse3_cli.matcher import MatcherConfig, extract_frame
+from emse3_cli.pipeline import run_sequence, run_trackers
+from emse3_cli.render import RenderedSequence, preset, render_sequence
+from emse3_cli.render.config import MovingObject, TrafficConfig
+from emse3_cli.run_config import RunConfig
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """The first 24 frames of the demo loop, rendered as the folder `emse3 run` reads."""
+    out = tmp_path_factory.mktemp("render") / "clip"
+    render_sequence(replace(preset("demo"), frames=24), out, workers=2)
+    return out
+
+
+def test_run_on_a_rendered_folder_follows_the_exact_ground_truth(clip, tmp_path):
+    out = tmp_path / "run"
+    res = CliRunner().invoke(main, ["run", str(clip), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "complete" and rep["bridged_frames"] == 0
+    g = rep["gt"]                                   # found in the folder (groundtruth_kitti.txt)
+    assert g is not None and g["source"].endswith("groundtruth_kitti.txt")
+    assert g["gt_distance_m"] > 3.0
+    assert g["end_point_error_pct"] < 1.0           # exact ground truth, no calibration error
+    assert g["rpe_rot_rmse_deg"] < 0.05
+    assert abs(rep["disparity_offset_px"]) < 0.1    # no bias was injected
+
+
+def test_compare_shared_pass_equals_single_runs(clip, tmp_path):
+    """Each selector of the one-pass comparison gives exactly the poses of its own run."""
+    from emse3_cli.io.sequences import open_sequence
+    seq = open_sequence(clip)
+    cfgs = [RunConfig(selector=s) for s in ("em", "pnp")]
+    shared = run_trackers(seq, cfgs)
+    for cfg, r in zip(cfgs, shared):
+        alone = run_sequence(seq, cfg)
+        assert np.array_equal(r.poses, alone.poses), cfg.selector
+        assert np.array_equal(r.motion_covs, alone.motion_covs)
+        assert [f.disparity_offset_px for f in r.frames] == \
+            [f.disparity_offset_px for f in alone.frames]
+
+
+def test_injected_disparity_bias_is_self_calibrated(tmp_path):
+    """+0.5 px of disparity bias in the images (not in calib.yaml): the online estimate, without
+    ground truth, ends within 0.05 px of +0.5."""
+    out = tmp_path / "biased"
+    cfg = replace(preset("demo"), frames=60)
+    cfg = replace(cfg, camera=replace(cfg.camera, disparity_bias_px=0.5))
+    render_sequence(cfg, out, workers=2)
+    res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert abs(rep["disparity_offset_px"] - 0.5) < 0.05, rep["disparity_offset_px"]
+
+
+def _moving_share(seq: RenderedSequence, k: int) -> float:
+    """Share of the frame's stereo features that lie on moving objects (from the z-buffer)."""
+    fr = seq.frame(k)
+    obs = extract_frame(fr.left, fr.right, seq.calib, MatcherConfig()).obs
+    ss = seq.renderer.cfg.camera.supersample
+    qid = fr.left_buf.qid
+    iy = np.clip(np.round((obs[:, 1] + 0.5) * ss - 0.5).astype(int), 0, qid.shape[0] - 1)
+    ix = np.clip(np.round((obs[:, 0] + 0.5) * ss - 0.5).astype(int), 0, qid.shape[1] - 1)
+    quads = seq.renderer.scene.quads_at(float(seq.renderer.scene.drive.t[k]))
+    return float(np.mean(quads.obj[np.maximum(qid[iy, ix], 0)] >= 0))
+
+
+def test_moving_objects_with_a_third_of_the_features_do_not_pull_the_motion():
+    """Two lorries (printed sides) drive with the vehicle, one ahead and one beside: they carry
+    30-50 % of the features and agree with a near-zero motion; em-refine still follows the
+    exact ground truth."""
+    traffic = TrafficConfig(lead_car=False, oncoming_cars=0, crossing_pedestrians=0, extra=(
+        MovingObject("truck", follow_gap_m=6.0),
+        MovingObject("truck", follow_gap_m=7.0, lateral_m=3.5)))
+    cfg = replace(preset("demo"), frames=14, traffic=traffic)
+    seq = RenderedSequence(cfg)
+    shares = [_moving_share(seq, k) for k in (4, 9, 13)]
+    assert 0.3 <= np.mean(shares) <= 0.5, shares
+    res = run_sequence(seq, RunConfig())
+    ev = evaluate(seq.gt_poses, res.poses)
+    assert res.n_bridged == 0
+    assert ev["rpe_trans_rmse_m"] < 0.02 and ev["rpe_rot_rmse_deg"] < 0.1, ev
+    moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
+    assert ev["end_point_error_m"] < 0.03 * moved
