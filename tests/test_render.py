@@ -198,3 +198,43 @@ def test_noise_wraps_and_varies_far_from_the_origin():
         a = nb.octave(0, u, v)
         assert a.std() > 0.1
         assert np.allclose(a, nb.octave(0, u + 256 * 7, v), atol=1e-4)
+
+
+def test_render_cli_writes_the_layout_run_reads(tmp_path):
+    from click.testing import CliRunner
+    from emse3_cli.cli import main
+    from emse3_cli.io.sequences import open_sequence
+    out = tmp_path / "r"
+    res = CliRunner().invoke(main, ["render", "--out", str(out), "--frames", "3", "--workers", "1",
+                                    "--disparity-bias", "0.25"])
+    assert res.exit_code == 0, res.output
+    seq = open_sequence(out)
+    assert len(seq) == 3 and seq.layout == "generic"
+    assert seq.gt_source.endswith("groundtruth_kitti.txt") and np.allclose(seq.gt_poses[0], np.eye(4))
+    assert (seq.calib.f, seq.calib.baseline, seq.calib.width, seq.calib.height) == (500, 0.4, 640, 480)
+    assert np.allclose(np.diff(seq.timestamps), 0.1)
+    left0 = (out / "left" / "000000.png").read_bytes()
+    # scene.yaml regenerates the same images; a second render into the folder needs --overwrite
+    res = CliRunner().invoke(main, ["render", "--out", str(out), "--frames", "3"])
+    assert res.exit_code == 2 and "--overwrite" in res.output
+    res = CliRunner().invoke(main, ["render", "--out", str(out), "--overwrite", "--config",
+                                    str(out / "scene.yaml")])
+    assert res.exit_code == 2 and "outside the inputs" in res.output      # its own input
+    again = tmp_path / "again"
+    res = CliRunner().invoke(main, ["render", "--out", str(again), "--config",
+                                    str(out / "scene.yaml"), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert (again / "left" / "000000.png").read_bytes() == left0
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--frames", "1"], "--frames 1"),
+    (["--seed", "-2"], "--seed -2"),
+    (["--preset", "nope"], "nope"),
+])
+def test_render_cli_bad_input_is_one_line(tmp_path, args, needle):
+    from click.testing import CliRunner
+    from emse3_cli.cli import main
+    res = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "o"), *args])
+    assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
