@@ -16,7 +16,6 @@ half-written image; ``scene.yaml`` is written last and marks a complete folder.
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 import yaml
 
 from ..config import from_dict, to_dict
+from ..io.output import atomic_write_bytes
 from .config import RenderConfig
 from .raster import Intrinsics, ViewBuffers, rasterize
 from .scene import Scene, build_scene
@@ -152,15 +152,6 @@ class RenderedSequence:
         return fr.left, fr.right
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def _png(img: np.ndarray) -> bytes:
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
@@ -195,8 +186,8 @@ def _render_to(args) -> tuple[int, float]:
     r: Renderer = _WORKER["r"]
     fr = r.frame(k)
     name = f"{k:06d}.png"
-    _atomic_bytes(Path(out) / "left" / name, _png(fr.left))
-    _atomic_bytes(Path(out) / "right" / name, _png(fr.right))
+    atomic_write_bytes(Path(out) / "left" / name, _png(fr.left))
+    atomic_write_bytes(Path(out) / "right" / name, _png(fr.right))
     return k, fr.moving_share_left
 
 
@@ -204,14 +195,14 @@ def write_ground_truth(out: Path, poses: np.ndarray, rate_hz: float) -> None:
     """``groundtruth_kitti.txt`` and ``groundtruth_tum.txt`` for poses (n, 4, 4)."""
     from ..geometry.quaternion import matrix_to_q
     lines = [" ".join(f"{v:.9e}" for v in P[:3].ravel()) for P in poses]
-    _atomic_bytes(out / "groundtruth_kitti.txt", ("\n".join(lines) + "\n").encode())
+    atomic_write_bytes(out / "groundtruth_kitti.txt", ("\n".join(lines) + "\n").encode())
     q = matrix_to_q(poses[:, :3, :3])           # (w, x, y, z)
     rows = ["# t x y z qx qy qz qw  (left camera, T_cam0_camk, m; t = k / rate_hz s)"]
     for k, (P, qq) in enumerate(zip(poses, q)):
         x, y, z = P[:3, 3]
         rows.append(f"{k / rate_hz:.6f} {x:.9e} {y:.9e} {z:.9e} "
                     f"{qq[1]:.9e} {qq[2]:.9e} {qq[3]:.9e} {qq[0]:.9e}")
-    _atomic_bytes(out / "groundtruth_tum.txt", ("\n".join(rows) + "\n").encode())
+    atomic_write_bytes(out / "groundtruth_tum.txt", ("\n".join(rows) + "\n").encode())
 
 
 def is_complete(out: Path, cfg: RenderConfig) -> bool:
@@ -287,10 +278,10 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
     head = ("# emse3 render: rectified stereo calibration (px, m, Hz). The nominal calibration:\n"
             f"# the images carry a disparity bias of {cam.disparity_bias_px} px "
             "(right image shifted right) that this file does not.\n")
-    _atomic_bytes(out / "calib.yaml", (head + yaml.safe_dump(calib, sort_keys=False)).encode())
+    atomic_write_bytes(out / "calib.yaml", (head + yaml.safe_dump(calib, sort_keys=False)).encode())
     poses = r.poses
     write_ground_truth(out, poses, cfg.drive.rate_hz)
-    _atomic_bytes(out / "scene.yaml",
+    atomic_write_bytes(out / "scene.yaml",
                   ("# emse3 render: the resolved scene; `emse3 render --config scene.yaml` "
                    "regenerates it\n" + yaml.safe_dump(to_dict(cfg), sort_keys=False)).encode())
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
