@@ -238,3 +238,10 @@ def test_render_cli_bad_input_is_one_line(tmp_path, args, needle):
     res = CliRunner().invoke(main, ["render", "--out", str(tmp_path / "o"), *args])
     assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output
     assert not (tmp_path / "o").exists()
+
+
+def test_exposure_varies_but_does_not_drift_over_a_long_loop():
+    r = Renderer(preset("long"))
+    g = np.log(r.gain)
+    assert np.std(np.diff(g)) > 0.02                 # frame-to-frame changes exist
+    assert np.abs(g).max() < 0.35                     # auto-exposure: never drifts away

@@ -147,7 +147,8 @@ class PhotometryConfig:
 
     noise_sigma: float = 1.5        # DN (of 255), Gaussian read noise
     shot_noise: float = 0.02        # DN^0.5: shot noise sigma = shot_noise * sqrt(255 * I) DN
-    gain_sigma: float = 0.03        # 1, frame-to-frame random walk of the exposure gain (log)
+    gain_sigma: float = 0.03        # 1, frame-to-frame step of the exposure gain (log), a
+    #                                 mean-reverting walk (auto-exposure): factor 0.9 per frame
     stereo_gain_sigma: float = 0.03  # 1, constant gain difference between the cameras (log)
     vignetting: float = 0.25        # 1, brightness loss at the image corner (cos^4-like)
     sun_azimuth_deg: float = 35.0   # deg, light direction for face shading

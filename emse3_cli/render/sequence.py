@@ -64,8 +64,13 @@ class Renderer:
         self.noise = NoiseBank(cfg.seed)
         ph = cfg.photometry
         rng = np.random.default_rng([cfg.seed, 11])
-        self.gain = np.exp(np.cumsum(rng.normal(0, ph.gain_sigma, n_all)) - 0.0)
-        self.gain /= self.gain[0]
+        # auto-exposure: the log gain is a mean-reverting random walk (AR(1), 0.9 per frame),
+        # stationary sigma gain_sigma / sqrt(1 - 0.81) (~7 % at the default), never drifting away
+        lg = np.zeros(n_all)
+        steps = rng.normal(0, ph.gain_sigma, n_all)
+        for k in range(1, n_all):
+            lg[k] = 0.9 * lg[k - 1] + steps[k]
+        self.gain = np.exp(lg)
         self.stereo_gain = float(np.exp(rng.normal(0, ph.stereo_gain_sigma)))
         az, el = np.deg2rad(ph.sun_azimuth_deg), np.deg2rad(ph.sun_elevation_deg)
         self.sun = np.array([np.sin(az) * np.cos(el), -np.sin(el), np.cos(az) * np.cos(el)])
