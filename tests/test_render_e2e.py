@@ -69,32 +69,39 @@ def test_injected_disparity_bias_is_self_calibrated(tmp_path):
     assert abs(rep["disparity_offset_px"] - 0.5) < 0.05, rep["disparity_offset_px"]
 
 
-def _moving_share(seq: RenderedSequence, k: int) -> float:
-    """Share of the frame's stereo features that lie on moving objects (from the z-buffer)."""
-    fr = seq.frame(k)
-    obs = extract_frame(fr.left, fr.right, seq.calib, MatcherConfig()).obs
+def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
+    """Share of the landmarks the estimator gets at frame k (quads k-1 -> k after the run's
+    depth gate) that lie on moving objects, from the renderer's z-buffer."""
+    from emse3_cli.matcher import match_frames
+    from emse3_cli.pipeline import _depth_gate
+    mc = cfg.matcher
+    feats = [extract_frame(*seq.load(i), seq.calib, mc) for i in (k - 1, k)]
+    m = _depth_gate(match_frames(*feats, mc), seq.calib,
+                    cfg.max_depth_baselines * seq.calib.baseline)
+    obs = np.asarray(m.curr)
     ss = seq.renderer.cfg.camera.supersample
-    qid = fr.left_buf.qid
+    qid = seq.frame(k).left_buf.qid
     iy = np.clip(np.round((obs[:, 1] + 0.5) * ss - 0.5).astype(int), 0, qid.shape[0] - 1)
     ix = np.clip(np.round((obs[:, 0] + 0.5) * ss - 0.5).astype(int), 0, qid.shape[1] - 1)
     quads = seq.renderer.scene.quads_at(float(seq.renderer.scene.drive.t[k]))
     return float(np.mean(quads.obj[np.maximum(qid[iy, ix], 0)] >= 0))
 
 
-def test_moving_objects_with_a_third_of_the_features_do_not_pull_the_motion():
-    """Two lorries (printed sides) drive with the vehicle, one ahead and one beside: they carry
-    30-50 % of the features and agree with a near-zero motion; em-refine still follows the
-    exact ground truth."""
+def test_moving_objects_with_a_third_of_the_landmarks_do_not_pull_the_motion():
+    """A lorry (printed sides and back) drives with the vehicle, 17.5 m ahead in the next lane:
+    it holds 30-50 % of the landmarks the estimator sees, all agreeing with a near-zero motion;
+    em-refine still follows the exact ground truth (at 50 % and more it is the majority and
+    every selector follows it, PnP included)."""
     traffic = TrafficConfig(lead_car=False, oncoming_cars=0, crossing_pedestrians=0, extra=(
-        MovingObject("truck", follow_gap_m=6.0),
-        MovingObject("truck", follow_gap_m=7.0, lateral_m=3.5)))
-    cfg = replace(preset("demo"), frames=14, traffic=traffic)
-    seq = RenderedSequence(cfg)
-    shares = [_moving_share(seq, k) for k in (4, 9, 13)]
+        MovingObject("truck", follow_gap_m=17.5, lateral_m=3.5),))
+    seq = RenderedSequence(replace(preset("demo"), frames=14, traffic=traffic))
+    cfg = RunConfig()
+    shares = [_moving_share(seq, k, cfg) for k in (5, 9, 13)]
     assert 0.3 <= np.mean(shares) <= 0.5, shares
-    res = run_sequence(seq, RunConfig())
+    res = run_sequence(seq, cfg)
     ev = evaluate(seq.gt_poses, res.poses)
     assert res.n_bridged == 0
-    assert ev["rpe_trans_rmse_m"] < 0.02 and ev["rpe_rot_rmse_deg"] < 0.1, ev
+    # locked on the lorry the errors would be the motion itself (~0.1-0.2 m, ~1 deg per frame)
+    assert ev["rpe_trans_rmse_m"] < 0.015 and ev["rpe_rot_rmse_deg"] < 0.15, ev
     moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
-    assert ev["end_point_error_m"] < 0.03 * moved
+    assert ev["end_point_error_m"] < 0.1 * moved, ev

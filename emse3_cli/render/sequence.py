@@ -16,6 +16,7 @@ half-written image; ``scene.yaml`` is written last and marks a complete folder.
 """
 from __future__ import annotations
 
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -256,8 +257,11 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
     jobs = [(k, str(out)) for k in range(n)]
     done = 0
     if workers > 1 and n > 4:
+        # spawned, not forked: a fork of a process that holds threads (OpenCV's pool, a
+        # prefetch thread, a test runner) can deadlock its children on a copied lock
+        ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                                 initargs=(to_dict(cfg),)) as ex:
+                                 initargs=(to_dict(cfg),), mp_context=ctx) as ex:
             for k, sh in ex.map(_render_to, jobs, chunksize=4):
                 shares[k] = sh
                 done += 1
