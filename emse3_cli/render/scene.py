@@ -188,7 +188,7 @@ def _traffic(cfg: RenderConfig, drive: Drive, rng) -> list[MovingObject]:
         s_stop, t_stop = stops[k % len(stops)]
         j = k // len(stops)
         t0 = t_stop - 2.0 + 0.8 * j
-        v = 1.5
+        v = rng.uniform(1.1, 1.7)       # m/s, each at its own pace
         l0 = -lane / 2 - 2.0
         objs.append(MovingObject("pedestrian", s0_m=s_stop + 8.0 + 1.2 * j, lateral_m=l0,
                                  lateral_mps=v, t_move_s=t0, t_end_s=t0 + 10.0))

@@ -172,6 +172,16 @@ def _vehicle(nb: NoiseBank, su, sv, fp, albedo, height, wall):
     return np.where(wall, val, body)
 
 
+def _person(nb: NoiseBank, su, sv, fp, albedo, height):
+    """Plain clothes: trousers, a shirt of its own shade, a lighter head; faint fabric noise
+    (a walker has few distinct features, as in real images)."""
+    legs = _band(sv - 0.45, 0.45, fp)
+    head = _band(sv - (height - 0.12), 0.12, fp)
+    shirt = np.clip(1 - legs - head, 0, 1)
+    val = 0.35 * albedo * legs + albedo * shirt + 0.7 * head
+    return np.clip(val * (1 + nb.fbm(su, sv, fp, (0.1, 0.3), (0.03, 0.03), first=3)), 0, 1)
+
+
 def shade(buf: ViewBuffers, quads: Quads, nb: NoiseBank, path: LoopPath, lane: float,
           stops, sun: np.ndarray) -> np.ndarray:
     """Intensity in [0, 1] of every pixel of ``buf`` (same shape); sky is a smooth gradient."""
@@ -205,6 +215,6 @@ def shade(buf: ViewBuffers, quads: Quads, nb: NoiseBank, path: LoopPath, lane: f
             if np.any(ad):
                 val[ad] = _blotches(nb, u[ad], v[ad], f[ad], albedo[q][ad], (0.08, 0.25, 0.6), 1)
         else:
-            val = _blotches(nb, u, v, f, albedo[q], (0.05, 0.15, 0.4), 3)
+            val = _person(nb, u, v, f, albedo[q], height[q])
         flat[idx] = val * light[q]
     return img
