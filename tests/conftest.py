@@ -8,6 +8,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
+#: the shipped emse3 calibration of KITTI odometry 04-12 (sequence 06), for generic-layout clips
+KITTI_04_12_CALIB_YAML = (REPO / "configs" / "calib_kitti_04-12.yaml").read_text()
 
 
 #: set by .ci/run: there an absent ../shared/data fails the suite instead of skipping

@@ -10,17 +10,11 @@ import pytest
 from click.testing import CliRunner
 
 from emse3_cli.cli import main
+from conftest import KITTI_04_12_CALIB_YAML
 
 N_FRAMES = 5
 SELECTORS = ("em-refine", "pnp")
-CALIB_YAML = """f: 707.0912
-cx: 601.8873
-cy: 183.1104
-baseline: 0.53716
-width: 1226
-height: 370
-rate_hz: 10
-"""
+CALIB_YAML = KITTI_04_12_CALIB_YAML
 
 
 @pytest.fixture(scope="module")

@@ -20,18 +20,12 @@ from emse3_cli.cli import main
 from emse3_cli.io.output import (MANIFEST_NAME, atomic_open, atomic_write_text, check_no_overlap,
                                  prepare_output_dir)
 from emse3_cli.errors import UserError
+from conftest import KITTI_04_12_CALIB_YAML
 
 #: exit code of a refused input (usage or input error)
 INPUT_ERROR = 2
 
-CALIB = """f: 707.0912
-cx: 601.8873
-cy: 183.1104
-baseline: 0.53716
-width: 1226
-height: 370
-rate_hz: 10
-"""
+CALIB = KITTI_04_12_CALIB_YAML
 TINY_CALIB = "f: 50.0\ncx: 32.0\ncy: 24.0\nbaseline: 0.5\nwidth: 64\nheight: 48\n"
 SYNTH_TINY = ["--trials", "1", "--ratios", "0", "--hypotheses", "20", "--landmarks", "30",
               "--workers", "1", "--selectors", "em"]

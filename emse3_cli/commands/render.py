@@ -51,15 +51,16 @@ def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool =
     same config is kept as it is. ``out`` must be new, empty or an earlier render (replaced with
     ``overwrite``; :func:`emse3_cli.io.output.prepare_output_dir`). Returns the render summary
     (plus ``reused``, ``wall_s``)."""
-    from ..io.output import _read_manifest, prepare_output_dir
-    from ..render import is_complete, render_sequence
-    man = _read_manifest(Path(out)) if Path(out).is_dir() else None
-    if reuse and man is not None and man.get("command") == "render" and is_complete(out, cfg):
-        from ..render.sequence import Renderer
+    from ..io.output import prepare_output_dir, read_manifest
+    from ..render import render_sequence, rendered_frames
+    from ..render.path import LoopPath
+    man = read_manifest(Path(out)) if Path(out).is_dir() else None
+    n = rendered_frames(out, cfg) if reuse and man is not None and man.get("command") == "render" \
+        else 0
+    if n:
         err.print(f"using the rendered sequence in {out} (its scene.yaml matches)")
-        r = Renderer(cfg)
-        return {"frames": len(r), "loop_length_m": r.scene.drive.loop_length, "reused": True,
-                "wall_s": 0.0, "rate_hz": cfg.drive.rate_hz}
+        return {"frames": n, "loop_length_m": LoopPath.from_config(cfg.loop).length,
+                "reused": True, "wall_s": 0.0, "rate_hz": cfg.drive.rate_hz}
     od = prepare_output_dir(out, "render", inputs, overwrite, writes=RENDER_FILES)
     for name in RENDER_FILES:
         (od.subdir if name in ("left", "right") else od.file)(name)

@@ -36,7 +36,7 @@ from ..errors import UserError, shown
 
 __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap",
            "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
-           "atomic_savefig", "shown"]
+           "atomic_savefig", "shown", "read_manifest"]
 
 #: The manifest file that marks a folder as an emse3 result.
 MANIFEST_NAME = ".emse3.json"
@@ -155,7 +155,7 @@ def atomic_savefig(fig, path: str | os.PathLike, **kwargs) -> None:
 # Result folders
 # --------------------------------------------------------------------------------------------
 
-def _read_manifest(folder: Path) -> dict | None:
+def read_manifest(folder: Path) -> dict | None:
     """The manifest of ``folder`` as a dict, or None when there is none or it is not ours."""
     p = folder / MANIFEST_NAME
     if not p.is_file():
@@ -262,7 +262,7 @@ def prepare_output_dir(path: str | os.PathLike, command: str,
     present = {p.name for p in out.iterdir()}
     if not present:
         return OutputDir(out, command)
-    manifest = _read_manifest(out)
+    manifest = read_manifest(out)
     if manifest is None and MANIFEST_NAME in present:
         raise UserError(f"{shown(out / MANIFEST_NAME)}: is not a manifest emse3 wrote; emse3 never "
                         "replaces it (move it away, or pass an empty or new folder)")

@@ -6,7 +6,7 @@ rasterisation), ``textures`` (procedural band-limited textures), ``sequence`` (f
 and the folder ``emse3 run`` reads). numpy + OpenCV only; nothing is shipped or downloaded.
 """
 from .config import PRESETS, RenderConfig, preset, with_overrides
-from .sequence import RenderedSequence, Renderer, is_complete, render_sequence
+from .sequence import RenderedSequence, Renderer, render_sequence, rendered_frames
 
 __all__ = ["PRESETS", "RenderConfig", "preset", "with_overrides", "Renderer", "RenderedSequence", "render_sequence",
-           "is_complete"]
+           "rendered_frames"]

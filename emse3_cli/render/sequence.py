@@ -33,7 +33,7 @@ from .raster import Intrinsics, ViewBuffers, rasterize
 from .scene import Scene, build_scene
 from .textures import NoiseBank, shade
 
-__all__ = ["Renderer", "StereoFrame", "RenderedSequence", "render_sequence", "is_complete",
+__all__ = ["Renderer", "StereoFrame", "RenderedSequence", "render_sequence", "rendered_frames",
            "write_ground_truth"]
 
 
@@ -198,37 +198,33 @@ def _render_to(args) -> tuple[int, float]:
 
 
 def write_ground_truth(out: Path, poses: np.ndarray, rate_hz: float) -> None:
-    """``groundtruth_kitti.txt`` and ``groundtruth_tum.txt`` for poses (n, 4, 4)."""
-    from ..geometry.quaternion import matrix_to_q
-    lines = [" ".join(f"{v:.9e}" for v in P[:3].ravel()) for P in poses]
-    atomic_write_bytes(out / "groundtruth_kitti.txt", ("\n".join(lines) + "\n").encode())
-    q = matrix_to_q(poses[:, :3, :3])           # (w, x, y, z)
-    rows = ["# t x y z qx qy qz qw  (left camera, T_cam0_camk, m; t = k / rate_hz s)"]
-    for k, (P, qq) in enumerate(zip(poses, q)):
-        x, y, z = P[:3, 3]
-        rows.append(f"{k / rate_hz:.6f} {x:.9e} {y:.9e} {z:.9e} "
-                    f"{qq[1]:.9e} {qq[2]:.9e} {qq[3]:.9e} {qq[0]:.9e}")
-    atomic_write_bytes(out / "groundtruth_tum.txt", ("\n".join(rows) + "\n").encode())
+    """``groundtruth_kitti.txt`` and ``groundtruth_tum.txt`` (t = k / rate_hz) for poses (n, 4, 4),
+    through the project's trajectory writers, atomically."""
+    from ..io.output import atomic_open
+    from ..io.trajectory import write_kitti, write_tum
+    with atomic_open(out / "groundtruth_kitti.txt") as fh:
+        write_kitti(fh, poses)
+    with atomic_open(out / "groundtruth_tum.txt") as fh:
+        write_tum(fh, np.arange(len(poses)) / rate_hz, poses,
+                  header="t x y z qx qy qz qw: left camera, T_cam0_camk, m; t = k / rate_hz s")
 
 
-def is_complete(out: Path, cfg: RenderConfig) -> bool:
-    """True when ``out`` holds a complete render of exactly ``cfg`` (its scene.yaml and frames)."""
+def rendered_frames(out: Path, cfg: RenderConfig) -> int:
+    """Frames of a complete render of exactly ``cfg`` in ``out`` (its scene.yaml, both image
+    folders and the ground truth agree), 0 when there is none."""
     p = Path(out) / "scene.yaml"
-    if not p.is_file():
-        return False
-    try:
-        have = yaml.safe_load(p.read_text())
-    except (OSError, yaml.YAMLError, UnicodeDecodeError):
-        return False
-    if have != to_dict(cfg):
-        return False
-    left = sorted((Path(out) / "left").glob("*.png"))
-    right = sorted((Path(out) / "right").glob("*.png"))
     gt = Path(out) / "groundtruth_kitti.txt"
-    if not gt.is_file():
-        return False
-    n_gt = sum(1 for line in gt.read_text().splitlines() if line.strip())
-    return len(left) == len(right) == n_gt and n_gt >= 2
+    if not (p.is_file() and gt.is_file()):
+        return 0
+    try:
+        if yaml.safe_load(p.read_text()) != to_dict(cfg):
+            return 0
+        n_gt = sum(1 for line in gt.read_text().splitlines() if line.strip())
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return 0
+    n_left = len(list((Path(out) / "left").glob("*.png")))
+    n_right = len(list((Path(out) / "right").glob("*.png")))
+    return n_gt if n_left == n_right == n_gt and n_gt >= 2 else 0
 
 
 def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
