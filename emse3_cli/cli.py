@@ -6,7 +6,9 @@ One handler (:class:`Emse3Group`) turns every user mistake into one line on stde
 - 2: usage or input error (click's own usage errors, :class:`~emse3_cli.errors.UserError`, a file
   that cannot be read or written, a file that is not UTF-8 text, YAML that does not parse);
 - 1: the run failed (:class:`~emse3_cli.errors.RunFailed`, a full disk, an I/O error) or emse3
-  has a bug (an unexpected exception: a short line asks to report it).
+  has a bug (an unexpected exception: a short line asks to report it);
+- 130 / 143: stopped by SIGINT / SIGTERM (:class:`~emse3_cli.errors.Interrupted`): a valid
+  partial result is saved and the line says how to resume it.
 
 ``emse3 --debug COMMAND`` prints the traceback as well.
 """
@@ -19,7 +21,7 @@ import traceback
 import click
 
 from . import __version__
-from .errors import UserError, shown
+from .errors import Interrupted, UserError, shown
 
 #: errno -> (exit code, what to do) for OSError; others: exit 2, check the path.
 _OS_HINTS = {
@@ -76,6 +78,10 @@ class Emse3Group(click.Group):
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.Abort, click.UsageError):
             raise
+        except Interrupted as e:        # SIGINT / SIGTERM: the partial result is saved
+            click.echo(f"emse3: interrupted: {_shown(e)}", err=True)
+            sys.stderr.flush()
+            ctx.exit(e.exit_code)
         except Exception as e:      # KeyboardInterrupt stays click's ("Aborted!", exit 1)
             debug = bool(ctx.params.get("debug"))
             if debug:
@@ -103,7 +109,8 @@ def main(debug: bool) -> None:
     Turn rectified stereo frames into a trajectory with a covariance on every step, reproduce the
     paper's synthetic experiments, and compare estimators.
 
-    Exit codes: 0 success, 1 the run failed (or a bug), 2 a usage or input error.
+    Exit codes: 0 success, 1 the run failed (or a bug), 2 a usage or input error, 130 / 143
+    interrupted by SIGINT / SIGTERM (the partial result is saved; resume it with --resume).
     """
 
 

@@ -28,3 +28,16 @@ class RunFailed(UserError):
     """The run went through but failed a check on its result; exit code 1."""
 
     exit_code = 1
+
+
+class Interrupted(BaseException):
+    """The run was stopped by SIGINT or SIGTERM; what was done is saved (exit code 128 + signal).
+
+    The message says what is in the output folder and how to resume. A BaseException, like
+    KeyboardInterrupt, so that no ``except Exception`` on the way mistakes it for a failure.
+    """
+
+    def __init__(self, signum: int, message: str = "") -> None:
+        super().__init__(message or f"interrupted by signal {signum}")
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum

@@ -45,8 +45,8 @@ from .stereo import landmarks_from_matches
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate
 
-__all__ = ["FrameRecord", "RunResult", "Tracker", "run_sequence", "run_trackers", "STAGES",
-           "apply_disparity_offset"]
+__all__ = ["FrameRecord", "RunResult", "Tracker", "PassState", "run_sequence", "run_trackers",
+           "results_from_state", "STAGES", "apply_disparity_offset"]
 
 _CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
 
@@ -187,6 +187,18 @@ class OffsetEstimator:
         self.B = 0.0   # Σ b_k, 1/px
         self.frames = 0
         self.value = start_px
+
+    #: what changes as frames are added (:meth:`state`, :meth:`restore`)
+    _STATE = ("skipped", "A", "B", "frames", "value")
+
+    def state(self) -> dict:
+        """The accumulated evidence (plain floats and ints), for a checkpoint."""
+        return {k: getattr(self, k) for k in self._STATE}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` of an estimator with the same parameters."""
+        for k in self._STATE:
+            setattr(self, k, state[k])
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:
@@ -454,6 +466,30 @@ class Tracker:
         self.records.append(rec)
         return rec
 
+    def state(self) -> dict:
+        """Everything the next frame depends on, for a checkpoint (``--resume``): the records so
+        far (poses and covariances are rebuilt from them), the random stream, the
+        constant-velocity prior (last motion and covariance) and the disparity-offset evidence.
+        Restored with :meth:`restore`, the tracker continues exactly as if never stopped."""
+        return {"records": list(self.records), "rng": self.rng.bit_generator.state,
+                "last_motion": self.last_motion.copy(),
+                "last_cov": None if self.last_cov is None else self.last_cov.copy(),
+                "offset": self.offset.state(), "own_ms": self.own_ms}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` (of a tracker with the same config and sequence)."""
+        recs = list(state["records"])
+        if len(recs) > len(self.poses):
+            raise ValueError(f"checkpoint holds {len(recs)} frames, the sequence {len(self.poses)}")
+        self.records = recs
+        for k, r in enumerate(recs):
+            self.poses[k], self.pose_covs[k], self.motion_covs[k] = r.pose, r.pose_cov, r.motion_cov
+        self.rng.bit_generator.state = state["rng"]
+        self.last_motion = np.array(state["last_motion"], float)
+        self.last_cov = None if state["last_cov"] is None else np.array(state["last_cov"], float)
+        self.offset.restore(state["offset"])
+        self.own_ms = float(state["own_ms"])
+
     def result(self, timestamps: np.ndarray, wall_s: float) -> RunResult:
         n = len(self.records)
         return RunResult(tuple(self.records), self.poses[:n], self.pose_covs[:n],
@@ -461,8 +497,31 @@ class Tracker:
                          n / wall_s if wall_s > 0 else 0.0, self.cfg)
 
 
+@dataclass(frozen=True, eq=False)
+class PassState:
+    """Where a pass over a sequence stands after a finished frame: what ``--resume`` restores.
+
+    Attributes
+    ----------
+    next_frame : int   the first frame still to do (frames 0 .. next_frame-1 are done)
+    prev_feat : FrameFeatures   frame next_frame-1's features (matched against the next frame)
+    trackers : list of dict   :meth:`Tracker.state` of each tracker, in config order
+    front_ms : float   shared front-end time so far, ms
+    wall_s : float   wall time of the pass so far, s
+    """
+
+    next_frame: int
+    prev_feat: FrameFeatures
+    trackers: list
+    front_ms: float
+    wall_s: float
+
+
 def run_trackers(seq, configs: list[RunConfig],
-                 on_frame: Callable[[int, FrameRecord], None] | None = None) -> list[RunResult]:
+                 on_frame: Callable[[int, FrameRecord], None] | None = None,
+                 resume: PassState | None = None,
+                 on_boundary: Callable[[int, Callable[[], PassState]], None] | None = None
+                 ) -> list[RunResult]:
     """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
 
     Each frame is loaded, its features extracted and matched to frame k-1 once (with the
@@ -476,6 +535,11 @@ def run_trackers(seq, configs: list[RunConfig],
         ``load(i) -> (left, right)`` uint8 (H, W))
     configs : list of RunConfig
     on_frame : callable(tracker index, FrameRecord), optional   called as each record is done
+    resume : PassState, optional   continue after ``resume.next_frame - 1`` (a checkpoint of the
+        same configs over the same sequence): the results equal those of an uninterrupted pass
+    on_boundary : callable(k, state), optional   called after every tracker finished frame k,
+        with a function returning the :class:`PassState` to continue from (for checkpoints);
+        an exception it raises (an interrupt) ends the pass there
 
     Returns
     -------
@@ -494,6 +558,14 @@ def run_trackers(seq, configs: list[RunConfig],
     prefetch = configs[0].prefetch
     prev_feat: FrameFeatures | None = None
     front_ms = 0.0
+    start, wall0 = 0, 0.0
+    if resume is not None:
+        if len(resume.trackers) != len(trackers):
+            raise ValueError(f"checkpoint of {len(resume.trackers)} trackers, {len(trackers)} given")
+        for tr, st in zip(trackers, resume.trackers):
+            tr.restore(st)
+        start, prev_feat = resume.next_frame, resume.prev_feat
+        front_ms, wall0 = resume.front_ms, resume.wall_s
 
     def front(i: int):
         """Load and extract frame i: (features, load ms, extract ms)."""
@@ -505,12 +577,18 @@ def run_trackers(seq, configs: list[RunConfig],
 
     # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
     # releases the GIL); results are identical to the sequential order
-    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n > 1 else None
-    nxt = pool.submit(front, 0) if pool is not None else None
+    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n - start > 1 else None
+    nxt = pool.submit(front, start) if pool is not None and start < n else None
     run_t0 = time.perf_counter()
     tk = run_t0
+
+    def boundary(k: int, feat: FrameFeatures) -> None:
+        if on_boundary is not None:
+            on_boundary(k, lambda: PassState(k + 1, feat, [tr.state() for tr in trackers],
+                                             front_ms, wall0 + time.perf_counter() - run_t0))
+
     try:
-        for k in range(n):  # a loop over frames
+        for k in range(start, n):  # a loop over frames
             t: dict[str, float] = {}
             if pool is not None:
                 feat, t["load"], t["extract"] = nxt.result()
@@ -530,6 +608,7 @@ def run_trackers(seq, configs: list[RunConfig],
                     if on_frame is not None:
                         on_frame(i, rec)
                 prev_feat = feat
+                boundary(k, feat)
                 continue
             t2 = time.perf_counter()
             raw_matches = match_frames(prev_feat, feat, mc)
@@ -543,10 +622,11 @@ def run_trackers(seq, configs: list[RunConfig],
                     on_frame(i, rec)
             tk = time.perf_counter()
             prev_feat = feat
+            boundary(k, feat)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    wall = time.perf_counter() - run_t0
+    wall = wall0 + time.perf_counter() - run_t0
     if len(trackers) == 1:
         return [trackers[0].result(seq.timestamps, wall)]
     return [tr.result(seq.timestamps, (front_ms + tr.own_ms) * 1e-3) for tr in trackers]
@@ -575,6 +655,17 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
     """
     cb = None if on_frame is None else (lambda i, rec: on_frame(rec))
     return run_trackers(seq, [config], cb)[0]
+
+
+def results_from_state(seq, configs: list[RunConfig], state: PassState) -> list[RunResult]:
+    """The (partial) results a checkpointed pass holds: frames 0 .. next_frame-1 of each tracker."""
+    out = []
+    for cfg, st in zip(configs, state.trackers):
+        tr = Tracker(cfg, seq.calib, len(seq))
+        tr.restore(st)
+        wall = state.wall_s if len(configs) == 1 else (state.front_ms + tr.own_ms) * 1e-3
+        out.append(tr.result(seq.timestamps, wall))
+    return out
 
 
 def build_report(result: RunResult, seq=None) -> dict:
@@ -623,8 +714,9 @@ def build_report(result: RunResult, seq=None) -> dict:
     if seq is not None:
         rep["sequence"] = {"name": seq.name, "layout": seq.layout, "root": str(seq.root)}
         if seq.gt_poses is not None:
-            ev = evaluate(seq.gt_poses, result.poses)
-            ne = motion_nees(seq.gt_poses, result.poses, result.motion_covs)
+            gt = seq.gt_poses[:len(result.poses)]     # all of it, or a partial run's frames
+            ev = evaluate(gt, result.poses)
+            ne = motion_nees(gt, result.poses, result.motion_covs)
             ok = np.array([f.status == "ok" for f in result.frames[1:]], bool)
             ne = ne[ok & np.isfinite(ne)]
             ev["motion_nees_mean"] = float(ne.mean()) if len(ne) else None

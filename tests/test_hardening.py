@@ -182,12 +182,12 @@ def test_interrupted_overwrite_leaves_no_older_complete_report(kitti3, kitti3_re
     shutil.copytree(kitti3_result, out)
     real = pipeline.run_trackers
 
-    def interrupted(seq, cfgs, on_frame=None):
+    def interrupted(seq, cfgs, on_frame=None, **kw):
         def cb(i, rec):
             on_frame(i, rec)
             if rec.index == 1:
                 raise KeyboardInterrupt
-        return real(seq, cfgs, on_frame=cb)
+        return real(seq, cfgs, on_frame=cb, **kw)
 
     monkeypatch.setattr(pipeline, "run_trackers", interrupted)
     res = invoke("run", kitti3, "--out", out, "--overwrite")

@@ -118,69 +118,188 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
               f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}",
               markup=False)
-    return execute_runs(seq, [cfg], [od], err)[0]
+    launch = launch_record("run", seq, sequence, calib, gt, [cfg])
+    return execute_runs(seq, [cfg], [od], err, checkpoint_dir=od, launch=launch,
+                        resume_hint=f"emse3 run --resume {shown(outdir)}")[0]
 
 
-def execute_runs(seq, cfgs: list, ods: list, err: Console) -> list[dict]:
+def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str | None,
+                  cfgs: list) -> dict:
+    """How a run was started, for its checkpoint (:mod:`emse3_cli.io.checkpoint`): absolute
+    input paths, every resolved config, the frame count and the calibration values."""
+    def absolute(p):
+        return None if p is None else str(Path(p).expanduser().resolve())
+    c = seq.calib
+    return {"command": command, "sequence": absolute(sequence), "calib": absolute(calib),
+            "gt": absolute(gt), "configs": [to_dict(cfg) for cfg in cfgs], "frames": len(seq),
+            "calib_values": [float(c.f), float(c.cx), float(c.cy), float(c.baseline),
+                             int(c.width), int(c.height)]}
+
+
+def reopen_sequence(launch: dict, where: Path):
+    """Open the sequence of a checkpoint's launch record again and check it did not change.
+
+    Returns (sequence, configs). Raises UserError naming ``where`` when the frames or the
+    calibration differ from those the run started with.
+    """
+    from ..io.sequences import open_sequence
+    from ..run_config import RunConfig
+    seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"])
+    c = seq.calib
+    now = [float(c.f), float(c.cx), float(c.cy), float(c.baseline), int(c.width), int(c.height)]
+    if len(seq) != launch["frames"] or now != list(launch["calib_values"]):
+        raise UserError(f"{shown(launch['sequence'])}: has changed since the run in "
+                        f"{shown(where)} started ({launch['frames']} frames then, {len(seq)} "
+                        "now, or another calibration); start it again with --overwrite")
+    cfgs = [from_dict(RunConfig, d, where=f"{where}/resume.pkl") for d in launch["configs"]]
+    return seq, cfgs
+
+
+def resume_run(out: str, err: Console) -> dict:
+    """``emse3 run --resume OUT``: continue an interrupted run from its checkpoint; returns the
+    report (that of the finished run when there is nothing left to do)."""
+    import json
+    from ..io.checkpoint import CHECKPOINT_NAME, load_checkpoint
+    from ..io.output import reopen_output_dir
+    folder = Path(out).expanduser()
+    od = reopen_output_dir(folder, "run")
+    rep_path = folder / "report.json"
+    try:
+        rep = json.loads(rep_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        rep = {}
+    if rep.get("status") == "complete" and not (folder / CHECKPOINT_NAME).exists():
+        err.print(f"{shown(folder)}: the run is complete; nothing to resume", markup=False,
+                  highlight=False)
+        rep["out"] = str(folder)
+        return rep
+    launch, state = load_checkpoint(folder / CHECKPOINT_NAME)
+    if launch.get("command") != "run":
+        raise UserError(f"{shown(folder / CHECKPOINT_NAME)}: is a checkpoint of emse3 "
+                        f"{launch.get('command')} (resume it with that command)")
+    seq, cfgs = reopen_sequence(launch, folder)
+    err.print(f"emse3 {__version__} run --resume: {shown(seq.name)} from frame "
+              f"{state.next_frame} of {len(seq)} -> {shown(folder)}", markup=False,
+              highlight=False)
+    return execute_runs(seq, cfgs, [od], err, checkpoint_dir=od, launch=launch, resume=state,
+                        resume_hint=f"emse3 run --resume {shown(folder)}")[0]
+
+
+def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
+                 launch: dict | None = None, resume=None, resume_hint: str = "",
+                 checkpoint_interval_s: float = 10.0) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
 
     Every folder is exactly what ``emse3 run`` writes, rows and poses written as the run goes;
     on an error every folder is marked failed.
+
+    With ``checkpoint_dir`` (an OutputDir) and ``launch`` (how the run was started, see
+    :mod:`emse3_cli.io.checkpoint`), a checkpoint is saved there every
+    ``checkpoint_interval_s``, on an error and on SIGINT / SIGTERM; the latter stop at the next
+    frame boundary, write a valid partial result into every folder (report.json status
+    ``partial``, the final files for the frames done) and raise
+    :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
+    ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass.
     """
+    from ..errors import Interrupted
+    from ..interrupts import StopRequest, signal_name
+    from ..io.checkpoint import CHECKPOINT_NAME, Checkpointer
     from ..io.results import ResultWriter
-    from ..pipeline import build_report, run_trackers
-    from ..plots_run import trajectory_top_view
+    from ..pipeline import results_from_state, run_trackers
     writers = []
     meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                          "frames": len(seq)}}
     reps = []
+    ckpt = None
+    if checkpoint_dir is not None:
+        ckpt = Checkpointer(checkpoint_dir.file(CHECKPOINT_NAME), launch or {},
+                            checkpoint_interval_s)
+    done0 = 0 if resume is None else resume.next_frame
+    stop = StopRequest()
+    state: dict = {}
     try:
-        for cfg, od in zip(cfgs, ods):
-            writers.append(ResultWriter(od, to_dict(cfg), meta=meta))
-        names = ", ".join(c.selector for c in cfgs)
-        with Progress(TextColumn(f"[bold]run[/] {names if len(cfgs) > 1 else ''}"), BarColumn(),
-                      MofNCompleteColumn(), TextColumn("frames"),
-                      TextColumn("{task.fields[fps]} fps"), TextColumn("{task.fields[status]}"),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
-            task = prog.add_task("run", total=len(seq), fps="-", status="")
-            state = {"n": 0, "bridged": [0] * len(cfgs)}
-            last = len(cfgs) - 1
+        with stop:
+            for i, (cfg, od) in enumerate(zip(cfgs, ods)):
+                recs = None if resume is None else resume.trackers[i]["records"]
+                writers.append(ResultWriter(od, to_dict(cfg), meta=meta, records=recs))
+            names = ", ".join(c.selector for c in cfgs)
+            with Progress(TextColumn(f"[bold]run[/] {names if len(cfgs) > 1 else ''}"),
+                          BarColumn(), MofNCompleteColumn(), TextColumn("frames"),
+                          TextColumn("{task.fields[fps]} fps"),
+                          TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
+                          TimeRemainingColumn(), console=err) as prog:
+                task = prog.add_task("run", total=len(seq), completed=done0, fps="-", status="")
+                nb0 = [] if resume is None else [sum(r.status == "bridged" for r in t["records"])
+                                                 for t in resume.trackers]
+                state.update(n=0, bridged=nb0 or [0] * len(cfgs), saved=None)
+                last = len(cfgs) - 1
 
-            def on_frame(i, rec):
-                writers[i].frame(rec)
-                state["bridged"][i] += rec.status == "bridged"
-                if i != last:
-                    return
-                state["n"] += 1
-                fps = state["n"] / max(time.perf_counter() - t_start, 1e-9)
-                nb = sum(state["bridged"])
-                prog.update(task, advance=1, fps=f"{fps:.1f}",
-                            status=f"{nb} bridged" if nb else "")
+                def on_frame(i, rec):
+                    writers[i].frame(rec)
+                    state["bridged"][i] += rec.status == "bridged"
+                    if i != last:
+                        return
+                    state["n"] += 1
+                    fps = state["n"] / max(time.perf_counter() - t_start, 1e-9)
+                    nb = sum(state["bridged"])
+                    prog.update(task, advance=1, fps=f"{fps:.1f}",
+                                status=f"{nb} bridged" if nb else "")
 
-            t_start = time.perf_counter()
-            results = run_trackers(seq, list(cfgs), on_frame=on_frame)
-        for cfg, od, writer, result in zip(cfgs, ods, writers, results):
-            rep = build_report(result, seq)
-            share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
-            rep.update(bridged_share=share, max_bridged_share=cfg.max_bridged_share,
-                       bridged_share_exceeded=bool(share > cfg.max_bridged_share))
-            writer.finish(result)
-            trajectory_top_view(result.poses, od.file("trajectory_top.png"), gt=seq.gt_poses,
-                                bridged=np.array([f.status == "bridged" for f in result.frames]),
-                                title=f"{shown(seq.name)}: {cfg.selector} "
-                                      f"({cfg.matcher.detector})")
-            rep = writer.write_report(rep, "complete")
-            rep["out"] = str(od.path)
-            reps.append(rep)
+                def on_boundary(k, make_state):
+                    state["make"] = make_state
+                    if stop.requested:
+                        st = make_state()
+                        state["saved"] = st
+                        if ckpt is not None:
+                            ckpt.save(st)
+                        raise Interrupted(stop.signum)
+                    if ckpt is not None and ckpt.maybe(make_state):
+                        for w in writers:    # report.json says how far the run got
+                            w.write_report({"checkpoint_frames": ckpt.frames_saved}, "partial")
+
+                t_start = time.perf_counter()
+                results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
+                                       on_boundary=on_boundary)
+            for cfg, od, writer, result in zip(cfgs, ods, writers, results):
+                reps.append(_finish_run(seq, cfg, od, writer, result, "complete"))
+            if ckpt is not None:
+                ckpt.remove()
+    except Interrupted as e:
+        st = state.get("saved")
+        where = "; ".join(shown(od.path) for od in ods)
+        if st is not None:             # a clean stop at a frame boundary: the partial results
+            for cfg, od, writer, result in zip(cfgs, ods, writers,
+                                               results_from_state(seq, cfgs, st)):
+                _finish_run(seq, cfg, od, writer, result, "partial",
+                            extra={"interrupted_by": signal_name(e.signum),
+                                   "resume": resume_hint})
+            msg = (f"{signal_name(e.signum)} after frame {st.next_frame - 1} of {len(seq)}: "
+                   f"{where} {'holds' if len(ods) == 1 else 'hold'} a valid partial result "
+                   f"(status partial, {st.next_frame} frames)")
+        else:
+            saved = ckpt.frames_saved if ckpt is not None else 0
+            msg = (f"{e}: {where} partial; the checkpoint covers {saved} frames"
+                   if saved else f"{e}: {where} partial, no checkpoint yet")
+        if resume_hint and (st is not None or (ckpt is not None and ckpt.frames_saved)):
+            msg += f"; resume with: {resume_hint}"
+        raise Interrupted(e.signum, msg) from None
     except Exception as e:
+        if ckpt is not None and state.get("make") is not None and not reps:
+            try:
+                ckpt.save(state["make"]())     # an error after a frame: resumable from there
+            except Exception:
+                pass
         for writer in writers[len(reps):]:
             writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
         raise
     finally:
         for writer in writers:
             writer.close()
+    if stop.requested:      # a signal during the final writes: they were finished first
+        raise Interrupted(stop.signum, f"{signal_name(stop.signum)} after the last frame: "
+                          f"{'; '.join(shown(od.path) for od in ods)} complete")
     for cfg, rep in zip(cfgs, reps):
         if rep["bridged_share_exceeded"]:
             share = rep["bridged_share"]
@@ -192,6 +311,25 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console) -> list[dict]:
                       "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
             err.rule(style="red")
     return reps
+
+
+def _finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = None) -> dict:
+    """The final files of one run folder (poses, covariances, top view, report.json ``status``)."""
+    from ..pipeline import build_report
+    from ..plots_run import trajectory_top_view
+    rep = build_report(result, seq)
+    share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
+    rep.update(bridged_share=share, max_bridged_share=cfg.max_bridged_share,
+               bridged_share_exceeded=bool(share > cfg.max_bridged_share), **(extra or {}))
+    writer.finish(result)
+    trajectory_top_view(result.poses, od.file("trajectory_top.png"), gt=seq.gt_poses,
+                        bridged=np.array([f.status == "bridged" for f in result.frames]),
+                        title=f"{shown(seq.name)}: {cfg.selector} ({cfg.matcher.detector})"
+                              + (f", first {len(result.frames)} frames" if status == "partial"
+                                 else ""))
+    rep = writer.write_report(rep, status)
+    rep["out"] = str(od.path)
+    return rep
 
 
 def enforce_bridged_share(reports: list[dict], allow_bridged: bool) -> None:
@@ -236,7 +374,7 @@ ALLOW_BRIDGED_OPTION = click.option(
 
 
 @click.command("run")
-@click.argument("sequence", type=click.Path())
+@click.argument("sequence", type=click.Path(), required=False)
 @CALIB_OPTION
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="Run configuration YAML (keys of configs/run.yaml; omitted keys keep the "
@@ -251,17 +389,36 @@ ALLOW_BRIDGED_OPTION = click.option(
               help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
 @OVERWRITE_OPTION
+@click.option("--resume", "resume", type=click.Path(file_okay=False), default=None,
+              metavar="OUT", help="Continue the interrupted run in folder OUT from its last "
+              "checkpoint (give no SEQUENCE or other options): the poses equal an uninterrupted "
+              "run's.")
 @ALLOW_BRIDGED_OPTION
-def run_cmd(sequence: str, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool, allow_bridged: bool) -> None:
+def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
+            overwrite: bool, resume: str | None, allow_bridged: bool) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
     EuRoC sequence (mav0/cam0, cam1; rectified on the fly) or a folder with left/, right/ and
     calib.yaml. Writes poses.txt (KITTI), trajectory_tum.txt, covariances.npz, frames.csv,
     report.json, config_resolved.yaml and trajectory_top.png to --out.
+
+    Ctrl-C (SIGINT) or SIGTERM stops at the end of the current frame with a valid partial
+    result (exit 130 / 143); `emse3 run --resume OUT` continues it.
     """
     err = Console(stderr=True)
-    rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
+    if resume is not None:
+        given = [n for n, v in (("SEQUENCE", sequence), ("--calib", calib),
+                                ("--config", config_path), ("--gt", gt), ("--out", out),
+                                ("--selector", selector), ("--fast", fast or None),
+                                ("--overwrite", overwrite or None)) if v is not None]
+        if given:
+            raise click.UsageError(f"--resume OUT continues a run as it was started; drop "
+                                   f"{', '.join(given)}")
+        rep = resume_run(resume, err)
+    elif sequence is None:
+        raise click.UsageError("give a SEQUENCE folder (or --resume OUT)")
+    else:
+        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     print_summary(rep, err)
     enforce_bridged_share([rep], allow_bridged)

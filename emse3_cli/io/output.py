@@ -36,7 +36,7 @@ from ..errors import UserError, shown
 
 __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap",
            "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
-           "atomic_savefig", "shown", "read_manifest"]
+           "atomic_savefig", "shown", "read_manifest", "reopen_output_dir"]
 
 #: The manifest file that marks a folder as an emse3 result.
 MANIFEST_NAME = ".emse3.json"
@@ -185,11 +185,12 @@ class OutputDir:
     command : str   the emse3 command writing it ("run", "synth", "compare", ...)
     """
 
-    def __init__(self, path: Path, command: str, foreign: set[str] | None = None) -> None:
+    def __init__(self, path: Path, command: str, foreign: set[str] | None = None,
+                 files: Iterable[str] = (), dirs: Iterable[str] = ()) -> None:
         self.path = path
         self.command = command
-        self._files: list[str] = []
-        self._dirs: list[str] = []
+        self._files: list[str] = list(files)
+        self._dirs: list[str] = list(dirs)
         self._foreign = set(foreign or ())   # names present that emse3 did not write
         self._write_manifest()
 
@@ -291,3 +292,33 @@ def prepare_output_dir(path: str | os.PathLike, command: str,
         raise UserError(f"{shown(out / taken[0])}: exists and was not written by emse3 {command}; "
                         "emse3 never replaces it (move it away, or pass an empty or new folder)")
     return OutputDir(out, command, foreign=present)
+
+
+def reopen_output_dir(path: str | os.PathLike, command: str) -> OutputDir:
+    """The result folder of an interrupted ``command``, to go on writing into (``--resume``).
+
+    The manifest keeps every file it listed; names it does not list stay the user's (never
+    written); temporary files of an interrupted atomic write are deleted.
+
+    Raises
+    ------
+    UserError   the folder is missing or not an emse3 result of ``command``.
+    """
+    out = Path(path).expanduser()
+    if not out.is_dir():
+        raise UserError(f"{shown(out)}: no such result folder to resume (pass the --out folder "
+                        "of the interrupted run)")
+    manifest = read_manifest(out)
+    if manifest is None:
+        raise UserError(f"{shown(out)}: is not an emse3 result folder (nothing to resume; pass the "
+                        "--out folder of the interrupted run)")
+    if manifest["command"] != command:
+        raise UserError(f"{shown(out)}: holds an emse3 {manifest['command']} result (resume it "
+                        f"with emse3 {manifest['command']} --resume)")
+    files = [n for n in manifest.get("files", []) if isinstance(n, str) and _safe_name(n)]
+    dirs = [n for n in manifest.get("dirs", []) if isinstance(n, str) and _safe_name(n)]
+    for p in out.iterdir():
+        if _TMP_TAG in p.name and p.is_file():
+            p.unlink()
+    present = {p.name for p in out.iterdir()} - set(files) - set(dirs) - {MANIFEST_NAME}
+    return OutputDir(out, command, foreign=present, files=files, dirs=dirs)

@@ -9,8 +9,11 @@ Files (see :data:`README_TEXT`, which is also written into the folder as ``READM
 - ``trajectory_tum.txt``: TUM format with the frames' timestamps and a header comment.
 - ``covariances.npz``: ``motion_covs`` (N, 6, 6), ``pose_covs`` (N, 6, 6), ``timestamps`` (N,),
   ``convention`` (string), ``status`` (N,) strings.
-- ``report.json``: ``status`` (partial while running, complete, failed), emse3 version, config
-  hash, summary figures (and ``gt`` when ground truth exists).
+- ``report.json``: ``status`` (partial while running or when interrupted, complete, failed),
+  ``frames_written``, emse3 version, config hash, summary figures (and ``gt`` when ground truth
+  exists).
+- ``resume.pkl``: the checkpoint ``--resume`` continues from (:mod:`.checkpoint`), kept until the
+  run completes.
 - ``.emse3.json``: the manifest (command and every file written; see :mod:`.output`).
 - ``config_resolved.yaml``: the full configuration; ``emse3 run --config`` on it reproduces the run.
 """
@@ -56,7 +59,8 @@ README_TEXT = f"""# emse3 run results
   disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
   when `estimate_disparity_offset`), time per stage in ms (load, extract, match, landmarks,
   hypotheses, select incl. the offset update, total).
-- `report.json`: status (`partial` while the run goes, `complete`, or `failed` with `error`),
+- `report.json`: status (`partial` while the run goes or after an interrupt, `complete`, or
+  `failed` with `error`), frames_written (rows of frames.csv the other files agree with),
   emse3_version, config_sha256 (SHA-256 of config_resolved.yaml's parameters as sorted JSON),
   frames, bridged_frames, fallback_frames (estimated by the fallback selector),
   disparity_offset_px (final), distance_m (estimated
@@ -65,6 +69,8 @@ README_TEXT = f"""# emse3 run results
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
 - `config_resolved.yaml`: every parameter of the run.
 - `trajectory_top.png`: top view (x-z) with the ground truth.
+- `resume.pkl`: while the run is not complete, the checkpoint `emse3 run --resume` continues from
+  (deleted when the run completes).
 - `.emse3.json`: the manifest: the command and every file it wrote (`--overwrite` deletes only these).
 """
 
@@ -91,6 +97,17 @@ def _fmt(v: Any) -> Any:
     return v
 
 
+def _row(rec) -> list:
+    """frames.csv row (:data:`FRAME_COLUMNS`) of one FrameRecord."""
+    t = rec.timings_ms
+    return [rec.index, f"{rec.timestamp:.9f}", rec.status, rec.reason, rec.n_left, rec.n_right,
+            rec.n_stereo, rec.n_matches, rec.n_landmarks, rec.n_hypotheses, rec.n_inliers,
+            rec.iterations, _fmt(float(rec.p_inlier)), rec.method,
+            _fmt(float(rec.disparity_offset_px)),
+            *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
+                                                      "hypotheses", "select", "total")]]
+
+
 def config_hash(config_dict: dict) -> str:
     """SHA-256 (hex) of a resolved configuration, canonical JSON (sorted keys): two runs with the
     same hash used the same parameters."""
@@ -100,6 +117,10 @@ def config_hash(config_dict: dict) -> str:
 
 class ResultWriter:
     """Writes the output folder; :meth:`frame` per frame (flushed), :meth:`finish` at the end.
+
+    With ``records`` (``--resume``), frames.csv and poses_partial.txt are rebuilt from the
+    checkpoint's records (rows written after the checkpoint are dropped; they are computed again)
+    and grow from there; a partial result's final files are deleted.
 
     ``report.json`` exists from the start with ``"status": "partial"``; :meth:`write_report`
     replaces it with ``"complete"`` at the end, :meth:`fail` with ``"failed"`` when the run
@@ -111,14 +132,16 @@ class ResultWriter:
     out : OutputDir   the prepared folder (:func:`emse3_cli.io.output.prepare_output_dir`)
     config_dict : dict   the resolved configuration (written at once, and hashed)
     meta : dict, optional   extra fields of every report.json (the sequence, ...)
+    records : list of FrameRecord, optional   the frames already done (resuming)
     """
 
     #: every file an ``emse3 run`` folder may hold (for the up-front name check).
     FILES = ("config_resolved.yaml", "README.md", "report.json", "frames.csv",
              "poses_partial.txt", "poses.txt", "trajectory_tum.txt", "covariances.npz",
-             "trajectory_top.png")
+             "trajectory_top.png", "resume.pkl")
 
-    def __init__(self, out: OutputDir, config_dict: dict, meta: dict | None = None) -> None:
+    def __init__(self, out: OutputDir, config_dict: dict, meta: dict | None = None,
+                 records: list | None = None) -> None:
         self.dir = out
         self.out = out.path
         self._head = {"status": "partial", "command": "run", "emse3_version": __version__,
@@ -130,11 +153,25 @@ class ResultWriter:
                           + yaml.safe_dump({"emse3_version": __version__, **config_dict},
                                            sort_keys=False))
         atomic_write_text(out.file("README.md"), README_TEXT)
-        self._csv_fh = out.file("frames.csv").open("w", newline="", encoding="utf-8")
+        if records:       # --resume: the per-frame files rebuilt from the checkpoint's records
+            for name in ("poses.txt", "trajectory_tum.txt", "covariances.npz",
+                         "trajectory_top.png"):   # a partial result's, now stale
+                self.out.joinpath(name).unlink(missing_ok=True)
+            with atomic_open(out.file("frames.csv"), newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(FRAME_COLUMNS)
+                w.writerows(_row(r) for r in records)
+            with atomic_open(out.file("poses_partial.txt")) as fh:
+                write_kitti(fh, np.stack([r.pose for r in records]))
+            self._rows = len(records)
+            self._csv_fh = out.file("frames.csv").open("a", newline="", encoding="utf-8")
+            self._poses_fh = out.file("poses_partial.txt").open("a", encoding="utf-8")
+        else:
+            self._csv_fh = out.file("frames.csv").open("w", newline="", encoding="utf-8")
+            csv.writer(self._csv_fh).writerow(FRAME_COLUMNS)
+            self._csv_fh.flush()
+            self._poses_fh = out.file("poses_partial.txt").open("w", encoding="utf-8")
         self._csv = csv.writer(self._csv_fh)
-        self._csv.writerow(FRAME_COLUMNS)
-        self._csv_fh.flush()
-        self._poses_fh = out.file("poses_partial.txt").open("w", encoding="utf-8")
 
     @property
     def config_sha256(self) -> str:
@@ -142,18 +179,16 @@ class ResultWriter:
 
     def frame(self, rec) -> None:
         """Append one :class:`~emse3_cli.pipeline.FrameRecord` to frames.csv and the pose log."""
-        t = rec.timings_ms
-        row = [rec.index, f"{rec.timestamp:.9f}", rec.status, rec.reason, rec.n_left, rec.n_right,
-               rec.n_stereo, rec.n_matches, rec.n_landmarks, rec.n_hypotheses, rec.n_inliers,
-               rec.iterations, _fmt(float(rec.p_inlier)), rec.method,
-               _fmt(float(rec.disparity_offset_px)),
-               *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
-                                                         "hypotheses", "select", "total")]]
-        self._csv.writerow(row)
+        self._csv.writerow(_row(rec))
         self._csv_fh.flush()
         write_kitti(self._poses_fh, rec.pose[None])
         self._poses_fh.flush()
         self._rows += 1
+
+    @property
+    def rows(self) -> int:
+        """Frames written to frames.csv so far."""
+        return self._rows
 
     def finish(self, result) -> None:
         """Write poses.txt, trajectory_tum.txt and covariances.npz (atomically); close the
@@ -183,9 +218,7 @@ class ResultWriter:
         emse3 version, the config hash, then ``report``; returns the document written."""
         if status not in ("complete", "partial", "failed"):
             raise ValueError(f"report status must be complete, partial or failed, got {status!r}")
-        doc = {**self._head, "status": status}
-        if status != "partial":          # a partial report is written once, at the start
-            doc["frames_written"] = self._rows
+        doc = {**self._head, "status": status, "frames_written": self._rows}
         if error is not None:
             doc["error"] = error
         doc.update(report)
