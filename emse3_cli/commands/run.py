@@ -24,6 +24,24 @@ from ..errors import RunFailed, UserError
 from ..io.output import shown
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+#: Least time between two checkpoints of a running pass, s (``EMSE3_CHECKPOINT_INTERVAL_S``
+#: overrides it; 0 checkpoints every frame).
+CHECKPOINT_INTERVAL_S = 10.0
+
+
+def checkpoint_interval_s() -> float:
+    import os
+    v = os.environ.get("EMSE3_CHECKPOINT_INTERVAL_S")
+    if v is None:
+        return CHECKPOINT_INTERVAL_S
+    try:
+        x = float(v)
+    except ValueError:
+        x = -1.0
+    if not x >= 0:
+        raise UserError(f"EMSE3_CHECKPOINT_INTERVAL_S={v!r}: not a number of seconds >= 0 "
+                        "(unset it, or give e.g. 10)")
+    return x
 #: The configs shipped in the repository.
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "run.yaml"
 FAST_CONFIG = REPO_ROOT / "configs" / "run_fast.yaml"
@@ -187,7 +205,7 @@ def resume_run(out: str, err: Console) -> dict:
 
 def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
                  launch: dict | None = None, resume=None, resume_hint: str = "",
-                 checkpoint_interval_s: float = 10.0) -> list[dict]:
+                 checkpoint_interval: float | None = None) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
@@ -197,7 +215,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
 
     With ``checkpoint_dir`` (an OutputDir) and ``launch`` (how the run was started, see
     :mod:`emse3_cli.io.checkpoint`), a checkpoint is saved there every
-    ``checkpoint_interval_s``, on an error and on SIGINT / SIGTERM; the latter stop at the next
+    ``checkpoint_interval`` s (default :func:`checkpoint_interval_s`), on an error and on
+    SIGINT / SIGTERM; the latter stop at the next
     frame boundary, write a valid partial result into every folder (report.json status
     ``partial``, the final files for the frames done) and raise
     :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
@@ -215,7 +234,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     ckpt = None
     if checkpoint_dir is not None:
         ckpt = Checkpointer(checkpoint_dir.file(CHECKPOINT_NAME), launch or {},
-                            checkpoint_interval_s)
+                            checkpoint_interval_s() if checkpoint_interval is None
+                            else checkpoint_interval)
     done0 = 0 if resume is None else resume.next_frame
     stop = StopRequest()
     state: dict = {}
@@ -280,6 +300,11 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                    f"(status partial, {st.next_frame} frames)")
         else:
             saved = ckpt.frames_saved if ckpt is not None else 0
+            for writer in writers:     # how far the files and the checkpoint got
+                writer.close()
+                writer.write_report({"checkpoint_frames": saved,
+                                     "interrupted_by": signal_name(e.signum),
+                                     "resume": resume_hint if saved else ""}, "partial")
             msg = (f"{e}: {where} partial; the checkpoint covers {saved} frames"
                    if saved else f"{e}: {where} partial, no checkpoint yet")
         if resume_hint and (st is not None or (ckpt is not None and ckpt.frames_saved)):
