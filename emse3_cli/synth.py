@@ -571,6 +571,10 @@ def _trial_task(args) -> list[dict[str, Any]]:
 
 
 def _worker_init() -> None:
+    import signal
+    # Ctrl-C reaches the whole process group: the parent decides when to stop (at a trial
+    # boundary), so the workers ignore it rather than die with a traceback mid-trial
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:   # one thread per process: the pool already uses every core
         import cv2
         cv2.setNumThreads(1)
@@ -610,8 +614,8 @@ def _sort_key(row: dict, order: dict[str, int]):
 
 
 def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
-              on_trial: Callable[[list[dict[str, Any]]], None] | None = None
-              ) -> list[dict[str, Any]]:
+              on_trial: Callable[[list[dict[str, Any]]], None] | None = None,
+              skip: Iterable[tuple[float, int]] = ()) -> list[dict[str, Any]]:
     """Run every (ratio, trial) of ``cfg`` with ``selectors``; rows sorted by ratio, trial, selector.
 
     Parameters
@@ -620,9 +624,13 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
         Processes (spawned); 1 runs in this process. Results do not depend on it (seeding per
         trial, see the module docstring), only ``time_ms`` does.
     on_trial : callable, optional
-        Called with the rows of each finished trial as they come in (any order).
+        Called with the rows of each finished trial as they come in (any order). An exception
+        it raises (an interrupt) cancels the trials not started.
+    skip : (outlier_ratio, trial) pairs already done (``--resume``): not run, not returned
     """
-    tasks = [(cfg, r, k, tuple(selectors)) for r in cfg.ratios for k in range(cfg.trials)]
+    done = {(float(r), int(k)) for r, k in skip}
+    tasks = [(cfg, r, k, tuple(selectors)) for r in cfg.ratios for k in range(cfg.trials)
+             if (float(r), k) not in done]
     order = {s: i for i, s in enumerate(selectors)}
     rows: list[dict[str, Any]] = []
     if workers <= 1:
@@ -637,11 +645,16 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
                 max_workers=workers, mp_context=mp.get_context("spawn"),
                 initializer=_worker_init) as ex:
             futures = [ex.submit(_trial_task, t) for t in tasks]
-            for fut in as_completed(futures):
-                out = fut.result()
-                rows.extend(out)
-                if on_trial:
-                    on_trial(out)
+            try:
+                for fut in as_completed(futures):
+                    out = fut.result()
+                    rows.extend(out)
+                    if on_trial:
+                        on_trial(out)
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
     rows.sort(key=lambda r: _sort_key(r, order))
     return rows
 

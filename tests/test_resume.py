@@ -230,3 +230,43 @@ def test_resume_refuses_what_it_cannot_continue(clip, reference, tmp_path, monke
     res = invoke("run", "--resume", out)
     assert res.exit_code == 2 and "not a readable emse3 checkpoint" in res.output
     assert "Traceback" not in res.output
+
+
+def _trial_rows(path: Path) -> list[dict]:
+    import csv
+    with path.open() as fh:
+        return [{k: v for k, v in r.items() if "time" not in k} for r in csv.DictReader(fh)]
+
+
+def test_ctrl_c_on_a_synth_sweep_then_resume_keeps_the_finished_trials(tmp_path):
+    """Ctrl-C to the whole process group (the parent and its worker processes), as a terminal
+    sends it; the resumed sweep's trials equal an uninterrupted one's (times aside)."""
+    args = ["synth", "--trials", "6", "--ratios", "0,0.3", "--workers", "2",
+            "--selectors", "em,ransac", "--hypotheses", "100"]
+    ref = tmp_path / "ref"
+    res = subprocess.run([sys.executable, "-m", "emse3_cli", *args, "--out", str(ref)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen([sys.executable, "-m", "emse3_cli", *args, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    journal = out / "trials_partial.jsonl"
+    t0 = time.monotonic()
+    while not (journal.exists() and len(journal.read_text().splitlines()) >= 3):
+        assert proc.poll() is None and time.monotonic() - t0 < 120, proc.communicate()
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and f"emse3 synth --resume {out}" in err
+    status = json.loads((out / "status.json").read_text())
+    assert status["status"] == "partial" and 3 <= status["trials_done"] < 12
+    assert len(_trial_rows(out / "trials.csv")) == 2 * status["trials_done"]
+    res = subprocess.run([sys.executable, "-m", "emse3_cli", "synth", "--resume", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "status.json").read_text())["status"] == "complete"
+    assert _trial_rows(out / "trials.csv") == _trial_rows(ref / "trials.csv")
+    assert _trial_rows(out / "summary.csv") == _trial_rows(ref / "summary.csv")
+    assert not journal.exists()

@@ -7,6 +7,7 @@ Writes a self-describing folder: ``trials.csv``, ``summary.csv``, ``config_resol
 from __future__ import annotations
 
 import csv
+import json
 import sys
 import time
 from pathlib import Path
@@ -21,14 +22,18 @@ from rich.table import Table
 from .. import __version__
 from .. import synth as S
 from ..config import from_dict, override, read_yaml_mapping, to_dict
-from ..errors import UserError
+from ..errors import UserError, shown
 from ..geometry import FILE_CONVENTION_TEXT
 from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
 from .run import OVERWRITE_OPTION
 
 #: every file an ``emse3 synth`` folder may hold (checked up front against a user's files).
 SYNTH_FILES = ("config_resolved.yaml", "trials.csv", "summary.csv", "README.md", "timing.csv",
-               "fig2_errors.png", "failure_rate.png", "nees.png", "fig3_timing.png")
+               "fig2_errors.png", "failure_rate.png", "nees.png", "fig3_timing.png",
+               "status.json", "trials_partial.jsonl")
+#: the journal of finished trials (exact values, one JSON list of rows per line), kept until
+#: the sweep completes; ``--resume`` skips the trials it holds
+JOURNAL = "trials_partial.jsonl"
 
 _FIGURES = {
     "fig2_errors.png": "Fig. 2 pair: mean translation / rotation error (eq. 21, 22) vs outlier ratio, log y",
@@ -115,6 +120,11 @@ def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: 
         "reports; trans_err_m, rot_err_deg: absolute errors; true_trans_m, true_rot_deg: size of "
         "the true motion; error: exception or flagged failure, empty if none",
         "",
+        "## status.json",
+        "- status (partial while the sweep runs or after an interrupt, complete, failed), "
+        "trials_done / trials_total, emse3_version, config_sha256; while not complete, "
+        f"`{JOURNAL}` holds the finished trials and `emse3 synth --resume DIR` finishes the sweep",
+        "",
         "## summary.csv (one row per selector, outlier_ratio)",
         "- *_mean_pct, *_median_pct over trials; failure_rate: share of failed trials",
         f"- nees_mean, nees_median over finite NEES; nees_frac_below_95: share of all trials with "
@@ -154,7 +164,7 @@ def _table(summary: Sequence[dict], default: str) -> Table:
 
 
 @click.command("synth")
-@click.option("--out", "out", type=click.Path(file_okay=False), required=True,
+@click.option("--out", "out", type=click.Path(file_okay=False), default=None,
               help="Output folder (created): trials.csv, summary.csv, config_resolved.yaml, figures.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="YAML with SynthConfig keys (see configs/synth.yaml); omitted keys keep the "
@@ -177,15 +187,36 @@ def _table(summary: Sequence[dict], default: str) -> Table:
               help="Also time em, ransac and the default against hypotheses and landmarks "
                    "(Fig. 3): timing.csv and fig3_timing.png.")
 @OVERWRITE_OPTION
-def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, landmarks,
-              selectors, workers, seed, timing: bool, overwrite: bool) -> None:
+@click.option("--resume", "resume", type=click.Path(file_okay=False), default=None,
+              metavar="OUT", help="Finish the interrupted sweep in folder OUT (give no other "
+              "option): its finished trials are kept, the rest are run.")
+def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypotheses, landmarks,
+              selectors, workers, seed, timing: bool, overwrite: bool,
+              resume: str | None) -> None:
     """Reproduce the paper's synthetic experiment (Fig. 2, 3) for every selector.
 
     Uniform 3D points in front of a KITTI-like stereo camera, a share moved by the true motion
     and the rest by their own random motions, noisy image points triangulated as real frames;
     every selector gets the same landmarks and hypotheses. Writes per-trial and summary CSVs,
     the resolved config and figures to --out, and prints the summary table.
+
+    Ctrl-C (SIGINT) or SIGTERM stops after the next finished trial (exit 130 / 143);
+    `emse3 synth --resume OUT` finishes the sweep.
     """
+    if resume is not None:
+        given = [n for n, v in (("--out", out), ("--config", config_path), ("--ratios", ratios),
+                                ("--trials", trials), ("--hypotheses", hypotheses),
+                                ("--landmarks", landmarks), ("--selectors", selectors),
+                                ("--workers", workers), ("--seed", seed),
+                                ("--timing", timing or None), ("--overwrite", overwrite or None))
+                 if v is not None]
+        if given:
+            raise click.UsageError(f"--resume OUT finishes a sweep as it was started; drop "
+                                   f"{', '.join(given)}")
+        resume_synth(resume, Console(stderr=True))
+        return
+    if out is None:
+        raise click.UsageError("Missing option '--out' (or --resume OUT).")
     cfg = _load_config(config_path)
     cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
                    hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
@@ -201,36 +232,102 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
         raise UserError(f"{config_path}: selectors: {msg}")
     n_proc = S.n_workers(cfg.workers)
     od = prepare_output_dir(out, "synth", [config_path], overwrite, writes=SYNTH_FILES)
-    outdir = od.path
+    execute_synth(od, cfg, chosen, default, n_proc, timing, Console(stderr=True))
 
-    resolved = {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
-                "workers": n_proc}
+
+def _resolved(cfg: S.SynthConfig, chosen, default: str, n_proc: int) -> dict:
+    return {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
+            "workers": n_proc}
+
+
+def _write_status(od, resolved: dict, status: str, done: int, total: int, timing: bool,
+                  **extra) -> None:
+    from ..io.results import config_hash, json_clean
+    doc = {"status": status, "command": "synth", "emse3_version": __version__,
+           "config_sha256": config_hash(resolved), "trials_done": done, "trials_total": total,
+           "timing": timing, **extra}
+    atomic_write_text(od.file("status.json"), json.dumps(json_clean(doc), indent=2) + "\n")
+
+
+def read_journal(path: Path) -> list[dict]:
+    """The rows of every finished trial in a journal (a torn last line is dropped)."""
+    rows: list[dict] = []
+    if not path.is_file():
+        return rows
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            trial = json.loads(line)
+        except ValueError:
+            break                      # the line being written when the process died
+        rows.extend(trial)
+    return rows
+
+
+def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bool,
+                  err: Console, done_rows: list[dict] | None = None) -> None:
+    """The sweep into the prepared folder ``od`` (status.json partial -> complete); with
+    ``done_rows`` (``--resume``) the trials they hold are kept and not run again. SIGINT /
+    SIGTERM stop at the next finished trial (status partial, trials.csv and summary.csv of the
+    trials done; exit 130 / 143)."""
+    from ..errors import Interrupted
+    from ..interrupts import StopRequest, signal_name
+    outdir = od.path
+    resolved = _resolved(cfg, chosen, default, n_proc)
     header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth.py; 'select' is\n"
               f"# emse3_cli.select.SelectConfig). emse3 {__version__}. Lengths m, angles deg, image\n"
               "# noise px. default_selector is informational (the core's DEFAULT_SELECTOR).\n"
               "# Reproduce: emse3 synth --config config_resolved.yaml --out DIR\n")
     atomic_write_text(od.file("config_resolved.yaml"),
                       header + yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None))
-
-    err = Console(stderr=True)
-    trials_path = od.file("trials.csv")     # streamed per trial, then rewritten sorted
-    t_start = time.perf_counter()
     n_tasks = len(cfg.ratios) * cfg.trials
-    with trials_path.open("w", newline="", encoding="utf-8") as fh, Progress(
-            TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("trials"), TimeElapsedColumn(), console=err, transient=False) as prog:
-        w = csv.DictWriter(fh, fieldnames=list(S.TRIAL_COLUMNS), extrasaction="ignore")
-        w.writeheader()
-        task = prog.add_task("sweep", total=n_tasks)
+    done_rows = list(done_rows or [])
+    skip = {(float(r["outlier_ratio"]), int(r["trial"])) for r in done_rows}
+    _write_status(od, resolved, "partial", len(skip), n_tasks, timing)
+    journal = od.file(JOURNAL)
+    if done_rows:        # rebuild the journal from what was read (drops a torn last line)
+        by_trial: dict = {}
+        for r in done_rows:
+            by_trial.setdefault((float(r["outlier_ratio"]), int(r["trial"])), []).append(r)
+        atomic_write_text(journal, "".join(json.dumps(v) + "\n" for v in by_trial.values()))
+    else:
+        atomic_write_text(journal, "")
+    t_start = time.perf_counter()
+    rows = list(done_rows)
+    stop = StopRequest()
+    try:
+        with stop, journal.open("a", encoding="utf-8") as fh, Progress(
+                TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("trials"), TimeElapsedColumn(), console=err, transient=False) as prog:
+            task = prog.add_task("sweep", total=n_tasks, completed=len(skip))
 
-        def on_trial(rows):
-            for r in rows:
-                w.writerow({k: _fmt(r.get(k, "")) for k in S.TRIAL_COLUMNS})
-            fh.flush()
-            prog.advance(task)
+            def on_trial(trial_rows):
+                fh.write(json.dumps(trial_rows) + "\n")
+                fh.flush()
+                rows.extend(trial_rows)
+                prog.advance(task)
+                if stop.requested:
+                    raise Interrupted(stop.signum)
 
-        rows = S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial)
-    _write_csv(trials_path, rows, S.TRIAL_COLUMNS)   # again, sorted (arrival order varies)
+            S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial, skip=skip)
+    except Interrupted as e:
+        rows.sort(key=lambda r: (r["outlier_ratio"], r["trial"], list(chosen).index(r["selector"])))
+        done = len({(r["outlier_ratio"], r["trial"]) for r in rows})
+        _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
+        _write_csv(od.file("summary.csv"), S.summarize(rows, cfg.failure_pct), S.SUMMARY_COLUMNS)
+        hint = f"emse3 synth --resume {shown(outdir)}"
+        _write_status(od, resolved, "partial", done, n_tasks, timing,
+                      interrupted_by=signal_name(e.signum), resume=hint)
+        raise Interrupted(e.signum, f"{signal_name(e.signum)} after {done} of {n_tasks} trials: "
+                          f"{shown(outdir)} holds them (status.json partial; trials.csv and "
+                          f"summary.csv of the trials done); resume with: {hint}") from None
+    except Exception as e:
+        _write_status(od, resolved, "failed", len({(r["outlier_ratio"], r["trial"])
+                                                     for r in rows}), n_tasks, timing,
+                      error=f"{type(e).__name__}: {e}")
+        raise
+    order = {name: i for i, name in enumerate(chosen)}
+    rows.sort(key=lambda r: (r["outlier_ratio"], r["trial"], order[r["selector"]]))
+    _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
     summary = S.summarize(rows, cfg.failure_pct)
     _write_csv(od.file("summary.csv"), summary, S.SUMMARY_COLUMNS)
 
@@ -253,6 +350,8 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
 
     wall = time.perf_counter() - t_start
     atomic_write_text(od.file("README.md"), _readme(cfg, chosen, default, wall, timing))
+    _write_status(od, resolved, "complete", n_tasks, n_tasks, timing)
+    (outdir / JOURNAL).unlink(missing_ok=True)
     out_console = Console()
     if not out_console.is_terminal:   # files and pipes: wide enough for the whole table
         out_console = Console(width=150)
@@ -260,3 +359,36 @@ def synth_cmd(out: str, config_path: str | None, ratios, trials, hypotheses, lan
     n_err = sum(r["n_errors"] for r in summary)
     err.print(f"wrote {outdir} in {wall:.1f} s ({n_proc} worker{'s' if n_proc > 1 else ''})"
               + (f"; {n_err} trial(s) with errors, see the 'error' column" if n_err else ""))
+
+
+def resume_synth(out: str, err: Console) -> None:
+    """``emse3 synth --resume OUT``: finish an interrupted sweep, keeping its finished trials."""
+    from ..io.output import reopen_output_dir
+    from ..io.results import config_hash
+    od = reopen_output_dir(out, "synth")
+    folder = od.path
+    try:
+        status = json.loads((folder / "status.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise UserError(f"{shown(folder / 'status.json')}: missing or unreadable, so the sweep "
+                        "cannot be resumed (start it again with --overwrite)") from None
+    if status.get("status") == "complete":
+        err.print(f"{shown(folder)}: the sweep is complete; nothing to resume", markup=False,
+                  highlight=False)
+        return
+    cfg_path = folder / "config_resolved.yaml"
+    data = read_yaml_mapping(cfg_path)
+    default = data.pop("default_selector", S.default_selector())
+    chosen = tuple(data.get("selectors") or S.selector_names())
+    cfg = from_dict(S.SynthConfig, data, where=str(cfg_path))
+    n_proc = int(data.get("workers") or S.n_workers(cfg.workers))
+    resolved = _resolved(cfg, chosen, default, n_proc)
+    if config_hash(resolved) != status.get("config_sha256"):
+        raise UserError(f"{shown(cfg_path)}: changed since the sweep started (its hash differs "
+                        "from status.json's); start it again with --overwrite")
+    rows = read_journal(folder / JOURNAL)
+    err.print(f"emse3 {__version__} synth --resume: {len({(r['outlier_ratio'], r['trial']) for r in rows})} "
+              f"of {len(cfg.ratios) * cfg.trials} trials done -> {shown(folder)}", markup=False,
+              highlight=False)
+    execute_synth(od, cfg, chosen, default, n_proc, bool(status.get("timing")), err,
+                  done_rows=rows)
