@@ -496,13 +496,24 @@ def _gt_file(tmp_path, mutate) -> Path:
 @pytest.mark.parametrize("mutate, needles", [
     (lambda T: T.__setitem__((1, 0, 0), 2.0), ("pose 1", "not orthonormal")),
     (lambda T: T.__setitem__((2, 1, 1), -1.0), ("pose 2", "not orthonormal", "det -1")),
-    (lambda T: T.__setitem__((2, 0, 3), np.nan), ("pose 2", "NaN or inf")),
+    (lambda T: T.__setitem__((2, 0, 3), np.nan), ("line 3", "NaN or inf")),
 ])
 def test_bad_ground_truth_is_refused_before_the_first_frame(tiny_seq, tmp_path, mutate, needles):
     gt = _gt_file(tmp_path, mutate)
     res = invoke("run", tiny_seq, "--gt", gt, "--out", tmp_path / "o")
     assert_refused(res, 2, str(gt), *needles)
     assert not (tmp_path / "o").exists()
+
+
+def test_eval_refuses_a_kitti_file_whose_rotations_are_not_rotations(tmp_path):
+    good = _gt_file(tmp_path, lambda T: None)
+    bad = tmp_path / "est.txt"
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[1, :3, :3] *= 1.5                     # a scaled "rotation"
+    np.savetxt(bad, T[:, :3, :].reshape(3, 12))
+    for args in ((good, bad), (bad, good)):
+        res = invoke("eval", *args)
+        assert_refused(res, 2, str(bad), "line 2", "not orthonormal")
 
 
 def test_tum_ground_truth_with_a_zero_quaternion_is_refused(tiny_seq, tmp_path):

@@ -53,6 +53,7 @@ from ..errors import UserError
 from ..errors import shown as _shown
 from ..geometry.quaternion import matrix_to_q, q_to_matrix, qcanon, qconj, qexp, qlog, qmul
 from ..types import StereoCalib, frozen_array
+from .trajectory import read_kitti
 from .calibration import (CalibrationFile, Rectifier, calib_from_projections, check_calibration,
                           kitti_calib_matrix,
                           read_calibration, read_euroc_sensor, read_kitti_calib_file,
@@ -208,41 +209,12 @@ def _relative(T: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 def read_kitti_poses(path: str | Path) -> np.ndarray:
-    """KITTI pose file: one row-major 3x4 [R | t] a line -> (M, 4, 4), metres."""
+    """KITTI ground-truth pose file: one row-major 3x4 [R | t] a line -> (M, 4, 4), metres
+    (:func:`emse3_cli.io.trajectory.read_kitti`: finite numbers, orthonormal rotations)."""
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: ground-truth file not found")
-    try:
-        a = np.loadtxt(p, comments="#", ndmin=2)
-    except ValueError:
-        raise UserError(f"{p}: not a KITTI pose file (12 numbers a line)") from None
-    if a.shape[1] != 12 or a.shape[0] == 0:
-        raise UserError(f"{p}: not a KITTI pose file (12 numbers a line, got {a.shape[1]})")
-    T = np.tile(np.eye(4), (a.shape[0], 1, 1))
-    T[:, :3, :] = a.reshape(-1, 3, 4)
-    _check_poses(T, p)
-    return T
-
-
-#: largest |R R^T - I| (any entry) accepted in a ground-truth rotation (files print 6-9 digits)
-GT_ORTHONORMAL_TOL = 1e-3
-
-
-def _check_poses(T: np.ndarray, where) -> None:
-    """UserError when a ground-truth pose holds NaN/inf or its rotation is not orthonormal."""
-    bad = np.flatnonzero(~np.all(np.isfinite(T.reshape(len(T), -1)), axis=1))
-    if bad.size:
-        raise UserError(f"{_shown(where)}: pose {bad[0]} (data line {bad[0] + 1}) holds NaN or inf "
-                        f"({bad.size} poses do; fix or regenerate the ground truth)")
-    R = T[:, :3, :3]
-    err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
-    bad = np.flatnonzero((err > GT_ORTHONORMAL_TOL) | (det < 0))
-    if bad.size:
-        i = bad[0]
-        raise UserError(f"{_shown(where)}: pose {i} (data line {i + 1}) has a rotation that is not "
-                        f"orthonormal (|R R^T - I| = {err[i]:.2g}, det {det[i]:.3g}; {bad.size} poses "
-                        "are; is it a pose file of this format? fix or regenerate the ground truth)")
+        raise UserError(f"{_shown(p)}: ground-truth file not found")
+    return read_kitti(p)
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -112,13 +112,40 @@ def read_kitti(src: PathOrFile) -> np.ndarray:
     Raises
     ------
     UserError
-        Missing file, no poses, or a line without exactly 12 finite numbers (names file and line).
+        Missing file, no poses, a line without exactly 12 finite numbers, or a rotation that is
+        not orthonormal (:func:`check_rotations`; names file and line).
     """
-    rows, _ = _read_rows(src, 12, "KITTI: 12 numbers, row-major 3x4 [R|t]")
+    rows, lines = _read_rows(src, 12, "KITTI: 12 numbers, row-major 3x4 [R|t]")
     poses = np.zeros((rows.shape[0], 4, 4))
     poses[:, :3, :] = rows.reshape(-1, 3, 4)
     poses[:, 3, 3] = 1.0
+    check_rotations(poses, _name(src), lines)
     return poses
+
+
+#: largest |R R^T - I| (any entry) accepted in a file's rotation (files print 6-9 digits)
+ORTHONORMAL_TOL = 1e-3
+
+
+def check_rotations(poses: np.ndarray, name: str, lines: list[int] | None = None) -> None:
+    """UserError naming the file and line when a pose's rotation is not orthonormal with det +1.
+
+    Parameters
+    ----------
+    poses : array, shape (N, 4, 4)
+    name : the file, for the message
+    lines : 1-based line number of each pose in the file (default: pose index + 1)
+    """
+    R = poses[:, :3, :3]
+    err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((err > ORTHONORMAL_TOL) | (det < 0))
+    if bad.size:
+        i = bad[0]
+        line = lines[i] if lines is not None else i + 1
+        raise UserError(f"{name}, line {line}: the rotation of pose {i} is not orthonormal "
+                        f"(|R R^T - I| = {err[i]:.2g}, det {det[i]:.3g}; {bad.size} poses are; is "
+                        "it a KITTI pose file, 12 numbers of a row-major 3x4 [R|t]?)")
 
 
 def _check_poses(poses, what: str) -> np.ndarray:
