@@ -208,6 +208,15 @@ def _relative(T: np.ndarray) -> np.ndarray:
 # Ground-truth files
 # --------------------------------------------------------------------------------------------
 
+def _loadtxt(path: Path, **kw) -> np.ndarray:
+    """``np.loadtxt`` without its "input contained no data" warning (an empty file is an empty
+    array, which the caller refuses with a message of its own)."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return np.loadtxt(path, **kw)
+
+
 def read_kitti_poses(path: str | Path) -> np.ndarray:
     """KITTI ground-truth pose file: one row-major 3x4 [R | t] a line -> (M, 4, 4), metres
     (:func:`emse3_cli.io.trajectory.read_kitti`: finite numbers, orthonormal rotations)."""
@@ -223,7 +232,7 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if not p.is_file():
         raise UserError(f"{p}: ground-truth file not found")
     try:
-        a = np.loadtxt(p, comments="#", ndmin=2, delimiter=None)
+        a = _loadtxt(p, comments="#", ndmin=2, delimiter=None)
     except ValueError:
         raise UserError(f"{p}: not a TUM trajectory (t tx ty tz qx qy qz qw a line)") from None
     if a.shape[1] != 8 or a.shape[0] == 0:
@@ -339,6 +348,20 @@ def _kitti_calib(cpath: Path, key_left: str, key_right: str, first_left: Path):
                            KITTI_RATE_HZ, str(cpath))
 
 
+def _check_times(ts: np.ndarray, where) -> None:
+    """UserError naming ``where`` unless the frames' times are finite and strictly increasing."""
+    bad = np.flatnonzero(~np.isfinite(ts))
+    if bad.size:
+        raise UserError(f"{_shown(where)}: the time of frame {bad[0]} is {ts[bad[0]]} (every time "
+                        "must be a finite number of seconds; fix or delete the file)")
+    back = np.flatnonzero(np.diff(ts) <= 0)
+    if back.size:
+        i = back[0]
+        raise UserError(f"{_shown(where)}: times must increase from frame to frame, but frame "
+                        f"{i + 1} is at {ts[i + 1]:.9g} s after frame {i} at {ts[i]:.9g} s "
+                        f"({back.size} such steps; fix or delete the file)")
+
+
 def _kitti_odometry(p: Path) -> _Found:
     left, right = _pair_by_name(p / "image_0", p / "image_1")
     frames = _frame_numbers(left)
@@ -347,13 +370,14 @@ def _kitti_odometry(p: Path) -> _Found:
     tpath = p / "times.txt"
     if tpath.is_file():
         try:
-            t_all = np.loadtxt(tpath, ndmin=1)
+            t_all = _loadtxt(tpath, ndmin=1)
         except ValueError:
             raise UserError(f"{tpath}: not a list of seconds, one a line; fix or delete it") from None
         if t_all.ndim != 1 or frames.max() >= len(t_all):
             raise UserError(f"{tpath}: {t_all.size} times for frames up to {int(frames.max())}; "
                             "it needs one time a line for every frame")
         ts = t_all[frames]
+        _check_times(ts, tpath)
     gt = p.parent.parent / "poses" / f"{p.name}.txt"
     gt_path = gt if p.parent.name == "sequences" and gt.is_file() else None
     return _Found(p.name, p, cal, left, right, frames, ts, gt_path, np.eye(4), KITTI_RATE_HZ)
@@ -377,6 +401,7 @@ def _kitti_raw(p: Path) -> _Found:
             raise UserError(f"{tpath}: {len(t)} timestamps for frames up to {int(frames.max())}; "
                             "it needs one line for every frame")
         ts = (t - t[0]).astype(np.int64)[frames] * 1e-9
+        _check_times(ts, tpath)
     return _Found(p.name, p, cal, left, right, frames, ts, None, np.eye(4), KITTI_RATE_HZ)
 
 
@@ -514,6 +539,7 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
     _read_gray(found.left[0], raw_size, cal.source)
     if found.timestamps is not None:
         ts = np.asarray(found.timestamps, float)
+        _check_times(ts, found.root)
     else:
         rate = cal.rate_hz or found.rate_hz or 1.0
         ts = found.frames / rate
