@@ -305,6 +305,21 @@ def test_prepare_output_dir_clears_only_listed_files(tmp_path):
     assert od2.files == ()
 
 
+def test_overwrite_clears_sub_results_so_a_smaller_compare_leaves_no_stale_folder(tmp_path):
+    out = tmp_path / "cmp"
+    od = prepare_output_dir(out, "compare")
+    for sel in ("em", "ransac", "pnp"):
+        sub = prepare_output_dir(od.subdir(sel), "run")
+        sub.file("poses.txt").write_text("old")
+    (out / "pnp" / "my_notes.txt").write_text("mine")          # a user's file in one of them
+    od2 = prepare_output_dir(out, "compare", overwrite=True, writes=("em",))
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST_NAME, "pnp"]
+    assert sorted(p.name for p in (out / "pnp").iterdir()) == ["my_notes.txt"]
+    assert od2.files == ()
+    sub = prepare_output_dir(od2.subdir("em"), "run")                # the new, smaller compare
+    assert sub.path == out / "em"
+
+
 # ---------------------------------------------------------------------------------------------
 # 2. no traceback for a user's mistake
 # ---------------------------------------------------------------------------------------------

@@ -228,6 +228,33 @@ class OutputDir:
         return tuple(self._files)
 
 
+def _clear_result(folder: Path, manifest: dict) -> None:
+    """Delete what an earlier result's manifest lists: its files, temporary files of an
+    interrupted atomic write, and its sub-folders' results (recursively; a sub-folder is removed
+    once empty, so a smaller ``compare --overwrite`` leaves no stale selector folder, while a
+    file a user put into one stays with its folder)."""
+    for name in (n for n in manifest.get("files", []) if isinstance(n, str) and _safe_name(n)):
+        p = folder / name
+        if p.is_file() or p.is_symlink():
+            p.unlink()
+    for p in folder.iterdir():
+        if _TMP_TAG in p.name and p.is_file():
+            p.unlink()
+    for name in (n for n in manifest.get("dirs", []) if isinstance(n, str) and _safe_name(n)):
+        sub = folder / name
+        if sub.is_symlink() or not sub.is_dir():
+            continue
+        inner = read_manifest(sub)
+        if inner is None:
+            continue
+        _clear_result(sub, inner)
+        (sub / MANIFEST_NAME).unlink(missing_ok=True)
+        try:
+            sub.rmdir()
+        except OSError:        # the user's own files are in it: keep them and the folder
+            pass
+
+
 def prepare_output_dir(path: str | os.PathLike, command: str,
                        inputs: Iterable[str | os.PathLike | None] = (), overwrite: bool = False,
                        writes: Iterable[str] = ()) -> OutputDir:
@@ -274,16 +301,8 @@ def prepare_output_dir(path: str | os.PathLike, command: str,
         if not overwrite:
             raise UserError(f"{shown(out)}: holds an earlier emse3 {command} result (pass an empty "
                             "or new folder, or --overwrite to replace emse3's files in it)")
-        own = {n for n in manifest.get("files", []) if isinstance(n, str) and _safe_name(n)}
-        for name in own:
-            p = out / name
-            if p.is_file() or p.is_symlink():
-                p.unlink()
-        for p in out.iterdir():      # temporary files of an interrupted atomic write
-            if _TMP_TAG in p.name and p.is_file():
-                p.unlink()
-        dirs = {n for n in manifest.get("dirs", []) if isinstance(n, str) and _safe_name(n)}
-        present = {p.name for p in out.iterdir()} - dirs - {MANIFEST_NAME}
+        _clear_result(out, manifest)
+        present = {p.name for p in out.iterdir()} - {MANIFEST_NAME}
     elif not overwrite:
         raise UserError(f"{shown(out)}: folder is not empty and is not an emse3 {command} result "
                         "(pass an empty or new folder, or --overwrite to write beside its files)")
