@@ -82,6 +82,11 @@ class Emse3Group(click.Group):
             click.echo(f"emse3: interrupted: {_shown(e)}", err=True)
             sys.stderr.flush()
             ctx.exit(e.exit_code)
+        except KeyboardInterrupt:       # Ctrl-C in a command without checkpoints
+            click.echo("emse3: interrupted: SIGINT (the files written so far are valid; run the "
+                       "command again, with --overwrite, to finish)", err=True)
+            sys.stderr.flush()
+            ctx.exit(130)
         except Exception as e:      # KeyboardInterrupt stays click's ("Aborted!", exit 1)
             debug = bool(ctx.params.get("debug"))
             if debug:

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import signal
 import threading
+from contextlib import contextmanager
 
 from .errors import Interrupted
 
-__all__ = ["StopRequest", "signal_name"]
+__all__ = ["StopRequest", "signal_name", "children_ignore_sigint"]
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -52,3 +53,19 @@ class StopRequest:
     @property
     def requested(self) -> bool:
         return self.signum is not None
+
+
+@contextmanager
+def children_ignore_sigint():
+    """SIGINT ignored while worker processes are spawned inside, so they start with it ignored
+    (an ignored signal stays ignored across exec): a Ctrl-C, which the terminal sends to the
+    whole process group, must not kill a worker that is still importing with a traceback; the
+    parent decides when to stop. The parent's own handler is back right after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

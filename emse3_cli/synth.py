@@ -613,6 +613,9 @@ def _sort_key(row: dict, order: dict[str, int]):
     return (row["outlier_ratio"], row["trial"], order.get(row["selector"], 0))
 
 
+from .interrupts import children_ignore_sigint  # noqa: E402
+
+
 def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
               on_trial: Callable[[list[dict[str, Any]]], None] | None = None,
               skip: Iterable[tuple[float, int]] = ()) -> list[dict[str, Any]]:
@@ -644,7 +647,8 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
         with _single_threaded_children(), ProcessPoolExecutor(
                 max_workers=workers, mp_context=mp.get_context("spawn"),
                 initializer=_worker_init) as ex:
-            futures = [ex.submit(_trial_task, t) for t in tasks]
+            with children_ignore_sigint():      # the workers are spawned by these submits
+                futures = [ex.submit(_trial_task, t) for t in tasks]
             try:
                 for fut in as_completed(futures):
                     out = fut.result()

@@ -28,6 +28,7 @@ import yaml
 
 from ..config import from_dict, to_dict
 from ..io.output import atomic_write_bytes
+from ..interrupts import children_ignore_sigint
 from .config import RenderConfig
 from .raster import Intrinsics, ViewBuffers, rasterize
 from .scene import Scene, build_scene
@@ -258,11 +259,17 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                  initargs=(to_dict(cfg),), mp_context=ctx) as ex:
-            for k, sh in ex.map(_render_to, jobs, chunksize=4):
-                shares[k] = sh
-                done += 1
-                if on_frame:
-                    on_frame(done, n)
+            with children_ignore_sigint():     # Ctrl-C stops the parent, not a worker mid-frame
+                results = ex.map(_render_to, jobs, chunksize=4)
+            try:
+                for k, sh in results:
+                    shares[k] = sh
+                    done += 1
+                    if on_frame:
+                        on_frame(done, n)
+            except BaseException:              # Ctrl-C: drop the frames not started
+                ex.shutdown(wait=True, cancel_futures=True)
+                raise
     else:
         _keep_freed_memory()
         _WORKER["r"] = r
