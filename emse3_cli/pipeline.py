@@ -293,12 +293,13 @@ def _pnp(lms: Landmarks, matches: Matches, calib, cfg: RunConfig,
 
 
 def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Prior | None,
-              rng: np.random.Generator, t: dict):
+              rng: np.random.Generator, t: dict, keep: dict | None = None):
     """Hypotheses + selector, then the fallback selector if the first fails its checks.
 
     Returns (estimate or None, T (4, 4) or None, cov (6, 6) or None, n_hypotheses, reason);
     ``reason`` is "" for the configured selector, "fallback after: ..." when the fallback was
-    used, or why both failed.
+    used, or why both failed. ``keep`` (optional) receives ``"hypotheses"``: the Hypotheses
+    drawn (None for pnp), for :class:`Tracker`'s ``on_estimate`` hook.
     """
     t["hypotheses"] = t["select"] = 0.0
     names = [cfg.selector] + ([cfg.fallback_selector] if cfg.fallback_selector
@@ -313,6 +314,8 @@ def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Pr
         else:
             if hyps is None:
                 hyps = generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k)
+                if keep is not None:
+                    keep["hypotheses"] = hyps
                 t["hypotheses"] = (time.perf_counter() - ts) * 1e3
                 ts = time.perf_counter()
             if len(hyps) < 2:
@@ -336,10 +339,15 @@ class Tracker:
     pass; each tracker keeps its own random stream (``RunConfig.seed``), constant-velocity prior,
     disparity-offset estimate and chained trajectory, so a tracker in a shared pass produces
     exactly the records that ``run_sequence`` with its config alone produces.
+
+    ``on_estimate`` (optional, a read-only hook for figures such as ``compare``'s so(3) plot):
+    called as ``on_estimate(k, estimate, hypotheses, landmarks, prior)`` after every frame k
+    whose estimate passed its checks (``hypotheses`` None for pnp); it must not modify them.
     """
 
-    def __init__(self, config: RunConfig, calib, n: int):
+    def __init__(self, config: RunConfig, calib, n: int, on_estimate: Callable | None = None):
         cfg = self.cfg = config
+        self.on_estimate = on_estimate
         self.calib = calib
         limits = [m for m in (cfg.max_depth_m, None if cfg.max_depth_baselines is None
                               else cfg.max_depth_baselines * calib.baseline) if m is not None]
@@ -406,8 +414,9 @@ class Tracker:
             t["hypotheses"] = t["select"] = 0.0
         else:
             try:
+                keep = {} if self.on_estimate is not None else None
                 est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior,
-                                                          self.rng, t)
+                                                          self.rng, t, keep)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
                 est, motion, cov, reason = None, None, None, f"estimator error: {e}"
                 t.setdefault("hypotheses", 0.0)
@@ -432,6 +441,8 @@ class Tracker:
         pcov = compose_cov(self.poses[k - 1], self.pose_covs[k - 1], motion, cov)
         self.poses[k], self.pose_covs[k], self.motion_covs[k] = pose, pcov, cov
         if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
+            if self.on_estimate is not None:
+                self.on_estimate(k, est, keep.get("hypotheses"), lms, prior)
             self.last_motion, self.last_cov = motion, cov
             if cfg.estimate_disparity_offset:
                 t5 = time.perf_counter()
@@ -462,7 +473,8 @@ class Tracker:
 
 
 def run_trackers(seq, configs: list[RunConfig],
-                 on_frame: Callable[[int, FrameRecord], None] | None = None) -> list[RunResult]:
+                 on_frame: Callable[[int, FrameRecord], None] | None = None,
+                 on_estimate: Callable | None = None) -> list[RunResult]:
     """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
 
     Each frame is loaded, its features extracted and matched to frame k-1 once (with the
@@ -476,6 +488,8 @@ def run_trackers(seq, configs: list[RunConfig],
         ``load(i) -> (left, right)`` uint8 (H, W))
     configs : list of RunConfig
     on_frame : callable(tracker index, FrameRecord), optional   called as each record is done
+    on_estimate : callable(tracker index, k, estimate, hypotheses, landmarks, prior), optional
+        read-only hook on every accepted estimate (:class:`Tracker`); results do not change
 
     Returns
     -------
@@ -490,7 +504,8 @@ def run_trackers(seq, configs: list[RunConfig],
         raise ValueError("trackers sharing a front end need the same matcher config")
     calib = seq.calib
     n = len(seq)
-    trackers = [Tracker(c, calib, n) for c in configs]
+    trackers = [Tracker(c, calib, n, None if on_estimate is None else
+                        (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
     prefetch = configs[0].prefetch
     prev_feat: FrameFeatures | None = None
     front_ms = 0.0

@@ -121,13 +121,14 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     return execute_runs(seq, [cfg], [od], err)[0]
 
 
-def execute_runs(seq, cfgs: list, ods: list, err: Console) -> list[dict]:
+def execute_runs(seq, cfgs: list, ods: list, err: Console, on_estimate=None) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
 
     Every folder is exactly what ``emse3 run`` writes, rows and poses written as the run goes;
-    on an error every folder is marked failed.
+    on an error every folder is marked failed. ``on_estimate``: the read-only hook of
+    :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure).
     """
     from ..io.results import ResultWriter
     from ..pipeline import build_report, run_trackers
@@ -160,7 +161,7 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console) -> list[dict]:
                             status=f"{nb} bridged" if nb else "")
 
             t_start = time.perf_counter()
-            results = run_trackers(seq, list(cfgs), on_frame=on_frame)
+            results = run_trackers(seq, list(cfgs), on_frame=on_frame, on_estimate=on_estimate)
         for cfg, od, writer, result in zip(cfgs, ods, writers, results):
             rep = build_report(result, seq)
             share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
