@@ -42,6 +42,7 @@ _TABLE = (
     ("distance_m", "dist m", ".2f", None),
     ("loop_closure_error_pct", "loop %", ".2f", None),
     ("fps", "fps", ".2f", "max"),
+    ("median_ms_per_frame", "median ms", ".1f", "min"),
     ("end_point_error_m", "end pt m", ".3f", "min"),
     ("end_point_error_pct", "end pt %", ".3f", "min"),
     ("rpe_trans_rmse_m", "RPE t m", ".4f", "min"),
@@ -90,15 +91,30 @@ def _csv_value(v) -> str:
     return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
 
 
+#: every file of a comparison folder besides the run folders (the up-front name check)
+COMPARE_FILES = ("compare.csv", "compare.json", "compare_top.png")
+
+
+def so3_selector(selectors: list[str]) -> str | None:
+    """Whose hypotheses the so(3) figure shows: em (its own EM), else the first other
+    hypothesis-based selector (EM-SE(3) is run on its hypotheses at that frame); None for pnp."""
+    if "em" in selectors:
+        return "em"
+    return next((s for s in selectors if s != "pnp"), None)
+
+
 def execute_compare(sequence: str, selectors: list[str], calib: str | None,
                     config_path: str | None, gt: str | None, out: str | None, fast: bool,
-                    err: Console, overwrite: bool = False, od=None) -> dict:
+                    err: Console, overwrite: bool = False, od=None,
+                    frame: int | None = None) -> dict:
     """Run every selector into ``out/<selector>/`` and write the comparison; returns it as a dict.
 
     ``out`` is checked before any run (:func:`emse3_cli.io.output.prepare_output_dir`, command
     "compare"); ``overwrite`` replaces an earlier comparison's files there (and, through each
     run, the files of its run folders), never other files. ``od``: an OutputDir the caller
     prepared already (``emse3 demo``, whose sequence lives in its own output folder).
+    ``frame``: the frame of so3_ellipsoid.png (default: the largest estimated rotation).
+    The figures and tables are :func:`emse3_cli.compare_report.write_compare_report`'s.
 
     Returns
     -------
@@ -111,14 +127,20 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     from ..io.sequences import open_sequence
     from ..io.trajectory import read_kitti
     from ..plots_compare import compare_top_view
+    from ..comparison import So3Capture
+    from ..compare_report import REPORT_FILES, write_compare_report
+    from ..io.run_folder import read_run_folder
+    import time
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    if frame is not None and not 1 <= frame < len(seq):
+        raise UserError(f"--frame {frame}: give a frame in 1..{len(seq) - 1} (the sequence has "
+                        f"{len(seq)} frames; frame 0 has no motion)")
     outdir = Path(out) if out is not None else Path("emse3_compare") / seq.name
     inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
     if od is None:
         od = prepare_output_dir(outdir, "compare", inputs, overwrite,
-                                writes=("compare.csv", "compare.json", "compare_top.png",
-                                        *selectors))
+                                writes=(*COMPARE_FILES, *REPORT_FILES, *selectors))
     else:
         outdir = od.path
     has_gt = seq.gt_poses is not None
@@ -128,7 +150,12 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     from ..io.results import ResultWriter
     run_ods = [prepare_output_dir(od.subdir(sel), "run", inputs, overwrite,
                                   writes=ResultWriter.FILES) for sel in selectors]
-    reports = execute_runs(seq, cfgs, run_ods, err)
+    cap_sel = so3_selector(selectors)
+    capture = None if cap_sel is None else So3Capture(
+        selectors.index(cap_sel), cap_sel, cfgs[selectors.index(cap_sel)].select, frame)
+    t_pass = time.perf_counter()
+    reports = execute_runs(seq, cfgs, run_ods, err, on_estimate=capture)
+    pass_wall_s = time.perf_counter() - t_pass
     rows, trajectories = [], {}
     for sel, rep in zip(selectors, reports):
         rows.append(_row(rep, has_gt))
@@ -148,6 +175,13 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     result["reports"] = reports           # each run's report (not in compare.json)
     compare_top_view(trajectories, od.file("compare_top.png"), gt=seq.gt_poses,
                      title=f"{shown(seq.name)}: emse3 compare ({rows[0]['detector']})")
+    runs = {sel: read_run_folder(outdir / sel) for sel in selectors}
+    result["report"] = write_compare_report(
+        od, runs, seq.gt_poses, shown(seq.name), rows[0]["detector"],
+        so3=None if capture is None else capture.data, pass_wall_s=pass_wall_s)
+    result["pass_wall_s"] = pass_wall_s
+    for r, srow in zip(rows, result["report"]["summary"]):   # for the printed table
+        r["median_ms_per_frame"] = srow["median_ms_per_frame"]
     return result
 
 
@@ -159,7 +193,7 @@ def compare_table(result: dict) -> Table:
     """The rich table of a comparison; the best value of each scored column in bold green with a *
     (none when all selectors tie)."""
     rows = result["rows"]
-    cols = [c for c in _TABLE if c[0] in result["columns"]]
+    cols = [c for c in _TABLE if rows and c[0] in rows[0]]
     name = shown(result["sequence"]["name"])
     t = Table(title=f"emse3 compare: {name} ({rows[0]['detector'] if rows else ''})",
               caption="* best value of the column (bold green)")
@@ -183,11 +217,39 @@ def compare_table(result: dict) -> Table:
     return t
 
 
+def table_std_table(result: dict) -> Table | None:
+    """The rich table of Table I per label (table_std.md has it per segment too)."""
+    rep = result.get("report") or {}
+    rows = rep.get("table_std_labels") or []
+    if not rows:
+        return None
+    t = Table(title=f"Table I: σ of {rep['table_std_source']}'s motion covariance per label "
+                    f"({shown(result['sequence']['name'])})",
+              caption="pitch, heading, roll: about the camera's x, y, z; per segment in "
+                      "table_std.md (with the labelling rule)")
+    heads = (("label", None), ("frames", "d"), ("pitch deg", ".4f"), ("heading deg", ".4f"),
+             ("roll deg", ".4f"), ("X mm", ".2f"), ("Y mm", ".2f"), ("Z mm", ".2f"))
+    for h, _ in heads:
+        t.add_column(h, justify="left" if h == "label" else "right")
+    keys = ("label", "frames", "pitch_deg", "heading_deg", "roll_deg", "x_mm", "y_mm", "z_mm")
+    for r in rows:
+        t.add_row(*["n/a" if r[k] is None else (r[k] if f is None else format(r[k], f))
+                    for k, (_, f) in zip(keys, heads)])
+    return t
+
+
+def _is_synth_folder(p: Path) -> bool:
+    from ..io.output import read_manifest
+    m = read_manifest(p) if p.is_dir() else None
+    return m is not None and m.get("command") == "synth"
+
+
 @click.command("compare")
-@click.argument("sequence", type=click.Path())
-@click.option("--selectors", default=",".join(DEFAULT_SELECTORS), show_default=True,
+@click.argument("sources", nargs=-1, required=True, type=click.Path())
+@click.option("--selectors", default=None,
               help="Comma-separated motion selectors to compare: em-refine, em, ransac, "
-                   "ransac-refine, pnp (OpenCV solvePnPRansac on the same matches).")
+                   "ransac-refine, pnp (OpenCV solvePnPRansac on the same matches) "
+                   f"[default: {','.join(DEFAULT_SELECTORS)}].")
 @CALIB_OPTION
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="Run configuration YAML shared by every selector (keys of configs/run.yaml; "
@@ -195,29 +257,63 @@ def compare_table(result: dict) -> Table:
 @GT_OPTION
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Output folder (created; default emse3_compare/<sequence name>): one run "
-                   "folder per selector plus compare.csv, compare.json, compare_top.png.")
+                   "folder per selector plus the figures and tables (README.md there lists "
+                   "them).")
 @click.option("--fast", is_flag=True, default=False,
               help="Fast feature mode for every selector: tracked corners (KLT) instead of SIFT "
                    "(configs/run_fast.yaml unless --config is given).")
+@click.option("--frame", type=int, default=None,
+              help="Frame of so3_ellipsoid.png (the paper's Fig. 5) [default: the frame with "
+                   "the largest estimated rotation].")
 @OVERWRITE_OPTION
 @ALLOW_BRIDGED_OPTION
-def compare_cmd(sequence: str, selectors: str, calib, config_path, gt, out, fast: bool,
-                overwrite: bool, allow_bridged: bool) -> None:
-    """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo SEQUENCE folder.
+def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, out, fast: bool,
+                frame, overwrite: bool, allow_bridged: bool) -> None:
+    """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo sequence, or overlay synth sweeps.
 
-    One pass over the frames (features and matches once, every selector on the same matches)
-    into OUT/<selector>/ (each a complete run folder, as `emse3 run` writes it), then
-    writes OUT/compare.csv and OUT/compare.json (one row per selector: frames, bridged and
-    fallback frames, distance, loop closure, fps, and with ground truth end-point error, RPE,
-    ATE and the KITTI metric) and OUT/compare_top.png (top view, every trajectory and the
-    ground truth). The table is printed on stdout, the best value of each column highlighted.
+    SOURCES is one stereo sequence folder: one pass over the frames (features and matches once,
+    every selector on the same matches) into OUT/<selector>/ (each a complete run folder, as
+    `emse3 run` writes it), then the paper's figures and tables in OUT: summary.csv/.md,
+    table_std.csv/.md (Table I), trajectories.png (Fig. 4), errors_per_frame.png,
+    covariance_vs_error.png (both with ground truth), timing.png, so3_ellipsoid.png (Fig. 5),
+    compare.csv/.json. The tables are printed on stdout.
+
+    Or SOURCES are one or more folders written by `emse3 synth`: their sweeps overlaid in the
+    paper's Fig. 2 and Fig. 3 with failure-rate and NEES panels (PNG and PDF) and a Markdown
+    table in OUT.
     """
     err = Console(stderr=True)
-    names = parse_selectors(selectors)
-    result = execute_compare(sequence, names, calib, config_path, gt, out, fast, err, overwrite)
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)
+    paths = [Path(p) for p in sources]
+    synth = [_is_synth_folder(p) for p in paths]
+    if any(synth):
+        if not all(synth):
+            bad = next(p for p, s in zip(paths, synth) if not s)
+            raise UserError(f"{shown(bad)}: not an emse3 synth folder (compare takes either "
+                            "synth folders or one sequence folder, not both)")
+        given = [n for n, v in (("--selectors", selectors), ("--calib", calib),
+                                ("--config", config_path), ("--gt", gt), ("--frame", frame))
+                 if v is not None] + (["--fast"] if fast else [])
+        if given:
+            raise UserError(f"{given[0]}: applies to a sequence, not to synth folders (drop it)")
+        from ..compare_synth import execute_compare_synth
+        res = execute_compare_synth(paths, out, overwrite, err)
+        out_console.print(res["table"])
+        err.print(f"wrote {res['out']}", markup=False, highlight=False)
+        return
+    if len(paths) > 1:
+        raise UserError(f"{shown(paths[1])}: compare takes one sequence folder (several folders "
+                        "only when all were written by emse3 synth)")
+    names = parse_selectors(selectors if selectors is not None else ",".join(DEFAULT_SELECTORS))
+    result = execute_compare(str(paths[0]), names, calib, config_path, gt, out, fast, err,
+                             overwrite, frame=frame)
     out_console.print(compare_table(result))
+    t1 = table_std_table(result)
+    if t1 is not None:
+        out_console.print(t1)
+    for n in result["report"]["notes"]:
+        err.print(f"note: {n}", markup=False, highlight=False)
     err.print(f"wrote {result['out']}", markup=False, highlight=False)
     enforce_bridged_share(result["reports"], allow_bridged)

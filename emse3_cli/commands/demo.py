@@ -78,7 +78,9 @@ def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
     from .render import execute_render, resolve_render_config
     t0 = time.perf_counter()
     cfg = resolve_render_config(preset_name, None, frames, None, None)
-    od = prepare_output_dir(out, "demo", [], overwrite, writes=DEMO_FILES + tuple(selectors))
+    from ..compare_report import REPORT_FILES
+    od = prepare_output_dir(out, "demo", [], overwrite,
+                            writes=DEMO_FILES + REPORT_FILES + tuple(selectors))
     seq_dir = od.subdir("sequence")
     err.rule("[bold]1/2: render the built-in loop[/]")
     rs = execute_render(cfg, seq_dir, err, reuse=True, overwrite=True)
