@@ -111,7 +111,8 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
     notes = []
     if timed:
         for ext in ("png", "pdf"):
-            PS.overlay_timing(timed, od.file(f"fig3_timing.{ext}"), title=title)
+            PS.overlay_timing(timed, od.file(f"fig3_timing.{ext}"),
+                              title="timing of " + "; ".join(t for t, _ in timed))
             files.append(f"fig3_timing.{ext}")
     else:
         notes.append("no fig3_timing: no folder has timing.csv (run emse3 synth --timing)")

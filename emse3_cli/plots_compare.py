@@ -118,7 +118,16 @@ def trajectories_figure(trajectories: dict[str, np.ndarray], path: str | Path,
     colors = selector_colors(trajectories)
     T = {k: np.asarray(v, float) for k, v in trajectories.items()}
     G = None if gt is None else np.asarray(gt, float)
-    fig, (ax, az) = plt.subplots(1, 2, figsize=(13.5, 6.4), gridspec_kw={"width_ratios": [1.2, 1]})
+    fig = plt.figure(figsize=(14, 7.2))
+    gs = fig.add_gridspec(2, 2, width_ratios=[1.15, 1], height_ratios=[1.5, 1])
+    if G is not None:
+        ax = fig.add_subplot(gs[:, 0])
+        az = fig.add_subplot(gs[0, 1])
+        ae = fig.add_subplot(gs[1, 1])
+    else:
+        ax = fig.add_subplot(gs[:, 0])
+        az = fig.add_subplot(gs[:, 1])
+        ae = None
     start3 = next(iter(T.values()))[0, :3, 3]
     ref3 = G[-1, :3, 3] if G is not None else start3
     ref = "from the ground-truth end" if G is not None else "from the start (loop closure)"
@@ -151,6 +160,16 @@ def trajectories_figure(trajectories: dict[str, np.ndarray], path: str | Path,
         a.set_xlabel("x (m, right)")
         a.set_ylabel("z (m, forward)")
         a.grid(True, alpha=0.3)
+    if ae is not None:           # error along the path: readable where the paths overlap
+        from .evaluation import trajectory_distances
+        dist = trajectory_distances(G)
+        for n, P in T.items():
+            ae.plot(dist, np.linalg.norm(P[:, :3, 3] - G[:, :3, 3], axis=1), color=colors[n],
+                    lw=1.5)
+        ae.set_xlabel("distance along the ground-truth path (m)")
+        ae.set_ylabel("position error (m)")
+        ae.set_title("position error along the path |p_est - p_gt|", fontsize=10)
+        ae.grid(True, alpha=0.3)
     ax.set_aspect("equal", adjustable="datalim")
     handles, labels = ax.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8,

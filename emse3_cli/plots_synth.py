@@ -44,9 +44,10 @@ def _curves(rows, key):
     return {s: tuple(np.array(v, float) for v in zip(*sorted(p))) for s, p in out.items()}
 
 
-def _legend(fig, series, colors):
-    """One legend: selectors (colour) and sweeps (line style)."""
-    h = [Line2D([], [], color=c, lw=2, label=s) for s, c in colors.items()]
+def _legend(fig, series, colors, present=None):
+    """One legend: selectors (colour; only those in ``present`` when given) and sweeps (style)."""
+    h = [Line2D([], [], color=c, lw=2, label=s) for s, c in colors.items()
+         if present is None or s in present]
     if len(series) > 1:
         h += [Line2D([], [], color="k", ls=_LS[i % 4], marker=_MARK[i % 4], label=tag)
               for i, (tag, _) in enumerate(series)]
@@ -138,4 +139,5 @@ def overlay_timing(series, path, title: str = "") -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.set_title(f"time against the number of {sweep}", fontsize=10)
     fig.suptitle(f"Fig. 3: {title}", fontsize=11)
-    _save(fig, path, _legend(fig, series, colors))
+    present = {r["selector"] for _, f in series for r in f["timing"]}
+    _save(fig, path, _legend(fig, series, colors, present))
