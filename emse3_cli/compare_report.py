@@ -186,9 +186,11 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
     _write_csv(od.file("summary.csv"), cols, rows)
     md = [f"# emse3 compare: {label}", "",
           "One row per selector; every number is copied from that selector's `report.json` "
-          "(`<selector>/report.json`). mean ms/frame = wall_s / frames (the shared front end's "
-          "time plus the selector's own: what it takes alone), median ms/frame = "
-          "median_stage_ms.total over frames 1..N-1." + (
+          "(`<selector>/report.json`). mean ms/frame = wall_s / frames, median ms/frame = "
+          "median_stage_ms.total over frames 1..N-1: the wait for the shared front end plus the "
+          "selector's own stages; in a shared pass the front end (prefetched in a thread) is "
+          "mostly hidden behind the other selectors, so these underestimate a run alone "
+          "(timing.png estimates that per frame)." + (
               " End point: distance to the ground truth's final position (% of its path); RPE: "
               "frame-to-frame RMSE; ATE: RMSE without alignment; KITTI: devkit metric over "
               "100-800 m segments (n/a on shorter paths)." if has_gt else ""), "",

@@ -251,6 +251,11 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
     timings : dict name -> dict stage -> array, shape (N,)   ms; stages of
         :data:`emse3_cli.io.run_folder.TIMING_STAGES` and ``total``; frame 0 is skipped
     pass_ms_per_frame : float, optional   the whole shared pass's wall time per frame (ms)
+
+    A selector's line is ``max(load + extract, match + landmarks + hypotheses + select)`` per
+    frame: alone, the next frame's load and extraction overlap the estimation (prefetch). The
+    ``total`` column of a shared pass is not used: there the wait for the front end is hidden
+    behind the other selectors.
     """
     from .io.run_folder import TIMING_STAGES
     colors = selector_colors(timings)
@@ -259,7 +264,11 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
     n = len(next(iter(timings.values()))["total"])
     w = max(3, min(15, n // 20) | 1)
     for name in names:
-        tot = np.asarray(timings[name]["total"], float)[1:]
+        T = {s: np.asarray(timings[name][s], float)[1:] for s in TIMING_STAGES}
+        # alone, frame k+1's load + extract run in the prefetch thread while frame k is
+        # estimated: a frame takes about the longer of the two
+        tot = np.maximum(T["load"] + T["extract"],
+                         T["match"] + T["landmarks"] + T["hypotheses"] + T["select"])
         k = np.arange(1, n)
         ax.plot(k, tot, color=colors[name], lw=0.6, alpha=0.3)
         ax.plot(k, _rolling_median(tot, w), color=colors[name], lw=1.6,
@@ -269,8 +278,8 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
                    label=f"whole shared pass, all selectors: {pass_ms_per_frame:.0f} ms/frame")
     ax.set_xlabel("frame")
     ax.set_ylabel("time per frame (ms)")
-    ax.set_title("per selector: shared front end + its own stages (what it takes alone)",
-                 fontsize=9)
+    ax.set_title("per selector, estimated alone: max(load + extract, its own stages) per frame\n"
+                 "(prefetch overlaps them); dashed: the measured shared pass", fontsize=9)
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7.5, loc="upper right")
