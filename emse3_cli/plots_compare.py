@@ -45,6 +45,21 @@ def _save(fig, path, dpi: int = 110) -> None:
         plt.close(fig)
 
 
+def _log_ticks(ax) -> None:
+    """Plain numbers on a log y axis; on a short span (< 2 decades) the 2 and 5 minor ticks
+    labelled too (matplotlib's default then shows only mantissa-exponent minor labels)."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    lo, hi = ax.get_ylim()
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    if lo > 0 and hi / lo < 100:
+        def minor(v, _):
+            m = v / 10 ** np.floor(np.log10(v) + 1e-9)
+            return f"{v:g}" if round(m) in (2, 5) and abs(m - round(m)) < 1e-6 else ""
+        ax.yaxis.set_minor_formatter(FuncFormatter(minor))
+    else:
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
 def _rolling_median(y: np.ndarray, w: int) -> np.ndarray:
     """Centred running median over ``w`` samples (NaN-aware; edges use the samples there)."""
     y = np.asarray(y, float)
@@ -233,6 +248,7 @@ def errors_per_frame_figure(trajectories: dict[str, np.ndarray], gt: np.ndarray,
     axes[2].set_xlabel("frame")
     for a in axes[:2]:
         a.set_yscale("log")
+        _log_ticks(a)
     for a in axes:
         a.grid(True, which="both", alpha=0.3)
         a.legend(fontsize=7.5, loc="upper left", ncol=2)

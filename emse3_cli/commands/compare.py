@@ -1,18 +1,24 @@
-"""``emse3 compare``: EM-SE(3) against RANSAC and the OpenCV peer on one real stereo sequence.
+"""``emse3 compare``: EM-SE(3) against RANSAC and the OpenCV peer on one real stereo sequence,
+or synth sweeps overlaid (:mod:`emse3_cli.compare_synth`).
 
 One pass over the frames (:func:`emse3_cli.commands.run.execute_runs`): each frame is loaded,
 matched and triangulated once, and every selector estimates its own motion from the same quad
 matches, with its own prior, random stream, disparity-offset estimate and chained trajectory
 (so each equals ``emse3 run --selector`` with the same config). Each selector gets a complete run
-folder ``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json`` and
-``DIR/compare_top.png``. A selector's ``fps`` is what it would reach alone: the shared front end's
-time plus its own. Logs and progress on stderr, the comparison table on stdout.
+folder ``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json``,
+``DIR/compare_top.png`` and the paper's figures and tables
+(:func:`emse3_cli.compare_report.write_compare_report`), the so(3) frame captured in the same
+pass (:class:`emse3_cli.comparison.So3Capture`). A selector's ``fps`` counts the wait for the
+shared front end plus its own stages; with the front end prefetched in a thread that wait is
+mostly hidden behind the other selectors, so it overstates what the selector reaches alone
+(timing.png estimates that). Logs and progress on stderr, the tables on stdout.
 """
 from __future__ import annotations
 
 import csv
 import json
 import math
+import time
 from pathlib import Path
 
 import click
@@ -130,7 +136,6 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     from ..comparison import So3Capture
     from ..compare_report import REPORT_FILES, write_compare_report
     from ..io.run_folder import read_run_folder
-    import time
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     if frame is not None and not 1 <= frame < len(seq):

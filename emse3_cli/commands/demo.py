@@ -4,7 +4,7 @@ Needs nothing but the package: the loop (``emse3 render --preset demo``) is rend
 ``OUT/sequence`` (kept and reused while its ``scene.yaml`` matches), then one pass over its
 frames runs the default selector (``em-refine``) and ``em``, ``ransac`` and ``pnp`` on the same
 matches (:func:`emse3_cli.commands.compare.execute_compare`), each into ``OUT/<selector>/`` (what
-``emse3 run`` writes), with ``OUT/compare.csv``, ``compare.json`` and ``compare_top.png``. The
+``emse3 run`` writes), with compare's figures and tables in ``OUT`` (its README.md lists them). The
 paper's metric, the loop-closure error, is printed per selector with the exact ground truth's
 end-point error, RPE, ATE and KITTI devkit metric.
 
@@ -97,7 +97,7 @@ def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
 @click.command("demo")
 @click.option("--out", type=click.Path(file_okay=False), default="emse3_demo", show_default=True,
               help="Output folder (created): sequence/ (the rendered loop, reused), one run "
-                   "folder per selector, compare.csv, compare.json, compare_top.png.")
+                   "folder per selector, compare's figures and tables (README.md lists them).")
 @click.option("--preset", "preset_name", type=click.Choice(["demo", "long"]), default="demo",
               show_default=True, help="The loop to render: demo (175 m, 311 frames) or long "
                                       "(1.1 km, 1321 frames).")
@@ -129,7 +129,8 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool,
     if not out_console.is_terminal:
         out_console = Console(width=160)
     out_console.print(loop_table(result))
-    err.print(f"figures: {Path(out) / 'compare_top.png'} and each run's trajectory_top.png; "
-              f"tables: {Path(out) / 'compare.csv'}, {Path(out) / 'compare.json'}; "
+    err.print(f"figures and tables in {Path(out)} (README.md there lists them: "
+              "trajectories.png, errors_per_frame.png, so3_ellipsoid.png, timing.png, "
+              "covariance_vs_error.png, summary.md, table_std.md); "
               f"whole demo {result['wall_s']:.0f} s")
     enforce_bridged_share(result["reports"], allow_bridged)
