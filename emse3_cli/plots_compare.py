@@ -449,7 +449,7 @@ def covariance_vs_error_figure(runs: dict[str, tuple], gt: np.ndarray, path: str
         ax.set_yscale("log")
         ax.set_xlabel(f"estimated σ {nm} ({unit})")
         ax.set_ylabel(f"|error| {nm} ({unit})")
-        ax.grid(True, which="both", alpha=0.25)
+        ax.grid(True, which="major", alpha=0.3)
         ax.set_title(f"{nm} ({'translation' if unit == 'mm' else 'rotation'}, camera frame k-1)",
                      fontsize=9)
     handles, labels = axes.flat[0].get_legend_handles_labels()
@@ -461,5 +461,6 @@ def covariance_vs_error_figure(runs: dict[str, tuple], gt: np.ndarray, path: str
     if note:
         fig.text(0.5, 0.965, note, ha="center", fontsize=8.5, style="italic")
     fig.suptitle(title, fontsize=11, y=0.995)
-    fig.tight_layout(rect=(0, 0.10, 1, 0.955))
+    # fixed margins: tight_layout costs a second on six log-log panels
+    fig.subplots_adjust(left=0.06, right=0.985, bottom=0.18, top=0.89, hspace=0.34, wspace=0.24)
     _save(fig, path)
