@@ -190,7 +190,8 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
           "median_stage_ms.total over frames 1..N-1: the wait for the shared front end plus the "
           "selector's own stages; in a shared pass the front end (prefetched in a thread) is "
           "mostly hidden behind the other selectors, so these underestimate a run alone "
-          "(timing.png estimates that per frame)." + (
+          "(alone a frame takes about the longer of the front end and the selector's own "
+          "stages: timing.png)." + (
               " End point: distance to the ground truth's final position (% of its path); RPE: "
               "frame-to-frame RMSE; ATE: RMSE without alignment; KITTI: devkit metric over "
               "100-800 m segments (n/a on shorter paths)." if has_gt else ""), "",
@@ -233,8 +234,9 @@ def _readme(has_gt: bool, so3: bool, src: str | None) -> str:
             "deg), the selector's estimated σ against its actual error; points below the solid "
             "line are within 1σ, below the dashed within 3σ (honest: ~68 % and ~99.7 %)."]
     lines += [
-        "- `timing.png`: left, each selector's time per frame (shared front end + its own "
-        "stages) and the whole pass's wall time per frame; right, the median per stage.",
+        "- `timing.png`: left, each selector's own stages per frame (ms) against the shared "
+        "front end's median (load + extract, prefetched in a thread) and the whole pass's wall "
+        "time per frame; right, the median per stage.",
     ]
     if so3:
         lines += ["- `so3_ellipsoid.png`: the paper's Fig. 5 for one frame (`--frame`, default the "

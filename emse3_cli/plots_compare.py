@@ -145,12 +145,12 @@ def trajectories_figure(trajectories: dict[str, np.ndarray], path: str | Path,
         ae = None
     start3 = next(iter(T.values()))[0, :3, 3]
     ref3 = G[-1, :3, 3] if G is not None else start3
-    ref = "from the ground-truth end" if G is not None else "from the start (loop closure)"
+    ref = "from the ground-truth end" if G is not None else "from the start: loop closure"
     labels = {n: f"{n} (end {np.linalg.norm(P[-1, :3, 3] - ref3):.3g} m {ref})"
               for n, P in T.items()}
     _top_lines(ax, T, G, colors, labels=labels)
-    ax.set_title("top view: every selector" + (" and the ground truth" if G is not None else ""),
-                 fontsize=10)
+    ax.set_title("top view: every selector" + (" and the ground truth" if G is not None else
+                                                " (no ground truth)"), fontsize=10)
     # the zoom: every end point (and the ground truth's; the start too when the loop closes)
     ends = np.array([P[-1, [0, 2], 3] for P in T.values()]
                     + ([G[-1, [0, 2], 3]] if G is not None else []))
@@ -268,10 +268,11 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
         :data:`emse3_cli.io.run_folder.TIMING_STAGES` and ``total``; frame 0 is skipped
     pass_ms_per_frame : float, optional   the whole shared pass's wall time per frame (ms)
 
-    A selector's line is ``max(load + extract, match + landmarks + hypotheses + select)`` per
-    frame: alone, the next frame's load and extraction overlap the estimation (prefetch). The
-    ``total`` column of a shared pass is not used: there the wait for the front end is hidden
-    behind the other selectors.
+    A selector's line is its own stages per frame (match + landmarks + hypotheses + select), with
+    the shared front end's median (load + extract) as a reference line: alone, the next frame's
+    load and extraction overlap the estimation (prefetch), so a frame takes about the longer of
+    the two. The ``total`` column of a shared pass is not used: there the wait for the front end
+    is hidden behind the other selectors.
     """
     from .io.run_folder import TIMING_STAGES
     colors = selector_colors(timings)
@@ -281,28 +282,30 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
     w = max(3, min(15, n // 20) | 1)
     for name in names:
         T = {s: np.asarray(timings[name][s], float)[1:] for s in TIMING_STAGES}
-        # alone, frame k+1's load + extract run in the prefetch thread while frame k is
-        # estimated: a frame takes about the longer of the two
-        tot = np.maximum(T["load"] + T["extract"],
-                         T["match"] + T["landmarks"] + T["hypotheses"] + T["select"])
+        tot = T["match"] + T["landmarks"] + T["hypotheses"] + T["select"]
         k = np.arange(1, n)
         ax.plot(k, tot, color=colors[name], lw=0.6, alpha=0.3)
         ax.plot(k, _rolling_median(tot, w), color=colors[name], lw=1.6,
                 label=f"{name} (median {np.median(tot):.0f} ms)")
+    first = next(iter(timings.values()))
+    fe = float(np.median((np.asarray(first["load"], float) + np.asarray(first["extract"],
+                                                                         float))[1:])) if n > 1 else 0.0
+    ax.axhline(fe, color="0.4", ls=":", lw=1.4,
+               label=f"shared front end (load + extract, median): {fe:.0f} ms")
     if pass_ms_per_frame is not None:
         ax.axhline(pass_ms_per_frame, color="k", ls="--", lw=1.2,
                    label=f"whole shared pass, all selectors: {pass_ms_per_frame:.0f} ms/frame")
     ax.set_xlabel("frame")
     ax.set_ylabel("time per frame (ms)")
-    ax.set_title("per selector, estimated alone: max(load + extract, its own stages) per frame\n"
-                 "(prefetch overlaps them); dashed: the measured shared pass", fontsize=9)
-    ax.set_ylim(bottom=0)
+    ax.set_title("per selector: its own stages per frame (match, landmarks, hypotheses, select);\n"
+                 "alone a frame takes about max(front end, own): prefetch overlaps them",
+                 fontsize=9)
+    ax.set_ylim(0, ax.get_ylim()[1] * 1.35)       # room for the legend above the lines
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7.5, loc="upper right")
+    ax.legend(fontsize=7.5, loc="upper left", ncol=2)
     rows = ["shared front end"] + names
     y = np.arange(len(rows))
     left = np.zeros(len(rows))
-    first = next(iter(timings.values()))
     for s in TIMING_STAGES:
         own = s not in ("load", "extract")
         med = np.array([0.0 if (own and i == 0) or (not own and i > 0) else
