@@ -161,7 +161,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, on_estimate=None) -> 
                             status=f"{nb} bridged" if nb else "")
 
             t_start = time.perf_counter()
-            results = run_trackers(seq, list(cfgs), on_frame=on_frame, on_estimate=on_estimate)
+            hook = {} if on_estimate is None else {"on_estimate": on_estimate}
+            results = run_trackers(seq, list(cfgs), on_frame=on_frame, **hook)
         for cfg, od, writer, result in zip(cfgs, ods, writers, results):
             rep = build_report(result, seq)
             share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
