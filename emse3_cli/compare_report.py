@@ -29,7 +29,7 @@ from .io.output import OutputDir, atomic_open, atomic_save_npz, atomic_write_tex
 from .io.run_folder import RunFolder
 from .segments import SegmentRule
 
-__all__ = ["REPORT_FILES", "write_compare_report", "NO_GT_NOTE"]
+__all__ = ["REPORT_FILES", "write_compare_report", "NO_GT_NOTE", "csv_value"]
 
 #: every file the report may write (for the up-front name check of prepare_output_dir)
 REPORT_FILES = ("trajectories.png", "errors_per_frame.png", "timing.png", "so3_ellipsoid.png",
@@ -60,7 +60,8 @@ _STD_FMT = {"duration_s": ".1f", "mean_speed_mps": ".2f", "pitch_deg": ".4f",
             "heading_deg": ".4f", "roll_deg": ".4f", "x_mm": ".2f", "y_mm": ".2f", "z_mm": ".2f"}
 
 
-def _csv_value(v) -> str:
+def csv_value(v) -> str:
+    """A CSV cell: "" for None / non-finite, floats by repr (round-trips exactly)."""
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return ""
     return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
@@ -71,7 +72,7 @@ def _write_csv(path: Path, columns, rows) -> None:
         w = csv.writer(fh)
         w.writerow(columns)
         for r in rows:
-            w.writerow([_csv_value(r.get(c)) for c in columns])
+            w.writerow([csv_value(r.get(c)) for c in columns])
 
 
 def _cov_meaning(selector: str) -> str:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .compare_report import csv_value
 from .comparison import markdown_table
 from .errors import UserError, shown
 
@@ -112,7 +113,7 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
     if timed:
         for ext in ("png", "pdf"):
             PS.overlay_timing(timed, od.file(f"fig3_timing.{ext}"),
-                              title="timing of " + "; ".join(t for t, _ in timed))
+                              title="time per estimate, sweep " + "; ".join(t for t, _ in timed))
             files.append(f"fig3_timing.{ext}")
     else:
         notes.append("no fig3_timing: no folder has timing.csv (run emse3 synth --timing)")
@@ -129,8 +130,7 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
         w = csv.writer(fh)
         w.writerow(_TABLE_COLUMNS)
         for r in rows:
-            w.writerow(["" if isinstance(r[c], float) and not np.isfinite(r[c]) else
-                        (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in _TABLE_COLUMNS])
+            w.writerow([csv_value(r[c]) for c in _TABLE_COLUMNS])
     files.append("synth_summary.csv")
     fmts = {"outliers_pct": ".0f", "failure_pct": ".1f", "nees_frac_below_95": ".2f",
             "time_ms_median": ".2f"}

@@ -134,7 +134,7 @@ def overlay_timing(series, path, title: str = "") -> None:
                 ax.plot(xs, [np.median(d[x]) for x in xs], color=colors[sel], ls=_LS[i % 4],
                         marker=_MARK[i % 4], ms=4, lw=1.6)
         ax.set_xlabel(xlabel)
-        ax.set_ylabel("median time per estimate (ms)")
+        ax.set_ylabel("median time per estimate, selector alone (ms)")
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
         ax.set_title(f"time against the number of {sweep}", fontsize=10)

@@ -27,6 +27,7 @@ from rich.table import Table
 
 from .. import __version__
 from ..errors import UserError
+from ..compare_report import csv_value
 from ..io.output import shown
 from .run import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
                   effective_config_path, enforce_bridged_share, execute_runs, load_run_config)
@@ -89,12 +90,6 @@ def _row(rep: dict, has_gt: bool) -> dict:
         row.update({k: g.get(k) for k in GT_COLUMNS})
     row["run_dir"] = rep["out"]
     return row
-
-
-def _csv_value(v) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return ""
-    return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
 
 
 #: every file of a comparison folder besides the run folders (the up-front name check)
@@ -170,7 +165,7 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
         w = csv.writer(fh)
         w.writerow(columns)
         for r in rows:
-            w.writerow([_csv_value(r[c]) for c in columns])
+            w.writerow([csv_value(r[c]) for c in columns])
     result = {"emse3_version": __version__,
               "sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                            "gt_source": seq.gt_source},
