@@ -205,7 +205,7 @@ def resume_run(out: str, err: Console) -> dict:
 
 def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
                  launch: dict | None = None, resume=None, resume_hint: str = "",
-                 checkpoint_interval: float | None = None) -> list[dict]:
+                 checkpoint_interval: float | None = None, on_estimate=None) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
@@ -220,7 +220,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     frame boundary, write a valid partial result into every folder (report.json status
     ``partial``, the final files for the frames done) and raise
     :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
-    ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass.
+    ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
+    :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure).
     """
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
@@ -280,8 +281,9 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                             w.write_report({"checkpoint_frames": ckpt.frames_saved}, "partial")
 
                 t_start = time.perf_counter()
+                hook = {} if on_estimate is None else {"on_estimate": on_estimate}
                 results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
-                                       on_boundary=on_boundary)
+                                       on_boundary=on_boundary, **hook)
             for cfg, od, writer, result in zip(cfgs, ods, writers, results):
                 reps.append(_finish_run(seq, cfg, od, writer, result, "complete"))
             if ckpt is not None:
