@@ -63,7 +63,7 @@ def assert_valid_partial(out: Path, frames: int | None = None) -> dict:
         assert len(read_kitti(out / "poses.txt")) == n_rows
         cov = np.load(out / "covariances.npz")
         assert cov["pose_covs"].shape == (n_rows, 6, 6) and np.all(np.isfinite(cov["pose_covs"]))
-        assert rep["frames"] == n_rows and rep["resume"].startswith("emse3 run --resume")
+        assert rep["frames"] == n_rows and " --resume " in rep["resume"]
     return rep
 
 
@@ -88,9 +88,12 @@ def _signal_in_process_at(monkeypatch, frame: int, signum: int, times: int = 1):
     from emse3_cli.io import results
     real = results.ResultWriter.frame
 
+    sent = []
+
     def frame_then_signal(self, rec):
         real(self, rec)
-        if rec.index == frame:
+        if rec.index == frame and not sent:     # once (compare has a writer per selector)
+            sent.append(True)
             for _ in range(times):
                 os.kill(os.getpid(), signum)
 
@@ -270,3 +273,37 @@ def test_ctrl_c_on_a_synth_sweep_then_resume_keeps_the_finished_trials(tmp_path)
     assert _trial_rows(out / "trials.csv") == _trial_rows(ref / "trials.csv")
     assert _trial_rows(out / "summary.csv") == _trial_rows(ref / "summary.csv")
     assert not journal.exists()
+
+
+@pytest.mark.parametrize("frame", [4])
+def test_compare_interrupted_then_resumed_equals_an_uninterrupted_compare(
+        clip, tmp_path, monkeypatch, frame):
+    """Every selector of the shared pass continues from the checkpoint: the same poses per
+    selector, the same so(3) frame, the same summary (times aside)."""
+    sels = "em-refine,ransac,pnp"
+    ref = tmp_path / "ref"
+    assert invoke("compare", clip, "--selectors", sels, "--out", ref).exit_code == 0
+    out = tmp_path / "cmp"
+    _signal_in_process_at(monkeypatch, frame, signal.SIGINT)
+    res = invoke("compare", clip, "--selectors", sels, "--out", out)
+    assert res.exit_code == 130, res.output
+    assert f"resume with: emse3 compare --resume {out}" in res.output
+    assert (out / "resume.pkl").exists() and not (out / "summary.csv").exists()
+    for sel in sels.split(","):
+        assert_valid_partial(out / sel, frames=frame + 1)
+    monkeypatch.undo()
+    res = invoke("compare", "--resume", out)
+    assert res.exit_code == 0, res.output
+    for sel in sels.split(","):
+        assert (out / sel / "poses.txt").read_bytes() == (ref / sel / "poses.txt").read_bytes()
+        assert json.loads((out / sel / "report.json").read_text())["status"] == "complete"
+    import csv
+
+    def table(p):
+        with p.open() as fh:
+            return [{k: v for k, v in r.items() if "ms" not in k and "fps" not in k
+                     and "wall" not in k} for r in csv.DictReader(fh)]
+    assert table(out / "summary.csv") == table(ref / "summary.csv")
+    assert (out / "so3_ellipsoid.png").exists() and not (out / "resume.pkl").exists()
+    res = invoke("compare", "--resume", out)
+    assert res.exit_code == 0 and "nothing to resume" in res.output

@@ -123,14 +123,11 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
         keys ``columns`` + ``run_dir``; undefined figures None) and ``reports`` (each run's
         report dict). Raises UserError for user mistakes.
     """
-    from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
-    from ..io.results import json_clean
+    from ..io.output import prepare_output_dir
     from ..io.sequences import open_sequence
-    from ..io.trajectory import read_kitti
-    from ..plots_compare import compare_top_view
     from ..comparison import So3Capture
-    from ..compare_report import REPORT_FILES, write_compare_report
-    from ..io.run_folder import read_run_folder
+    from ..compare_report import REPORT_FILES
+    from ..io.checkpoint import CHECKPOINT_NAME
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     if frame is not None and not 1 <= frame < len(seq):
@@ -140,10 +137,10 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
     if od is None:
         od = prepare_output_dir(outdir, "compare", inputs, overwrite,
-                                writes=(*COMPARE_FILES, *REPORT_FILES, *selectors))
+                                writes=(*COMPARE_FILES, *REPORT_FILES, CHECKPOINT_NAME,
+                                        *selectors))
     else:
         outdir = od.path
-    has_gt = seq.gt_poses is not None
     err.print(f"emse3 {__version__} compare: {shown(seq.name)} ({seq.layout}, {len(seq)} frames), "
               f"selectors {', '.join(selectors)} -> {shown(outdir)}", markup=False, highlight=False)
     cfgs = [load_run_config(config_path, sel, fast) for sel in selectors]
@@ -153,8 +150,30 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     cap_sel = so3_selector(selectors)
     capture = None if cap_sel is None else So3Capture(
         selectors.index(cap_sel), cap_sel, cfgs[selectors.index(cap_sel)].select, frame)
+    from .run import launch_record
+    launch = launch_record(od.command, seq, sequence, calib, gt, cfgs)   # compare or demo
+    launch.update(selectors=list(selectors), fast=fast, config=config_path, so3_capture=capture)
+    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, err)
+
+
+def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Console,
+                     resume=None) -> dict:
+    """The shared pass (checkpointed into ``od``; ``resume``: continue one) and the comparison's
+    files; see :func:`execute_compare`."""
+    from ..io.output import atomic_open, atomic_write_text
+    from ..io.results import json_clean
+    from ..io.trajectory import read_kitti
+    from ..plots_compare import compare_top_view
+    from ..compare_report import write_compare_report
+    from ..io.run_folder import read_run_folder
+    outdir = od.path
+    has_gt = seq.gt_poses is not None
+    capture = launch.get("so3_capture")
+    fast, config_path = launch.get("fast", False), launch.get("config")
     t_pass = time.perf_counter()
-    reports = execute_runs(seq, cfgs, run_ods, err, on_estimate=capture)
+    reports = execute_runs(seq, cfgs, run_ods, err, on_estimate=capture, checkpoint_dir=od,
+                           launch=launch, resume=resume,
+                           resume_hint=f"emse3 {od.command} --resume {shown(outdir)}")
     pass_wall_s = time.perf_counter() - t_pass
     rows, trajectories = [], {}
     for sel, rep in zip(selectors, reports):
@@ -183,6 +202,33 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     for r, srow in zip(rows, result["report"]["summary"]):   # for the printed table
         r["median_ms_per_frame"] = srow["median_ms_per_frame"]
     return result
+
+
+def resume_compare(out: str, err: Console, command: str = "compare") -> dict | None:
+    """``emse3 compare --resume OUT`` (and ``emse3 demo --resume OUT``, ``command`` "demo"):
+    continue an interrupted comparison from its checkpoint (every selector, and the so(3)
+    capture, as they stood), then write its figures and tables. Returns the result, or None
+    when it is complete already."""
+    from ..io.checkpoint import CHECKPOINT_NAME, load_checkpoint
+    from ..io.output import reopen_output_dir
+    from .run import reopen_sequence
+    od = reopen_output_dir(out, command)
+    folder = od.path
+    if not (folder / CHECKPOINT_NAME).exists() and (folder / "compare.json").exists():
+        err.print(f"{shown(folder)}: the comparison is complete; nothing to resume",
+                  markup=False, highlight=False)
+        return None
+    launch, state = load_checkpoint(folder / CHECKPOINT_NAME)
+    if launch.get("command") != command:
+        raise UserError(f"{shown(folder / CHECKPOINT_NAME)}: is a checkpoint of emse3 "
+                        f"{launch.get('command')} (resume it with that command)")
+    seq, cfgs = reopen_sequence(launch, folder)
+    selectors = list(launch["selectors"])
+    run_ods = [reopen_output_dir(folder / sel, "run") for sel in selectors]
+    err.print(f"emse3 {__version__} compare --resume: {shown(seq.name)} from frame "
+              f"{state.next_frame} of {len(seq)}, selectors {', '.join(selectors)} -> "
+              f"{shown(folder)}", markup=False, highlight=False)
+    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, err, resume=state)
 
 
 def _finite(v) -> bool:
@@ -245,7 +291,7 @@ def _is_synth_folder(p: Path) -> bool:
 
 
 @click.command("compare")
-@click.argument("sources", nargs=-1, required=True, type=click.Path())
+@click.argument("sources", nargs=-1, type=click.Path())
 @click.option("--selectors", default=None,
               help="Comma-separated motion selectors to compare: em-refine, em, ransac, "
                    "ransac-refine, pnp (OpenCV solvePnPRansac on the same matches) "
@@ -266,9 +312,12 @@ def _is_synth_folder(p: Path) -> bool:
               help="Frame of so3_ellipsoid.png (the paper's Fig. 5) [default: the frame with "
                    "the largest estimated rotation].")
 @OVERWRITE_OPTION
+@click.option("--resume", "resume", type=click.Path(file_okay=False), default=None,
+              metavar="OUT", help="Continue the interrupted comparison in folder OUT from its "
+              "last checkpoint (give no SOURCES or other options).")
 @ALLOW_BRIDGED_OPTION
 def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, out, fast: bool,
-                frame, overwrite: bool, allow_bridged: bool) -> None:
+                frame, overwrite: bool, resume: str | None, allow_bridged: bool) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo sequence, or overlay synth sweeps.
 
     SOURCES is one stereo sequence folder: one pass over the frames (features and matches once,
@@ -286,6 +335,21 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)
+    if resume is not None:
+        given = [n for n, v in (("SOURCES", sources or None), ("--selectors", selectors),
+                                ("--calib", calib), ("--config", config_path), ("--gt", gt),
+                                ("--out", out), ("--frame", frame), ("--fast", fast or None),
+                                ("--overwrite", overwrite or None)) if v is not None]
+        if given:
+            raise click.UsageError(f"--resume OUT continues a comparison as it was started; drop "
+                                   f"{', '.join(given)}")
+        result = resume_compare(resume, err)
+        if result is not None:
+            print_compare(result, out_console, err)
+            enforce_bridged_share(result["reports"], allow_bridged)
+        return
+    if not sources:
+        raise click.UsageError("give a SEQUENCE folder, emse3 synth folders, or --resume OUT")
     paths = [Path(p) for p in sources]
     synth = [_is_synth_folder(p) for p in paths]
     if any(synth):
@@ -309,6 +373,12 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     names = parse_selectors(selectors if selectors is not None else ",".join(DEFAULT_SELECTORS))
     result = execute_compare(str(paths[0]), names, calib, config_path, gt, out, fast, err,
                              overwrite, frame=frame)
+    print_compare(result, out_console, err)
+    enforce_bridged_share(result["reports"], allow_bridged)
+
+
+def print_compare(result: dict, out_console: Console, err: Console) -> None:
+    """The comparison's tables on stdout, its notes and folder on stderr."""
     out_console.print(compare_table(result))
     t1 = table_std_table(result)
     if t1 is not None:
@@ -316,4 +386,3 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     for n in result["report"]["notes"]:
         err.print(f"note: {n}", markup=False, highlight=False)
     err.print(f"wrote {result['out']}", markup=False, highlight=False)
-    enforce_bridged_share(result["reports"], allow_bridged)

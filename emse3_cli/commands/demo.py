@@ -107,8 +107,10 @@ def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
 @click.option("--kitti", is_flag=True, default=False,
               help="Instead: `emse3 run` on KITTI odometry 06 from ../shared/data (when present).")
 @OVERWRITE_OPTION
+@click.option("--resume", "resume", is_flag=True, default=False,
+              help="Continue the interrupted demo in --out from its last checkpoint.")
 @ALLOW_BRIDGED_OPTION
-def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool,
+def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool, resume: bool,
              allow_bridged: bool) -> None:
     """Render the built-in street loop, run EM-SE(3) on it and compare it with RANSAC and PnP.
 
@@ -116,6 +118,16 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool,
     RPE, ATE and the KITTI devkit metric against the exact ground truth.
     """
     err = Console(stderr=True)
+    if resume:
+        if kitti or overwrite or frames is not None or preset_name != "demo":
+            raise click.UsageError("--resume continues the demo in --out as it was started; "
+                                   "drop the other options")
+        from .compare import resume_compare
+        result = resume_compare(out, err, command="demo")
+        if result is not None:
+            _print_demo(result, Path(out), err)
+            enforce_bridged_share(result["reports"], allow_bridged)
+        return
     if kitti:
         rep = execute_run(str(demo_sequence()), None, None, None, out, None, False, err,
                           overwrite)
@@ -125,12 +137,16 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool,
     if frames is not None and frames < 2:
         raise UserError(f"--frames {frames}: give at least 2 frames")
     result = execute_demo(Path(out), preset_name, frames, err, overwrite=overwrite)
+    _print_demo(result, Path(out), err)
+    enforce_bridged_share(result["reports"], allow_bridged)
+
+
+def _print_demo(result: dict, out: Path, err: Console) -> None:
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)
     out_console.print(loop_table(result))
-    err.print(f"figures and tables in {Path(out)} (README.md there lists them: "
+    err.print(f"figures and tables in {out} (README.md there lists them: "
               "trajectories.png, errors_per_frame.png, so3_ellipsoid.png, timing.png, "
-              "covariance_vs_error.png, summary.md, table_std.md); "
-              f"whole demo {result['wall_s']:.0f} s")
-    enforce_bridged_share(result["reports"], allow_bridged)
+              "covariance_vs_error.png, summary.md, table_std.md)"
+              + (f"; whole demo {result['wall_s']:.0f} s" if "wall_s" in result else ""))
