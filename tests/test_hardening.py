@@ -57,6 +57,36 @@ def assert_refused(res, code: int, *needles: str) -> str:
     return lines[0]
 
 
+#: files a README says never hold a NaN (text files scanned for nan/inf tokens, npz arrays checked)
+NAN_FREE_TEXT = ("frames.csv", "config_resolved.yaml", "trajectory_tum.txt", "poses.txt",
+                 "trials.csv", "summary.csv")
+
+
+def assert_no_nan(folder: Path) -> None:
+    """No NaN or infinity in any result file under ``folder`` (report.json: null instead)."""
+    import re
+    token = re.compile(r"(?<![A-Za-z_])(nan|inf|-inf|infinity)(?![A-Za-z_])", re.IGNORECASE)
+    checked = 0
+    for p in folder.rglob("*"):
+        if p.name in NAN_FREE_TEXT:
+            text = p.read_text()
+            if p.name == "config_resolved.yaml":        # YAML's own spelling of them
+                assert ".nan" not in text.lower() and ".inf" not in text.lower(), p
+            else:
+                assert not token.search(text), (p, token.search(text).group(0))
+            checked += 1
+        elif p.suffix == ".npz":
+            with np.load(p) as z:
+                for k in z.files:
+                    if z[k].dtype.kind == "f":
+                        assert np.all(np.isfinite(z[k])), (p, k)
+            checked += 1
+        elif p.name == "report.json":
+            json.loads(p.read_text(), parse_constant=lambda c: pytest.fail(f"{p}: {c}"))
+            checked += 1
+    assert checked, f"no result file under {folder}"
+
+
 def user_files(folder: Path) -> dict[str, str]:
     """A folder holding a user's own files (not an emse3 result); returns its snapshot."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -248,6 +278,7 @@ def test_synth_refuses_a_users_folder_and_an_earlier_result(tmp_path):
     res = invoke("synth", "--out", out2, *SYNTH_TINY, "--overwrite")
     assert res.exit_code == 0, res.output
     assert (out2 / "keep.txt").read_text() == "mine\n" and (out2 / "summary.csv").is_file()
+    assert_no_nan(out2)
 
 
 def test_synth_refuses_a_run_result_folder(tmp_path):
@@ -497,6 +528,7 @@ def test_implausible_baseline_warns_and_runs(tiny_seq, tmp_path):
     assert len(warn) == 1 and str(cal) in warn[0] and "baseline 0.005 m" in warn[0], res.output
     assert "Traceback" not in res.output
     assert json.loads((tmp_path / "o" / "report.json").read_text())["status"] == "complete"
+    assert_no_nan(tmp_path / "o")
 
 
 def _gt_file(tmp_path, mutate) -> Path:
@@ -571,6 +603,7 @@ def test_mostly_bridged_run_warns_and_exits_1(tiny_seq, tmp_path):
     assert rep["status"] == "complete" and rep["bridged_share_exceeded"] is True
     assert rep["bridged_share"] == 1.0 and rep["max_bridged_share"] == 0.5
     assert (out / "poses.txt").is_file()
+    assert_no_nan(out)
 
 
 def test_allow_bridged_and_the_config_key(tiny_seq, tmp_path):
@@ -595,3 +628,4 @@ def test_compare_writes_everything_then_exits_1_on_a_bridged_run(tiny_seq, tmp_p
     res = invoke("compare", tiny_seq, "--selectors", "em", "--out", out, "--overwrite",
                  "--allow-bridged")
     assert res.exit_code == 0, res.output
+    assert_no_nan(out)
