@@ -172,6 +172,38 @@ def test_generic_layout(tmp_path, ext):
     np.testing.assert_array_equal(right, imgs[4 + 2])
 
 
+@pytest.mark.parametrize("name", ["{i}.png", "cam_{i}.png", "seq3_frame{i}_L.png"])
+def test_frames_keep_their_numeric_order_without_zero_padding(tmp_path, name):
+    """9 before 10: a plain string sort ran 0, 1, 10, 11, 2, ... and mixed up the motion."""
+    rng = np.random.default_rng(3)
+    imgs = {}
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for i in range(12):
+            imgs[side, i] = rng.integers(0, 256, (H, W), dtype=np.uint8)
+            cv2.imwrite(str(tmp_path / side / name.format(i=i)), imgs[side, i])
+    (tmp_path / "calib.yaml").write_text(CALIB)
+    seq = open_sequence(tmp_path)
+    assert [p.name for p in seq.left] == [name.format(i=i) for i in range(12)]
+    for i in (2, 9, 10, 11):
+        left, right = seq.load(i)
+        np.testing.assert_array_equal(left, imgs["left", i])
+        np.testing.assert_array_equal(right, imgs["right", i])
+
+
+def test_kitti_frames_numbered_twice_are_refused(tmp_path):
+    root = tmp_path / "sequences" / "00"
+    img = np.zeros((H, W), np.uint8)
+    for cam in ("image_0", "image_1"):
+        (root / cam).mkdir(parents=True)
+        for n in ("000001.png", "1.png", "000002.png"):
+            cv2.imwrite(str(root / cam / n), img)
+    (root / "calib.txt").write_text("P0: 50 0 20 0 0 50 15 0 0 0 1 0\n"
+                                    "P1: 50 0 20 -12.5 0 50 15 0 0 0 1 0\n")
+    with pytest.raises(UserError, match="frame number 1 again"):
+        open_sequence(root)
+
+
 def test_generic_without_rate_uses_frame_index(tmp_path):
     _make_generic(tmp_path, 3)
     np.testing.assert_allclose(open_sequence(tmp_path).timestamps, [0, 1, 2])

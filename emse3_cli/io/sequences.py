@@ -162,11 +162,20 @@ def _read_gray(path: Path, size: tuple[int, int] | None = None, calib_source: st
     return img
 
 
+def _natural_key(p: Path) -> tuple:
+    """Sort key of a frame's file name with its numbers compared as numbers: ``frame2`` before
+    ``frame10`` and ``9.png`` before ``10.png`` (a plain string sort puts 10 before 9)."""
+    import re
+    parts = re.split(r"(\d+)", p.name)
+    return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in parts if t)
+
+
 def _list_images(folder: Path) -> list[Path]:
+    """The frames of a camera folder in their natural order (numbers in names as numbers)."""
     if not folder.is_dir():
         raise UserError(f"{folder}: image folder not found")
-    files = sorted(p for p in folder.iterdir()
-                   if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+    files = sorted((p for p in folder.iterdir()
+                    if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS), key=_natural_key)
     if not files:
         raise UserError(f"{folder}: no images ({', '.join(e[1:] for e in IMAGE_EXTENSIONS)}) "
                         "found; point to a folder with the frames")
@@ -190,7 +199,13 @@ def _frame_numbers(paths: list[Path]) -> np.ndarray:
     """Frame numbers from numeric file stems (KITTI ``000042.png``), else positions."""
     stems = [p.stem for p in paths]
     if all(s.isdigit() for s in stems):
-        return np.array([int(s) for s in stems], dtype=np.int64)
+        nums = np.array([int(s) for s in stems], dtype=np.int64)
+        dup = np.flatnonzero(np.diff(nums) == 0)
+        if dup.size:
+            a, b = paths[dup[0]], paths[dup[0] + 1]
+            raise UserError(f"{_shown(b)}: frame number {nums[dup[0]]} again (also {a.name}); "
+                            "give every frame its own number")
+        return nums
     return np.arange(len(paths), dtype=np.int64)
 
 
