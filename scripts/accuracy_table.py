@@ -1,0 +1,149 @@
+#!/usr/bin/env python
+"""Accuracy of run configurations on every shared clip and on rendered loops, in one table.
+
+Every variant is a set of RunConfig overrides applied to the default (``configs/run.yaml``); all
+variants of a clip share one pass of the front end (:func:`emse3_cli.pipeline.run_trackers`), so
+they see the same features and matches. Prints, per clip and variant: end-point error (% of the
+ground-truth distance), RPE rotation RMSE (deg per frame), KITTI t_err (%) and r_err
+(deg/100 m, when the clip is long enough for the devkit's segments), the loop-closure error (%),
+rotation drift (end-point rotation error, deg per 100 m of ground truth) and the final disparity
+offset (px). Nothing is tuned here: the same variants run on every clip.
+
+Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
+rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and
+rendered 60-frame clips with injected disparity offsets (``--offsets -1,0,0.5,1.5``). Renders
+are cached in ``--cache``.
+
+Usage::
+
+    python scripts/accuracy_table.py --variants 'default={}' 'nocut={"max_depth_baselines": null}'
+        [--demo] [--long] [--offsets -1,0,0.5,1.5] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from emse3_cli.config import from_dict, read_yaml_mapping, to_dict
+from emse3_cli.evaluation import evaluate, loop_closure_error, path_length
+from emse3_cli.io.sequences import open_sequence
+from emse3_cli.pipeline import run_trackers
+from emse3_cli.run_config import RunConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def variant_config(over: dict) -> RunConfig:
+    base = to_dict(from_dict(RunConfig, read_yaml_mapping(REPO / "configs" / "run.yaml")))
+    return from_dict(RunConfig, _merge(base, over), where="variant")
+
+
+def clips(args) -> list[tuple[str, Path]]:
+    out = []
+    d = Path(args.data)
+    for name, rel in (("kitti06", "kitti_odometry/sequences/06"),
+                      ("kitti_raw_0001", "kitti_raw/2011_09_26/2011_09_26_drive_0001_sync"),
+                      ("euroc_v101", "euroc/V1_01_easy_first95")):
+        if (d / rel).exists() and (not args.only or name in args.only):
+            out.append((name, d / rel))
+    from emse3_cli.render import preset, render_sequence
+    cache = Path(args.cache)
+    renders = []
+    if args.demo:
+        renders.append(("demo_loop", preset("demo")))
+    if args.long:
+        renders.append(("long_loop", preset("long")))
+    for off in [float(x) for x in args.offsets.split(",") if x.strip()] if args.offsets else []:
+        cfg = replace(preset("demo"), frames=60)
+        renders.append((f"offset_{off:+g}px", replace(cfg, camera=replace(cfg.camera,
+                                                                           disparity_bias_px=off))))
+    for name, cfg in renders:
+        if args.only and name not in args.only:
+            continue
+        p = cache / name
+        if not (p / "groundtruth_kitti.txt").exists():
+            render_sequence(cfg, p, workers=2)
+        out.append((name, p))
+    return out
+
+
+def rot_angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def figures(seq, res) -> dict:
+    gt = seq.gt_poses
+    lc_m, lc_pct = loop_closure_error(res.poses)
+    if gt is None:             # no ground truth (KITTI raw 0001): the estimated path only
+        return {"end_pct": None, "rpe_rot_deg": None, "rpe_trans_m": None, "t_err": None,
+                "r_err": None, "loop_pct": lc_pct, "rot_drift_deg_100m": None,
+                "offset_px": res.frames[-1].disparity_offset_px, "bridged": res.n_bridged,
+                "dist_m": path_length(res.poses)}
+    ev = evaluate(gt, res.poses)
+    dist = path_length(gt)
+    E = np.linalg.inv(gt[-1]) @ res.poses[-1]
+    rdrift = rot_angle_deg(E[:3, :3]) / max(dist, 1e-9) * 100
+    return {"end_pct": ev["end_point_error_pct"], "rpe_rot_deg": ev["rpe_rot_rmse_deg"],
+            "rpe_trans_m": ev["rpe_trans_rmse_m"],
+            "t_err": ev["kitti_t_err_pct"], "r_err": ev["kitti_r_err_deg_per_100m"],
+            "loop_pct": lc_pct, "rot_drift_deg_100m": rdrift,
+            "offset_px": res.frames[-1].disparity_offset_px, "bridged": res.n_bridged,
+            "dist_m": dist}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
+    ap.add_argument("--variants", nargs="+", default=["default={}"],
+                    help="name=JSON overrides of configs/run.yaml")
+    ap.add_argument("--demo", action="store_true")
+    ap.add_argument("--long", action="store_true")
+    ap.add_argument("--offsets", default="")
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--cache", default="/tmp/emse3_accuracy_cache")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    variants = []
+    for v in args.variants:
+        name, _, js = v.partition("=")
+        variants.append((name, variant_config(json.loads(js or "{}"))))
+    results = {}
+    for clip, path in clips(args):
+        seq = open_sequence(path)
+        t0 = time.perf_counter()
+        res = run_trackers(seq, [c for _, c in variants])
+        wall = time.perf_counter() - t0
+        for (name, _), r in zip(variants, res):
+            results[(clip, name)] = figures(seq, r)
+        print(f"# {clip}: {len(seq)} frames, {results[(clip, variants[0][0])]['dist_m']:.1f} m, "
+              f"{wall:.0f} s", flush=True)
+        for name, _ in variants:
+            f = results[(clip, name)]
+
+            def g(k, fmt):
+                return "n/a" if f[k] is None else format(f[k], fmt)
+            print(f"  {name:24s} end {g('end_pct', '.3f'):>7} %  RPE rot {g('rpe_rot_deg', '.4f')} "
+                  f"deg  RPE t {g('rpe_trans_m', '.4f')} m  t_err {g('t_err', '.3f'):>6} %  "
+                  f"r_err {g('r_err', '.3f'):>6}  loop {g('loop_pct', '.3f'):>6} %  "
+                  f"rdrift {g('rot_drift_deg_100m', '.3f')} deg/100m  offset "
+                  f"{g('offset_px', '+.3f')} px  bridged {f['bridged']}  dist {f['dist_m']:.2f} m",
+                  flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps({f"{c}|{n}": v for (c, n), v in results.items()},
+                                              indent=1))
+
+
+if __name__ == "__main__":
+    main()
