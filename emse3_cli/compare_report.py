@@ -127,7 +127,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
             used, gt, od.file("covariance_vs_error.png"),
             title=f"{label}: estimated σ against actual error, per frame and axis",
             note="each selector's own covariance (em: Σ_m, the spread of the inlier hypotheses; "
-                 "refined and pnp: first-order); against noisy ground truth (KITTI) the error "
+                 "refined and pnp: first-order); against a noisy ground truth (e.g. KITTI's) the error "
                  "includes the ground truth's own noise")
         files.append("covariance_vs_error.png")
     n_frames = len(next(iter(runs.values())).poses)

@@ -253,7 +253,7 @@ def errors_per_frame_figure(trajectories: dict[str, np.ndarray], gt: np.ndarray,
         a.grid(True, which="both", alpha=0.3)
         a.legend(fontsize=7.5, loc="upper left", ncol=2)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.98))
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.06, top=0.93, hspace=0.22)
     _save(fig, path)
 
 
@@ -322,7 +322,7 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
     ab.legend(fontsize=7.5, loc="lower right", ncol=2)
     ab.grid(True, axis="x", alpha=0.3)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.subplots_adjust(left=0.05, right=0.985, bottom=0.1, top=0.84, wspace=0.28)
     _save(fig, path)
 
 
@@ -450,6 +450,9 @@ def covariance_vs_error_figure(runs: dict[str, tuple], gt: np.ndarray, path: str
             ax.set_ylim(yl)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        from matplotlib.ticker import NullLocator
+        ax.xaxis.set_minor_locator(NullLocator())    # minor log ticks: most of the draw time
+        ax.yaxis.set_minor_locator(NullLocator())
         ax.set_xlabel(f"estimated σ {nm} ({unit})")
         ax.set_ylabel(f"|error| {nm} ({unit})")
         ax.grid(True, which="major", alpha=0.3)
