@@ -8,7 +8,8 @@
 - ``errors_per_frame.png`` (ground truth only): frame-to-frame translation / rotation error and
   the position drift;
 - ``timing.png``: time per frame per selector and per stage;
-- ``so3_ellipsoid.png`` + ``so3_frame.npz``: Fig. 5 for one frame (:class:`~emse3_cli.comparison.So3Capture`);
+- ``so3_ellipsoid.png`` + ``so3_frame.npz``: Fig. 5 for one frame
+  (:class:`~emse3_cli.comparison.So3Capture`);
 - ``covariance_vs_error.png`` (ground truth only): estimated σ against the actual error per axis;
 - ``table_std.csv`` / ``.md``: Table I per segment (:mod:`emse3_cli.segments`);
 - ``summary.csv`` / ``.md``: per selector, the numbers of its report.json;
@@ -127,8 +128,8 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
             used, gt, od.file("covariance_vs_error.png"),
             title=f"{label}: estimated σ against actual error, per frame and axis",
             note="each selector's own covariance (em: Σ_m, the spread of the inlier hypotheses; "
-                 "refined and pnp: first-order); against a noisy ground truth (e.g. KITTI's) the error "
-                 "includes the ground truth's own noise")
+                 "refined and pnp: first-order); against a noisy ground truth (e.g. KITTI's) the "
+                 "error includes the ground truth's own noise")
         files.append("covariance_vs_error.png")
     n_frames = len(next(iter(runs.values())).poses)
     PC.timing_figure({s: r.timings_ms for s, r in runs.items()}, od.file("timing.png"),
@@ -166,9 +167,9 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
                    [{"kind": "segment", **x} for x in seg_rows]
                    + [{"kind": "label", **x} for x in lab_rows])
         md = [f"# Table I: standard deviations per segment, {label}", "",
-              f"Covariance: {_cov_meaning(src)}; per segment the root mean square of the per-frame "
-              "σ over its estimated (not bridged) frames. Pitch, heading, roll: rotation about the "
-              "camera's x (right), y (down), z (forward) axes; X, Y, Z along them.", "",
+              f"Covariance: {_cov_meaning(src)}; per segment the root mean square of the "
+              "per-frame σ over its estimated (not bridged) frames. Pitch, heading, roll: rotation "
+              "about the camera's x (right), y (down), z (forward) axes; X, Y, Z along them.", "",
               f"Segments: labelled from the estimated motion of `{src}` (no ground truth used): "
               f"{rule.text()}.", "", "## Per label (every segment of the label)", "",
               markdown_table(("label", "frames", "duration_s", "mean_speed_mps",

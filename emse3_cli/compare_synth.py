@@ -79,7 +79,8 @@ def _tags(folders: list[dict]) -> list[str]:
     if len(folders) == 1:
         return [folders[0]["path"].name]
     keys = sorted({k for f in folders for k, v in f["config"].items()
-                   if isinstance(v, (int, float, str)) and k not in ("workers", "default_selector")})
+                   if isinstance(v, (int, float, str))
+                   and k not in ("workers", "default_selector")})
     diff = [k for k in keys if len({repr(f["config"].get(k)) for f in folders}) > 1]
     tags = [", ".join(f"{k} {f['config'].get(k)}" for k in diff) for f in folders]
     if not diff or len(set(tags)) < len(tags):

@@ -21,7 +21,8 @@ from .segments import (LABELS, SIGMA_COLUMNS, Segment, SegmentRule, label_frames
                        motion_profile, segment_sigmas, segments_from_labels)
 
 __all__ = ["SUMMARY_COLUMNS", "SUMMARY_GT_COLUMNS", "summary_rows", "TABLE_STD_COLUMNS",
-           "table_std_source", "table_std_rows", "So3Capture", "so3_chart", "markdown_table", "fmt_cell"]
+           "table_std_source", "table_std_rows", "So3Capture", "so3_chart", "markdown_table",
+           "fmt_cell"]
 
 #: summary.csv columns without ground truth (times in ms per frame)
 SUMMARY_COLUMNS = ("selector", "frames", "bridged_frames", "fallback_frames", "distance_m",
@@ -34,7 +35,8 @@ SUMMARY_GT_COLUMNS = ("end_point_error_m", "end_point_error_pct", "rpe_trans_rms
 
 
 def summary_rows(reports: Sequence[dict], has_gt: bool) -> list[dict]:
-    """One dict per report: :data:`SUMMARY_COLUMNS` (+ :data:`SUMMARY_GT_COLUMNS` with ground truth).
+    """One dict per report: :data:`SUMMARY_COLUMNS` (+ :data:`SUMMARY_GT_COLUMNS` with ground
+    truth).
 
     ``mean_ms_per_frame`` is ``1000 wall_s / frames`` and ``median_ms_per_frame`` the report's
     ``median_stage_ms["total"]`` (frames after the first); undefined values are None.
@@ -100,7 +102,8 @@ def table_std_rows(motions: np.ndarray, motion_covs: np.ndarray, timestamps: np.
                 "last_frame": int(fr.max()), "frames": int(len(fr)),
                 "duration_s": float(np.sum(ts[fr] - ts[fr - 1])),
                 "mean_speed_mps": float(np.nanmean(prof.speed[fr])),
-                **{c: (None if not math.isfinite(v) else float(v)) for c, v in zip(SIGMA_COLUMNS, s)}}
+                **{c: (None if not math.isfinite(v) else float(v))
+                   for c, v in zip(SIGMA_COLUMNS, s)}}
 
     seg_rows = [row(str(i + 1), s.label, np.arange(s.start, s.stop), sig[i])
                 for i, s in enumerate(segs)]

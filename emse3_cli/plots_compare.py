@@ -288,8 +288,8 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
         ax.plot(k, _rolling_median(tot, w), color=colors[name], lw=1.6,
                 label=f"{name} (median {np.median(tot):.0f} ms)")
     first = next(iter(timings.values()))
-    fe = float(np.median((np.asarray(first["load"], float) + np.asarray(first["extract"],
-                                                                         float))[1:])) if n > 1 else 0.0
+    front = np.asarray(first["load"], float) + np.asarray(first["extract"], float)
+    fe = float(np.median(front[1:])) if n > 1 else 0.0
     ax.axhline(fe, color="0.4", ls=":", lw=1.4,
                label=f"shared front end (load + extract, median): {fe:.0f} ms")
     if pass_ms_per_frame is not None:

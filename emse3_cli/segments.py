@@ -1,4 +1,4 @@
-"""What the vehicle does, frame by frame, from the estimated motion; the paper's Table I per segment.
+"""What the vehicle does, frame by frame, from the estimated motion; Table I per segment.
 
 The paper's Table I lists the standard deviations of EM-SE(3)'s motion covariance (pitch,
 heading, roll in degrees; X, Y, Z in millimetres) for an accelerating and a cornering part of its

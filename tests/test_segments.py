@@ -1,4 +1,4 @@
-"""The segment labelling of Table I (emse3_cli.segments): kinematics from motions, the rule, runs."""
+"""Table I's segment labelling (emse3_cli.segments): kinematics from motions, the rule, runs."""
 from __future__ import annotations
 
 import numpy as np
@@ -16,7 +16,8 @@ def _motions(speeds, yaw_rates_dps):
     n = len(speeds)
     M = np.tile(np.eye(4), (n, 1, 1))
     for k in range(1, n):
-        M[k, :3, :3] = Q.q_to_matrix(Q.rotvec_to_q(np.array([0.0, np.radians(yaw_rates_dps[k]) * DT, 0.0])))
+        phi = np.array([0.0, np.radians(yaw_rates_dps[k]) * DT, 0.0])
+        M[k, :3, :3] = Q.q_to_matrix(Q.rotvec_to_q(phi))
         M[k, 2, 3] = speeds[k] * DT
     return M
 

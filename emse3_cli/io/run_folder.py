@@ -77,6 +77,8 @@ def read_run_folder(path: str | Path) -> RunFolder:
         with (p / "frames.csv").open(newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
     except FileNotFoundError as e:
-        raise UserError(f"{shown(e.filename)}: missing from the run folder (run it again)") from None
-    timings = {s: np.array([float(r[f"t_{s}_ms"]) for r in rows]) for s in TIMING_STAGES + ("total",)}
+        raise UserError(f"{shown(e.filename)}: missing from the run folder (run it "
+                        "again)") from None
+    timings = {s: np.array([float(r[f"t_{s}_ms"]) for r in rows])
+               for s in TIMING_STAGES + ("total",)}
     return RunFolder(p, report, poses, mc, pc, ts, status, timings)
