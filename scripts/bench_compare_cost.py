@@ -4,7 +4,7 @@
 Runs ``emse3 run`` and ``emse3 compare`` back to back on the same sequence, as the user would
 (whole commands, start-up, files and figures included), ``--rounds`` times alternating, and
 prints both wall times, their medians and the ratio compare / run (issue 9's target: at most
-1.6x).
+1.6x), and the ratio of their CPU times (user + sys; less sensitive to other load on the machine).
 
 The sequence: ``--sequence DIR``; default the KITTI odometry 06 clip under
 ``../shared/data/kitti_odometry`` when present, else the rendered demo loop
@@ -19,6 +19,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
 import statistics
 import subprocess
@@ -31,13 +32,17 @@ KITTI06 = REPO.parent / "shared" / "data" / "kitti_odometry" / "sequences" / "06
 SELECTORS = "em-refine,em,ransac,ransac-refine,pnp"
 
 
-def emse3(*args: str) -> float:
-    """Run ``emse3 ARGS`` (this interpreter's package), return its wall time in s."""
+def emse3(*args: str) -> tuple[float, float]:
+    """Run ``emse3 ARGS`` (this interpreter's package); (wall time, CPU time user + sys) in s.
+    The CPU time is less sensitive to other load on the machine than the wall time."""
     exe = Path(sys.executable).parent / "emse3"     # the console script beside this python
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([str(exe) if exe.is_file() else "emse3", *args], check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def clip(src: Path, n: int, work: Path) -> tuple[Path, list[str]]:
@@ -89,19 +94,22 @@ def main() -> None:
         seq, extra = clip(seq, a.frames, work)
     n = len(list((seq / ("image_0" if (seq / "image_0").is_dir() else "left")).iterdir()))
     fast = ["--fast"] if a.fast else []
-    runs, cmps = [], []
+    runs, cmps, cpu = [], [], []
     for r in range(a.rounds):
-        t_run = emse3("run", str(seq), *extra, *fast, "--out", str(work / "run"), "--overwrite",
+        t_run, c_run = emse3("run", str(seq), *extra, *fast, "--out", str(work / "run"), "--overwrite",
                       "--allow-bridged")
-        t_cmp = emse3("compare", str(seq), *extra, *fast, "--selectors", SELECTORS, "--out",
+        t_cmp, c_cmp = emse3("compare", str(seq), *extra, *fast, "--selectors", SELECTORS, "--out",
                       str(work / "compare"), "--overwrite", "--allow-bridged")
         runs.append(t_run)
         cmps.append(t_cmp)
+        cpu.append(c_cmp / c_run)
         print(f"round {r + 1}: run {t_run:.1f} s, compare (5 selectors) {t_cmp:.1f} s, "
-              f"ratio {t_cmp / t_run:.2f}", flush=True)
+              f"ratio {t_cmp / t_run:.2f} (CPU time {c_run:.1f} s vs {c_cmp:.1f} s, ratio "
+              f"{c_cmp / c_run:.2f})", flush=True)
     mr, mc = statistics.median(runs), statistics.median(cmps)
     print(f"{seq} ({n} frames{', fast' if a.fast else ''}): emse3 run {mr:.1f} s, emse3 compare "
-          f"{mc:.1f} s (median of {a.rounds}); ratio {mc / mr:.2f} (target <= 1.6)")
+          f"{mc:.1f} s (median of {a.rounds}); ratio {mc / mr:.2f} (target <= 1.6); CPU-time "
+          f"ratio {statistics.median(cpu):.2f} (median)")
 
 
 if __name__ == "__main__":
