@@ -188,6 +188,19 @@ class OffsetEstimator:
         self.frames = 0
         self.value = start_px
 
+    @property
+    def variance(self) -> float:
+        """Posterior variance of δ̂, px^2: ``1 / (Σ a_k + 1/σ0^2)``, the inverse half-curvature of
+        ``Σ J_k(δ) + (δ - δ0)^2 / σ0^2`` (a χ², i.e. -2 log-likelihood). Frames share most of
+        their landmarks, so the summed curvature counts the same evidence several times: read
+        it as a lower bound."""
+        return 1.0 / (self.A + self.w0)
+
+    @property
+    def sigma(self) -> float:
+        """sqrt(:attr:`variance`), px."""
+        return float(np.sqrt(self.variance))
+
     #: what changes as frames are added (:meth:`state`, :meth:`restore`)
     _STATE = ("skipped", "A", "B", "frames", "value")
 
@@ -256,6 +269,26 @@ def _psd_or_none(c: np.ndarray) -> np.ndarray | None:
     if np.linalg.eigvalsh(c).min() < -1e-12 * max(1.0, np.abs(c).max()):
         return None
     return c
+
+
+def add_disparity_variance(m: Matches, var_px2: float) -> Matches:
+    """Quads whose right-image x variance (both halves) holds ``var_px2`` more (px^2): an
+    independent per-point stand-in for a systematic disparity error of that variance [ours].
+
+    Through eq. 16 the extra term is ``var · J_r e_x e_x^T J_r^T`` with the x_r column of the
+    triangulation Jacobian ``∂v/∂x_r = (b / d^2) (x_l - c_x, y_l - c_y, f) = (z / d) · v / z``:
+    it lies along the point's ray v and has the standard deviation ``z^2 σ / (f b)``. A far point
+    keeps its bearing (the covariance across the ray is the image noise's) and loses its depth,
+    so HEIV, EM-SE(3), the RANSAC score and the refits, which all read the landmark or image
+    covariances, weigh it as rotation evidence without a hard depth cut.
+    """
+    if var_px2 <= 0.0 or len(m) == 0:
+        return m
+    cp = np.array(m.cov_prev)
+    cc = np.array(m.cov_curr)
+    cp[:, 1, 0, 0] += var_px2
+    cc[:, 1, 0, 0] += var_px2
+    return Matches(m.prev, m.curr, cp, cc)
 
 
 def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:
@@ -375,10 +408,12 @@ class Tracker:
         self.poses = np.zeros((n, 4, 4))
         self.pose_covs = np.zeros((n, 6, 6))
         self.motion_covs = np.zeros((n, 6, 6))
+        d_min = cfg.disparity_offset_min_disparity_px
+        if cfg.disparity_offset_max_depth_baselines is not None:   # depth z = f b / d < N b
+            d_min = max(d_min, calib.f / cfg.disparity_offset_max_depth_baselines)
         self.offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
                                       cfg.disparity_offset_prior_sigma_px,
-                                      cfg.disparity_offset_max_px,
-                                      cfg.disparity_offset_min_disparity_px,
+                                      cfg.disparity_offset_max_px, d_min,
                                       cfg.disparity_offset_max_chi2_dof)
         self.last_motion = np.eye(4)   # T_prev_curr of the previous frame (constant velocity)
         self.last_cov = None           # its covariance, rotvec_left; None before the first one
@@ -407,9 +442,12 @@ class Tracker:
         d_used = self.offset.value
         matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
                               calib, self.max_depth)
+        var_sys = cfg.disparity_sigma_px ** 2 + (self.offset.variance
+                                                 if cfg.disparity_sigma_from_offset else 0.0)
+        m_est = add_disparity_variance(matches, var_sys)   # the offset update keeps the raw noise
         t3 = time.perf_counter()
         t["match"] += (t3 - t0) * 1e3
-        lms = (landmarks_from_matches(matches, calib, cfg.bias_correction) if len(matches)
+        lms = (landmarks_from_matches(m_est, calib, cfg.bias_correction) if len(m_est)
                else None)
         t4 = time.perf_counter()
         t["landmarks"] = (t4 - t3) * 1e3
@@ -427,7 +465,7 @@ class Tracker:
         else:
             try:
                 keep = {} if self.on_estimate is not None else None
-                est, motion, cov, n_h, reason = _estimate(lms, matches, calib, cfg, prior,
+                est, motion, cov, n_h, reason = _estimate(lms, m_est, calib, cfg, prior,
                                                           self.rng, t, keep)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
                 est, motion, cov, reason = None, None, None, f"estimator error: {e}"

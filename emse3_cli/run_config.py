@@ -55,8 +55,18 @@ class RunConfig:
     disparity_offset_max_px: float = 1.0    # px, the estimate is clamped to ± this
     disparity_offset_min_disparity_px: float = 0.0  # px, only landmarks with a larger disparity
     #                                   at t-1 and t inform the offset estimate
+    disparity_offset_max_depth_baselines: float | None = None  # baselines, only landmarks
+    #                                   nearer than this many baselines (disparity > f / this)
+    #                                   inform the offset estimate (None: no depth limit)
     disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
     #                                   cost per degree of freedom do not inform the estimate
+    disparity_sigma_px: float = 0.0   # px, σ of a systematic disparity error the per-feature
+    #                                   noise does not hold (calibration, rectification; eq. 16
+    #                                   gets it as extra x_r variance): a far point's covariance
+    #                                   grows along its ray by z^2 σ / (f b), so it informs
+    #                                   rotation by its bearing and hardly the translation
+    disparity_sigma_from_offset: bool = False  # also add the self-calibrated offset's own
+    #                                   variance (OffsetEstimator.sigma) to that term
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
     max_depth_baselines: float | None = 40.0  # baselines, drop landmarks farther than this many
     #                                   stereo baselines (40 b = 21.5 m on KITTI, 4.4 m on EuRoC;
@@ -101,8 +111,10 @@ class RunConfig:
                  "disparity_offset_prior_sigma_px", "disparity_offset_max_chi2_dof",
                  "prior_trans_floor_m", "prior_rot_floor_rad", "bridge_min_sigma_trans_m",
                  "bridge_min_sigma_rot_rad")
-        non_negative(self, "disparity_offset_max_px", "disparity_offset_min_disparity_px")
-        optional_positive(self, "max_depth_m", "max_depth_baselines")
+        non_negative(self, "disparity_offset_max_px", "disparity_offset_min_disparity_px",
+                     "disparity_sigma_px")
+        optional_positive(self, "max_depth_m", "max_depth_baselines",
+                          "disparity_offset_max_depth_baselines")
         require(0.0 <= self.max_bridged_share <= 1.0, "max_bridged_share", self.max_bridged_share,
                 "a share between 0 and 1 (1: never fail on bridged frames)")
 
