@@ -16,7 +16,7 @@ estimate_disparity_offset: true  # self-calibrate the offset online from the HEI
                              # inlier landmarks (pipeline.OffsetEstimator); no ground truth used
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
-disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
+disparity_offset_max_px: 5.0       # px, sanity bound of the estimate (+- this; not a clamp in use)
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it
 disparity_offset_max_depth_baselines: null  # baselines, only landmarks nearer than this many
                              # baselines (disparity > f / this) inform the offset; null: all

@@ -79,6 +79,8 @@ class FrameRecord:
     pose_cov : array, shape (6, 6)   its covariance, ``"rotvec_left"`` (world = camera 0)
     timings_ms : dict   ms per stage of :data:`STAGES` and ``total``
     disparity_offset_px : float   the disparity offset applied to this frame's quads, px
+    disparity_offset_sigma_px : float   its standard deviation (OffsetEstimator.sigma), px
+    disparity_offset_converged : bool   the offset estimate had converged (OffsetEstimator)
     """
 
     index: int
@@ -101,6 +103,8 @@ class FrameRecord:
     pose_cov: np.ndarray
     timings_ms: dict = field(default_factory=dict)
     disparity_offset_px: float = 0.0
+    disparity_offset_sigma_px: float = 0.0
+    disparity_offset_converged: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,9 +163,23 @@ class OffsetEstimator:
     Per frame, the selector's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the
     estimate), so the set does not depend on the selector, and refitted with HEIV; J_k is
     evaluated at δ̂ - h, δ̂, δ̂ + h (a few HEIV steps from the refit each) and the parabola
-    through the three values is accumulated. The estimate minimises
-    ``Σ_k J_k(δ) + (δ - δ0)^2 / σ0^2`` (a Gaussian prior at the configured offset δ0), clamped
-    to ``±max``. No ground truth is involved.
+    ``J_k(δ) ≈ a_k (δ - δ_k)^2 + c_k`` through the three values is kept: frame k's own minimum
+    δ_k with variance ``1 / a_k`` (J is a χ², -2 log-likelihood).
+
+    The estimate combines them robustly (Huber, c = 2, on the standardised residuals
+    ``(δ_k - δ̂) sqrt(a_k)``, a few reweighting steps over all frames so far) with a Gaussian
+    prior at the configured offset δ0: ``δ̂ = (δ0/σ0^2 + Σ w_k a_k δ_k) / (1/σ0^2 + Σ w_k a_k)``,
+    so a frame with moving objects or a bad refit cannot drag it. ``max_px`` only bounds it as a
+    sanity limit (the default, 5 px, is far beyond any calibration this fits).
+
+    Its uncertainty (:attr:`sigma`): consecutive frames share most of their landmarks, so the
+    summed curvature counts the same evidence several times and ``1 / sqrt(Σ a_k)`` is far too
+    small. :attr:`sigma` is the larger of that and the batch-means standard error: the frames
+    are cut into blocks of ``block`` consecutive frames (longer than a feature lives), each
+    block's own estimate is formed, and their weighted spread divided by the square root of the
+    number of blocks is the standard error (before there are 3 blocks: the curvature sigma
+    times sqrt(block), a guess on the safe side). :attr:`converged` is set once sigma is below
+    ``converged_sigma_px``.
 
     Frames add nothing when their parabola is not convex (δ unobservable, e.g. a still camera)
     or when the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds
@@ -172,50 +190,105 @@ class OffsetEstimator:
 
     Parameters
     ----------
-    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, clamp; px
+    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, sanity bound; px
     min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t are used
     max_chi2_dof : float   the noise-model check above
+    block : int   frames per block of the batch-means sigma
+    converged_sigma_px : float   sigma below which the estimate counts as converged, px
     """
 
+    HUBER_C = 2.0
+
     def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
-                 min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0):
+                 min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0, block: int = 10,
+                 converged_sigma_px: float = 0.02):
         self.d0, self.h, self.w0, self.max = start_px, step_px, 1.0 / prior_sigma_px ** 2, max_px
         self.dmin = min_disparity_px
         self.max_chi2_dof = max_chi2_dof
+        self.block = int(block)
+        self.converged_sigma = float(converged_sigma_px)
         self.skipped = 0
-        self.A = 0.0   # Σ curvature coefficients a_k (J_k ≈ a δ^2 + b δ + c), 1/px^2
-        self.B = 0.0   # Σ b_k, 1/px
-        self.frames = 0
+        self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
+        self.d_k: list[float] = []   # per-frame minimum δ_k, px
+        self.f_k: list[int] = []     # frame counter of each entry (for the blocks)
+        self.n_updates = 0           # update calls (estimated frames) so far
         self.value = start_px
+        self.converged_at: int | None = None   # frame counter at which sigma fell below the bound
+
+    @property
+    def frames(self) -> int:
+        """Frames that informed the estimate."""
+        return len(self.a_k)
+
+    def _combine(self, a: np.ndarray, d: np.ndarray, start: float) -> tuple[float, np.ndarray]:
+        """Huber-weighted combination of per-frame minima with the prior; (δ̂, weights)."""
+        est = start
+        w = np.ones_like(a)
+        for _ in range(4):
+            r = np.abs(d - est) * np.sqrt(a)
+            w = np.minimum(1.0, self.HUBER_C / np.maximum(r, 1e-12))
+            est = float((self.w0 * self.d0 + np.sum(w * a * d)) / (self.w0 + np.sum(w * a)))
+        return est, w
 
     @property
     def variance(self) -> float:
-        """Posterior variance of δ̂, px^2: ``1 / (Σ a_k + 1/σ0^2)``, the inverse half-curvature of
-        ``Σ J_k(δ) + (δ - δ0)^2 / σ0^2`` (a χ², i.e. -2 log-likelihood). Frames share most of
-        their landmarks, so the summed curvature counts the same evidence several times: read
-        it as a lower bound."""
-        return 1.0 / (self.A + self.w0)
+        """The estimate's variance, px^2: the larger of the curvature bound and the batch-means
+        standard error squared (class docstring)."""
+        a = np.asarray(self.a_k)
+        if not len(a):
+            return 1.0 / self.w0
+        d = np.asarray(self.d_k)
+        _, w = self._combine(a, d, self.value)
+        info = self.w0 + float(np.sum(w * a))
+        v_curv = 1.0 / info
+        f = np.asarray(self.f_k)
+        blocks = (f - f[0]) // self.block
+        nb = int(blocks[-1]) + 1
+        if nb < 3:
+            return v_curv * self.block
+        wa = w * a
+        bw = np.bincount(blocks, weights=wa, minlength=nb)
+        bd = np.bincount(blocks, weights=wa * d, minlength=nb)
+        ok = bw > 0
+        if ok.sum() < 3:
+            return v_curv * self.block
+        est_b = bd[ok] / bw[ok]
+        wb = bw[ok] / bw[ok].sum()
+        mean = float(np.sum(wb * est_b))
+        n_eff = 1.0 / float(np.sum(wb ** 2))           # effective number of blocks
+        spread = float(np.sum(wb * (est_b - mean) ** 2)) * n_eff / max(n_eff - 1.0, 1.0)
+        v_bm = spread / n_eff
+        # the prior's information still counts (it bounds the variance from above)
+        v_bm = 1.0 / (1.0 / max(v_bm, 1e-12) + self.w0)
+        return max(v_curv, v_bm)
 
     @property
     def sigma(self) -> float:
         """sqrt(:attr:`variance`), px."""
         return float(np.sqrt(self.variance))
 
+    @property
+    def converged(self) -> bool:
+        return self.converged_at is not None
+
     #: what changes as frames are added (:meth:`state`, :meth:`restore`)
-    _STATE = ("skipped", "A", "B", "frames", "value")
+    _STATE = ("skipped", "a_k", "d_k", "f_k", "n_updates", "value", "converged_at")
 
     def state(self) -> dict:
-        """The accumulated evidence (plain floats and ints), for a checkpoint."""
-        return {k: getattr(self, k) for k in self._STATE}
+        """The accumulated evidence (plain floats, ints and lists), for a checkpoint."""
+        return {k: (list(getattr(self, k)) if isinstance(getattr(self, k), list)
+                    else getattr(self, k)) for k in self._STATE}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` of an estimator with the same parameters."""
         for k in self._STATE:
-            setattr(self, k, state[k])
+            v = state[k]
+            setattr(self, k, list(v) if isinstance(v, list) else v)
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:
         """Add one frame: quads at offset 0, inlier mask (N,), estimate T_prev_curr. Returns δ̂."""
+        self.n_updates += 1
         d = self.value
         h = self.h
         disp = np.minimum(matches.prev[:, 0] - matches.prev[:, 2],
@@ -249,11 +322,14 @@ class OffsetEstimator:
         if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
             self.skipped += 1   # residuals beyond the noise model: the profile is biased
             return self.value
-        self.A += a
-        self.B += b
-        self.frames += 1
-        est = (2 * self.w0 * self.d0 - self.B) / (2 * self.A + 2 * self.w0)
+        self.a_k.append(float(a))
+        self.d_k.append(float(-b / (2 * a)))
+        self.f_k.append(self.n_updates)
+        est, _ = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
         self.value = float(np.clip(est, -self.max, self.max))
+        if self.converged_at is None and len(self.a_k) >= 3 * self.block \
+                and self.sigma < self.converged_sigma:
+            self.converged_at = self.n_updates
         return self.value
 
 
@@ -428,7 +504,9 @@ class Tracker:
                           n_hypotheses=0, n_inliers=0, iterations=0, p_inlier=-1.0, method="",
                           motion=np.eye(4), motion_cov=np.zeros((6, 6)), pose=np.eye(4),
                           pose_cov=np.zeros((6, 6)), timings_ms=t,
-                          disparity_offset_px=self.offset.value, **counts)
+                          disparity_offset_px=self.offset.value,
+                          disparity_offset_sigma_px=self._offset_sigma(),
+                          disparity_offset_converged=self.offset.converged, **counts)
         self.records.append(rec)
         return rec
 
@@ -440,6 +518,7 @@ class Tracker:
         cfg, calib, mc = self.cfg, self.calib, self.cfg.matcher
         t0 = time.perf_counter()
         d_used = self.offset.value
+        sig_used, conv_used = self._offset_sigma(), self.offset.converged
         matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
                               calib, self.max_depth)
         var_sys = cfg.disparity_sigma_px ** 2 + (self.offset.variance
@@ -511,9 +590,15 @@ class Tracker:
                           n_matches=len(matches), n_landmarks=n_lms, n_hypotheses=n_h,
                           n_inliers=n_inl, iterations=iters, p_inlier=p_in, method=method,
                           motion=motion, motion_cov=cov, pose=pose, pose_cov=pcov,
-                          timings_ms=t, disparity_offset_px=d_used, **counts)
+                          timings_ms=t, disparity_offset_px=d_used,
+                          disparity_offset_sigma_px=sig_used, disparity_offset_converged=conv_used,
+                          **counts)
         self.records.append(rec)
         return rec
+
+    def _offset_sigma(self) -> float:
+        """σ of the offset in use, px (0 when it is fixed by the config)."""
+        return self.offset.sigma if self.cfg.estimate_disparity_offset else 0.0
 
     def state(self) -> dict:
         """Everything the next frame depends on, for a checkpoint (``--resume``): the records so
@@ -758,6 +843,9 @@ def build_report(result: RunResult, seq=None) -> dict:
         "detector": result.config.matcher.detector,
         "median_stage_ms": med,
         "disparity_offset_px": frames[-1].disparity_offset_px if frames else 0.0,
+        "disparity_offset_sigma_px": frames[-1].disparity_offset_sigma_px if frames else 0.0,
+        "disparity_offset_converged_frame": next((f.index for f in frames
+                                                  if f.disparity_offset_converged), None),
         "disparity_offset_estimated": result.config.estimate_disparity_offset,
         "median_inliers": float(np.median([f.n_inliers for f in frames[1:]])) if len(frames) > 1
         else 0.0,

@@ -52,7 +52,7 @@ class RunConfig:
     #                                   (pipeline.OffsetEstimator); used from the next frame on
     disparity_offset_step_px: float = 0.2   # px, half-width of the 3-point parabola per frame
     disparity_offset_prior_sigma_px: float = 0.5  # px, σ of the Gaussian prior on the offset
-    disparity_offset_max_px: float = 1.0    # px, the estimate is clamped to ± this
+    disparity_offset_max_px: float = 5.0    # px, sanity bound of the estimate (± this)
     disparity_offset_min_disparity_px: float = 0.0  # px, only landmarks with a larger disparity
     #                                   at t-1 and t inform the offset estimate
     disparity_offset_max_depth_baselines: float | None = None  # baselines, only landmarks

@@ -39,7 +39,8 @@ __all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean", "config
 #: frames.csv columns, in order (timings in milliseconds per stage).
 FRAME_COLUMNS = ("frame", "timestamp_s", "status", "reason", "features_left", "features_right",
                  "stereo_matches", "quad_matches", "landmarks", "hypotheses", "inliers",
-                 "em_iterations", "p_inlier", "method", "disparity_offset_px", "t_load_ms",
+                 "em_iterations", "p_inlier", "method", "disparity_offset_px",
+                 "disparity_offset_sigma_px", "t_load_ms",
                  "t_extract_ms",
                  "t_match_ms", "t_landmarks_ms", "t_hypotheses_ms", "t_select_ms", "t_total_ms")
 
@@ -56,14 +57,17 @@ README_TEXT = f"""# emse3 run results
 - `frames.csv`: per frame: features left/right, stereo matches, quad matches, landmarks,
   hypotheses, inliers (landmarks), EM iterations, p_inlier (EM mixing weight eq. 14, -1 if not
   reported), status (first | ok | bridged: the prediction was used, `reason` says why), method,
-  disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
+  disparity_offset_sigma_px (its standard deviation: batch means over blocks of frames, 0 when
+  fixed), disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
   when `estimate_disparity_offset`), time per stage in ms (load, extract, match, landmarks,
   hypotheses, select incl. the offset update, total).
 - `report.json`: status (`partial` while the run goes or after an interrupt, `complete`, or
   `failed` with `error`), frames_written (rows of frames.csv the other files agree with),
   emse3_version, config_sha256 (SHA-256 of config_resolved.yaml's parameters as sorted JSON),
   frames, bridged_frames, fallback_frames (estimated by the fallback selector),
-  disparity_offset_px (final), distance_m (estimated
+  disparity_offset_px (final) with disparity_offset_sigma_px and
+  disparity_offset_converged_frame (first frame whose offset had sigma < 0.02 px; null: not
+  converged), distance_m (estimated
   path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
@@ -103,7 +107,7 @@ def _row(rec) -> list:
     return [rec.index, f"{rec.timestamp:.9f}", rec.status, rec.reason, rec.n_left, rec.n_right,
             rec.n_stereo, rec.n_matches, rec.n_landmarks, rec.n_hypotheses, rec.n_inliers,
             rec.iterations, _fmt(float(rec.p_inlier)), rec.method,
-            _fmt(float(rec.disparity_offset_px)),
+            _fmt(float(rec.disparity_offset_px)), _fmt(float(rec.disparity_offset_sigma_px)),
             *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
                                                       "hypotheses", "select", "total")]]
 
