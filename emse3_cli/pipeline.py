@@ -174,12 +174,12 @@ class OffsetEstimator:
 
     Its uncertainty (:attr:`sigma`): consecutive frames share most of their landmarks, so the
     summed curvature counts the same evidence several times and ``1 / sqrt(Σ a_k)`` is far too
-    small. :attr:`sigma` is the larger of that and the batch-means standard error: the frames
-    are cut into blocks of ``block`` consecutive frames (longer than a feature lives), each
-    block's own estimate is formed, and their weighted spread divided by the square root of the
-    number of blocks is the standard error (before there are 3 blocks: the curvature sigma
-    times sqrt(block), a guess on the safe side). :attr:`converged` is set once sigma is below
-    ``converged_sigma_px``.
+    small. :attr:`sigma` is the larger of that and the spread of the frames' minima about δ̂
+    divided by their effective number, ``n_eff = n_w (1 - ρ) / (1 + ρ)`` with ρ their lag-1
+    correlation and n_w the Kish count of the weights (AR(1) variance of a mean), times
+    :attr:`SMALL_SAMPLE`; before 3 frames, the curvature variance times ``block``, a guess on
+    the safe side. :attr:`converged` is set once sigma is below ``converged_sigma_px`` (and at
+    least ``3 block`` frames informed it).
 
     Frames add nothing when their parabola is not convex (δ unobservable, e.g. a still camera)
     or when the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds
@@ -198,6 +198,10 @@ class OffsetEstimator:
     """
 
     HUBER_C = 2.0
+    #: variance factor of the correlation-corrected spread: the lag-1 correlation estimated
+    #: from ~100 frames is biased low (a Monte-Carlo of AR(1) minima, rho up to 0.9, needs 1.5
+    #: for 2-sigma coverage of ~92-98 %)
+    SMALL_SAMPLE = 1.5
 
     def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
                  min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0, block: int = 10,
@@ -232,35 +236,23 @@ class OffsetEstimator:
 
     @property
     def variance(self) -> float:
-        """The estimate's variance, px^2: the larger of the curvature bound and the batch-means
-        standard error squared (class docstring)."""
+        """The estimate's variance, px^2: the larger of the curvature bound and the spread of
+        the frames' minima corrected for their correlation (class docstring)."""
         a = np.asarray(self.a_k)
-        if not len(a):
-            return 1.0 / self.w0
+        if len(a) < 3:
+            return self.block / (self.w0 + float(np.sum(a)))
         d = np.asarray(self.d_k)
         _, w = self._combine(a, d, self.value)
-        info = self.w0 + float(np.sum(w * a))
-        v_curv = 1.0 / info
-        f = np.asarray(self.f_k)
-        blocks = (f - f[0]) // self.block
-        nb = int(blocks[-1]) + 1
-        if nb < 3:
-            return v_curv * self.block
-        wa = w * a
-        bw = np.bincount(blocks, weights=wa, minlength=nb)
-        bd = np.bincount(blocks, weights=wa * d, minlength=nb)
-        ok = bw > 0
-        if ok.sum() < 3:
-            return v_curv * self.block
-        est_b = bd[ok] / bw[ok]
-        wb = bw[ok] / bw[ok].sum()
-        mean = float(np.sum(wb * est_b))
-        n_eff = 1.0 / float(np.sum(wb ** 2))           # effective number of blocks
-        spread = float(np.sum(wb * (est_b - mean) ** 2)) * n_eff / max(n_eff - 1.0, 1.0)
-        v_bm = spread / n_eff
-        # the prior's information still counts (it bounds the variance from above)
-        v_bm = 1.0 / (1.0 / max(v_bm, 1e-12) + self.w0)
-        return max(v_curv, v_bm)
+        v_curv = 1.0 / (self.w0 + float(np.sum(w * a)))
+        W = w * a / np.sum(w * a)
+        r = d - float(np.sum(W * d))
+        rho = float(np.clip(np.sum(r[1:] * r[:-1]) / max(np.sum(r * r), 1e-300), 0.0, 0.99))
+        n_kish = 1.0 / float(np.sum(W ** 2))        # effective count of the weighted frames
+        n_eff = max(n_kish * (1.0 - rho) / (1.0 + rho), 1.0)
+        spread = float(np.sum(W * r * r)) * n_kish / max(n_kish - 1.0, 1.0)
+        v_ar = self.SMALL_SAMPLE * spread / n_eff
+        v_ar = 1.0 / (1.0 / max(v_ar, 1e-300) + self.w0)    # the prior's information counts
+        return max(v_curv, v_ar)
 
     @property
     def sigma(self) -> float:

@@ -202,6 +202,79 @@ def test_offset_estimator_ignores_a_still_camera():
     assert abs(est.value) < 0.1
 
 
+@pytest.mark.parametrize("bias", [1.5, -1.2])
+def test_offset_estimator_recovers_a_bias_beyond_the_old_1px_clamp(bias):
+    from emse3_cli.geometry import SE3
+    from emse3_cli.hypotheses import heiv_fit
+    from emse3_cli.types import StereoCalib
+    calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
+    rng = np.random.default_rng(11)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    for k in range(12):
+        motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
+        m = _synthetic_quads(rng, calib, motion, bias_px=bias)
+        lms = P.landmarks_from_matches(P.apply_disparity_offset(m, est.value, 0.0), calib)
+        fit = heiv_fit(lms, start=motion)
+        est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
+    assert abs(est.value - bias) < 0.05, est.value
+
+
+def _feed(est, d_k, a_k):
+    """Per-frame parabola minima and curvatures as :meth:`OffsetEstimator.update` keeps them."""
+    for d, a in zip(d_k, a_k):
+        est.n_updates += 1
+        est.a_k.append(float(a))
+        est.d_k.append(float(d))
+        est.f_k.append(est.n_updates)
+        est.value, _ = est._combine(np.asarray(est.a_k), np.asarray(est.d_k), est.value)
+
+
+def test_offset_estimate_shrugs_off_frames_that_disagree():
+    """Three confident frames at +3 px (moving traffic, a bad refit) among 40 at +0.3 px: the
+    Huber combination stays at +0.3; the plain curvature-weighted mean is dragged to ~+0.5."""
+    rng = np.random.default_rng(4)
+    d = np.concatenate([0.3 + rng.normal(0, 0.03, 40), [3.0, 3.1, 2.9]])
+    a = np.full(len(d), 1 / 0.03 ** 2)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    _feed(est, d, a)
+    plain = (est.w0 * 0.0 + np.sum(a * d)) / (est.w0 + np.sum(a))
+    assert abs(est.value - 0.3) < 0.02 and plain > 0.45, (est.value, plain)
+
+
+def test_offset_sigma_covers_the_error_when_frames_share_their_evidence():
+    """Frames see mostly the same landmarks, so their minima err together (AR(1), rho 0.8) while
+    each parabola claims 0.02 px: over 300 simulated sequences of 120 frames the reported sigma
+    holds the error within 2 sigma about 95 % of the time; the summed curvature alone would
+    claim 10x less and cover under a half."""
+    rng = np.random.default_rng(0)
+    z, z_naive = [], []
+    for _ in range(300):
+        e = np.empty(120)
+        e[0] = rng.normal(0, 0.05)
+        for k in range(1, 120):
+            e[k] = 0.8 * e[k - 1] + rng.normal(0, 0.05 * np.sqrt(1 - 0.64))
+        est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+        _feed(est, 0.4 + e, np.full(120, 1 / 0.02 ** 2))
+        z.append((est.value - 0.4) / est.sigma)
+        z_naive.append((est.value - 0.4) * np.sqrt(est.w0 + np.sum(est.a_k)))
+    cover = np.mean(np.abs(z) < 2)
+    assert 0.9 <= cover <= 0.995, cover
+    assert np.mean(np.abs(z_naive) < 2) < 0.5
+
+
+def test_offset_estimator_state_round_trip_continues_identically():
+    rng = np.random.default_rng(1)
+    d, a = 0.2 + rng.normal(0, 0.05, 60), rng.uniform(200, 2000, 60)
+    one = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    _feed(one, d, a)
+    two = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    _feed(two, d[:25], a[:25])
+    three = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    three.restore(two.state())
+    _feed(three, d[25:], a[25:])
+    assert three.value == one.value and three.sigma == one.sigma
+
+
 def test_shipped_configs_match_code_defaults():
     from pathlib import Path
     from emse3_cli.config import load_yaml, to_dict

@@ -56,17 +56,22 @@ def test_compare_shared_pass_equals_single_runs(clip, tmp_path):
             [f.disparity_offset_px for f in alone.frames]
 
 
-def test_injected_disparity_bias_is_self_calibrated(tmp_path):
-    """+0.5 px of disparity bias in the images (not in calib.yaml): the online estimate, without
-    ground truth, ends within 0.05 px of +0.5."""
+@pytest.mark.parametrize("bias", [pytest.param(-1.0, marks=pytest.mark.slow), 0.5, 1.5])
+def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
+    """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
+    online estimate, without ground truth, ends within 0.07 px of it (0.05 for +0.5), and its
+    reported sigma is honest (|z| < 2)."""
     out = tmp_path / "biased"
     cfg = replace(preset("demo"), frames=60)
-    cfg = replace(cfg, camera=replace(cfg.camera, disparity_bias_px=0.5))
+    cfg = replace(cfg, camera=replace(cfg.camera, disparity_bias_px=bias))
     render_sequence(cfg, out, workers=2)
     res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run")])
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "run" / "report.json").read_text())
-    assert abs(rep["disparity_offset_px"] - 0.5) < 0.05, rep["disparity_offset_px"]
+    err = rep["disparity_offset_px"] - bias
+    assert abs(err) < (0.05 if bias == 0.5 else 0.07), rep["disparity_offset_px"]
+    assert 0 < rep["disparity_offset_sigma_px"] < 0.15
+    assert abs(err / rep["disparity_offset_sigma_px"]) < 2.0
 
 
 def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
