@@ -406,13 +406,15 @@ def _pnp(lms: Landmarks, matches: Matches, calib, cfg: RunConfig,
 
 
 def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Prior | None,
-              rng: np.random.Generator, t: dict, keep: dict | None = None):
+              rng: np.random.Generator, t: dict, keep: dict | None = None,
+              draw: Callable[[], object] | None = None):
     """Hypotheses + selector, then the fallback selector if the first fails its checks.
 
     Returns (estimate or None, T (4, 4) or None, cov (6, 6) or None, n_hypotheses, reason);
     ``reason`` is "" for the configured selector, "fallback after: ..." when the fallback was
     used, or why both failed. ``keep`` (optional) receives ``"hypotheses"``: the Hypotheses
-    drawn (None for pnp), for :class:`Tracker`'s ``on_estimate`` hook.
+    drawn (None for pnp), for :class:`Tracker`'s ``on_estimate`` hook. ``draw`` returns the
+    frame's hypotheses (default: drawn from ``rng``); the selector draws from ``rng``.
     """
     t["hypotheses"] = t["select"] = 0.0
     names = [cfg.selector] + ([cfg.fallback_selector] if cfg.fallback_selector
@@ -426,7 +428,8 @@ def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Pr
             est = _pnp(lms, matches, calib, cfg, rng)
         else:
             if hyps is None:
-                hyps = generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k)
+                hyps = (draw() if draw is not None else
+                        generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k))
                 if keep is not None:
                     keep["hypotheses"] = hyps
                 t["hypotheses"] = (time.perf_counter() - ts) * 1e3
@@ -465,7 +468,11 @@ class Tracker:
         limits = [m for m in (cfg.max_depth_m, None if cfg.max_depth_baselines is None
                               else cfg.max_depth_baselines * calib.baseline) if m is not None]
         self.max_depth = min(limits) if limits else None
-        self.rng = np.random.default_rng(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)   # the selector's own draws
+        # the frame's hypotheses come from a stream of their own, so every hypothesis-based
+        # selector on the same landmarks draws the same ones whatever its selector consumed
+        # (the paper's comparison; run_trackers computes them once for all)
+        self.rng_hyp = np.random.default_rng([cfg.seed, 1])
         self.sig_d = np.diag([cfg.process_noise_trans_m ** 2] * 3
                              + [cfg.process_noise_rot_rad ** 2] * 3)
         self.floor_prior = np.diag([cfg.prior_trans_floor_m ** 2] * 3
@@ -503,26 +510,57 @@ class Tracker:
         return rec
 
     def step(self, k: int, timestamp: float, raw_matches: Matches, counts: dict,
-             t: dict) -> FrameRecord:
+             t: dict, shared: dict | None = None, offset: tuple | None = None) -> FrameRecord:
         """Frame k >= 1 from its raw quad matches with frame k-1; ``t`` holds the front end's
         timings (load, extract, match) and receives this tracker's (landmarks, hypotheses,
-        select; ``total`` = front + own)."""
+        select; ``total`` = front + own).
+
+        ``shared``: the frame's cache of the pass (:func:`run_trackers`): trackers whose
+        landmarks come out the same (same offset and landmark settings) reuse the landmarks, and
+        those whose hypothesis stream and count agree too reuse the hypotheses, computed once.
+        ``offset``: (value, sigma, converged) of a lead tracker's offset estimate to use instead
+        of this tracker's own, which then is not updated (``run_trackers(shared_offset=True)``).
+        """
         cfg, calib, mc = self.cfg, self.calib, self.cfg.matcher
         t0 = time.perf_counter()
-        d_used = self.offset.value
-        sig_used, conv_used = self._offset_sigma(), self.offset.converged
-        matches = _depth_gate(apply_disparity_offset(raw_matches, d_used, mc.min_disparity_px),
-                              calib, self.max_depth)
-        var_sys = cfg.disparity_sigma_px ** 2 + (self.offset.variance
+        if offset is not None:
+            d_used, sig_used, conv_used = offset
+        else:
+            d_used = self.offset.value
+            sig_used, conv_used = self._offset_sigma(), self.offset.converged
+        var_sys = cfg.disparity_sigma_px ** 2 + (sig_used ** 2
                                                  if cfg.disparity_sigma_from_offset else 0.0)
-        m_est = add_disparity_variance(matches, var_sys)   # the offset update keeps the raw noise
-        t3 = time.perf_counter()
-        t["match"] += (t3 - t0) * 1e3
-        lms = (landmarks_from_matches(m_est, calib, cfg.bias_correction) if len(m_est)
-               else None)
-        t4 = time.perf_counter()
-        t["landmarks"] = (t4 - t3) * 1e3
+        lkey = ("landmarks", d_used, var_sys, self.max_depth, mc.min_disparity_px,
+                cfg.bias_correction)
+        if shared is not None and lkey in shared:
+            matches, m_est, lms = shared[lkey]
+        else:
+            matches = _depth_gate(apply_disparity_offset(raw_matches, d_used,
+                                                         mc.min_disparity_px),
+                                  calib, self.max_depth)
+            m_est = add_disparity_variance(matches, var_sys)   # the offset update: raw noise
+            lms = (landmarks_from_matches(m_est, calib, cfg.bias_correction) if len(m_est)
+                   else None)
+            if shared is not None:
+                shared[lkey] = (matches, m_est, lms)
+        t4 = time.perf_counter()          # offset, depth gate and triangulation: "landmarks"
+        t["landmarks"] = (t4 - t0) * 1e3
         n_lms = 0 if lms is None else len(lms)
+
+        def draw():
+            """The frame's hypotheses from this tracker's hypothesis stream (shared when an
+            earlier tracker drew them from the same stream state on the same landmarks)."""
+            st = self.rng_hyp.bit_generator.state
+            hkey = ("hypotheses", lkey, cfg.hypotheses, cfg.hypothesis_k,
+                    st["state"]["state"], st["state"]["inc"], st["has_uint32"], st["uinteger"])
+            if shared is not None and hkey in shared:
+                hyps, after = shared[hkey]
+                self.rng_hyp.bit_generator.state = after
+                return hyps
+            hyps = generate_hypotheses(lms, cfg.hypotheses, self.rng_hyp, k=cfg.hypothesis_k)
+            if shared is not None:
+                shared[hkey] = (hyps, self.rng_hyp.bit_generator.state)
+            return hyps
 
         prior = None
         if self.last_cov is not None:
@@ -537,7 +575,7 @@ class Tracker:
             try:
                 keep = {} if self.on_estimate is not None else None
                 est, motion, cov, n_h, reason = _estimate(lms, m_est, calib, cfg, prior,
-                                                          self.rng, t, keep)
+                                                          self.rng, t, keep, draw)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
                 est, motion, cov, reason = None, None, None, f"estimator error: {e}"
                 t.setdefault("hypotheses", 0.0)
@@ -565,7 +603,7 @@ class Tracker:
             if self.on_estimate is not None:
                 self.on_estimate(k, est, keep.get("hypotheses"), lms, prior)
             self.last_motion, self.last_cov = motion, cov
-            if cfg.estimate_disparity_offset:
+            if cfg.estimate_disparity_offset and offset is None:
                 t5 = time.perf_counter()
                 # the offset-0 disparities of the quads used (same rows as the inlier mask)
                 shift = np.array([0.0, 0.0, d_used, 0.0])
@@ -598,6 +636,7 @@ class Tracker:
         constant-velocity prior (last motion and covariance) and the disparity-offset evidence.
         Restored with :meth:`restore`, the tracker continues exactly as if never stopped."""
         return {"records": list(self.records), "rng": self.rng.bit_generator.state,
+                "rng_hyp": self.rng_hyp.bit_generator.state,
                 "last_motion": self.last_motion.copy(),
                 "last_cov": None if self.last_cov is None else self.last_cov.copy(),
                 "offset": self.offset.state(), "own_ms": self.own_ms}
@@ -611,6 +650,7 @@ class Tracker:
         for k, r in enumerate(recs):
             self.poses[k], self.pose_covs[k], self.motion_covs[k] = r.pose, r.pose_cov, r.motion_cov
         self.rng.bit_generator.state = state["rng"]
+        self.rng_hyp.bit_generator.state = state["rng_hyp"]
         self.last_motion = np.array(state["last_motion"], float)
         self.last_cov = None if state["last_cov"] is None else np.array(state["last_cov"], float)
         self.offset.restore(state["offset"])
@@ -643,11 +683,22 @@ class PassState:
     wall_s: float
 
 
+_OFFSET_KEYS = ("estimate_disparity_offset", "disparity_offset_px", "disparity_offset_step_px",
+                "disparity_offset_prior_sigma_px", "disparity_offset_max_px",
+                "disparity_offset_min_disparity_px", "disparity_offset_max_depth_baselines",
+                "disparity_offset_max_chi2_dof")
+
+
+def _same_offset_settings(a: RunConfig, b: RunConfig) -> bool:
+    return all(getattr(a, k) == getattr(b, k) for k in _OFFSET_KEYS)
+
+
 def run_trackers(seq, configs: list[RunConfig],
                  on_frame: Callable[[int, FrameRecord], None] | None = None,
                  resume: PassState | None = None,
                  on_boundary: Callable[[int, Callable[[], PassState]], None] | None = None,
-                 on_estimate: Callable | None = None) -> list[RunResult]:
+                 on_estimate: Callable | None = None,
+                 shared_offset: bool = False) -> list[RunResult]:
     """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
 
     Each frame is loaded, its features extracted and matched to frame k-1 once (with the
@@ -668,6 +719,12 @@ def run_trackers(seq, configs: list[RunConfig],
         an exception it raises (an interrupt) ends the pass there
     on_estimate : callable(tracker index, k, estimate, hypotheses, landmarks, prior), optional
         read-only hook on every accepted estimate (:class:`Tracker`); results do not change
+    shared_offset : bool   the first tracker's disparity-offset estimate (from its inliers) is
+        the offset of every tracker whose offset settings equal its own; with it all of them
+        triangulate the same landmarks and the hypothesis-based ones draw the same hypotheses,
+        computed once per frame (the paper's comparison). Without it each tracker estimates
+        its own offset, and landmarks and hypotheses are still computed once wherever the
+        offsets agree (always, when the offset is fixed).
 
     Returns
     -------
@@ -745,8 +802,13 @@ def run_trackers(seq, configs: list[RunConfig],
             t["match"] = (now - t2) * 1e3
             t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
             front_ms += t["front"]
+            cache: dict = {}                     # landmarks and hypotheses of this frame
+            lead = trackers[0]
+            lead_offset = (lead.offset.value, lead._offset_sigma(), lead.offset.converged)
             for i, tr in enumerate(trackers):
-                rec = tr.step(k, ts, raw_matches, counts, dict(t))
+                follow = shared_offset and i > 0 and _same_offset_settings(tr.cfg, lead.cfg)
+                rec = tr.step(k, ts, raw_matches, counts, dict(t), shared=cache,
+                              offset=lead_offset if follow else None)
                 if on_frame is not None:
                     on_frame(i, rec)
             tk = time.perf_counter()

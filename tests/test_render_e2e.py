@@ -56,6 +56,37 @@ def test_compare_shared_pass_equals_single_runs(clip, tmp_path):
             [f.disparity_offset_px for f in alone.frames]
 
 
+def test_compare_gives_every_selector_the_same_landmarks_and_hypotheses(clip):
+    """The paper's comparison: with the first selector's online offset shared, em, ransac and
+    em-refine receive the same hypotheses at every frame (whatever each selector drew from its
+    own stream before), pnp the same landmarks, and with the offset fixed each selector of the
+    pass equals its own run, ransac included."""
+    from emse3_cli.io.sequences import open_sequence
+    seq = open_sequence(clip)
+    names = ("em-refine", "em", "ransac", "pnp")
+    seen: dict = {}
+
+    def hook(i, k, est, hyps, lms, prior):
+        seen[i, k] = (None if hyps is None else np.array(hyps.motions.quat_wxyz),
+                      np.array(lms.prev), np.array(lms.cov_prev))
+
+    res = run_trackers(seq, [RunConfig(selector=n) for n in names], on_estimate=hook,
+                       shared_offset=True)
+    offsets = [[f.disparity_offset_px for f in r.frames] for r in res]
+    assert offsets[1:] == [offsets[0]] * 3 and len(set(offsets[0])) > 3   # one estimate, moving
+    for k in range(1, len(seq)):
+        q0, p0, c0 = seen[0, k]
+        for i in (1, 2, 3):
+            qi, pi, ci = seen[i, k]
+            assert np.array_equal(pi, p0) and np.array_equal(ci, c0), (names[i], k)
+            if i < 3:
+                assert np.array_equal(qi, q0[:len(qi)]), (names[i], k)
+    fixed = [RunConfig(selector=n, estimate_disparity_offset=False, disparity_offset_px=0.1)
+             for n in ("ransac", "em-refine")]
+    for cfg, r in zip(fixed, run_trackers(seq, fixed, shared_offset=True)):
+        assert np.array_equal(r.poses, run_sequence(seq, cfg).poses), cfg.selector
+
+
 @pytest.mark.parametrize("bias", [pytest.param(-1.0, marks=pytest.mark.slow), 0.5, 1.5])
 def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
@@ -103,10 +134,12 @@ def test_moving_objects_with_a_third_of_the_landmarks_do_not_pull_the_motion():
     cfg = RunConfig()
     shares = [_moving_share(seq, k, cfg) for k in (5, 9, 13)]
     assert 0.3 <= np.mean(shares) <= 0.5, shares
-    res = run_sequence(seq, cfg)
-    ev = evaluate(seq.gt_poses, res.poses)
-    assert res.n_bridged == 0
-    # locked on the lorry the errors would be the motion itself (~0.1-0.2 m, ~1 deg per frame)
-    assert ev["rpe_trans_rmse_m"] < 0.015 and ev["rpe_rot_rmse_deg"] < 0.15, ev
     moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
-    assert ev["end_point_error_m"] < 0.1 * moved, ev
+    # three random streams in one pass: the result must not hang on one seed's luck (two
+    # modes show up, RPE rotation ~0.15 or ~0.24 deg, both far from the lorry's motion)
+    for res in run_trackers(seq, [replace(cfg, seed=s) for s in (0, 1, 2)]):
+        ev = evaluate(seq.gt_poses, res.poses)
+        assert res.n_bridged == 0
+        # locked on the lorry the errors would be the motion itself (~0.1-0.2 m, ~1 deg a frame)
+        assert ev["rpe_trans_rmse_m"] < 0.03 and ev["rpe_rot_rmse_deg"] < 0.3, ev
+        assert ev["end_point_error_m"] < 0.1 * moved, ev

@@ -2,9 +2,10 @@
 or synth sweeps overlaid (:mod:`emse3_cli.compare_synth`).
 
 One pass over the frames (:func:`emse3_cli.commands.run.execute_runs`): each frame is loaded,
-matched and triangulated once, and every selector estimates its own motion from the same quad
-matches, with its own prior, random stream, disparity-offset estimate and chained trajectory
-(so each equals ``emse3 run --selector`` with the same config). Each selector gets a complete run
+matched and triangulated once with the first selector's disparity-offset estimate, the
+hypothesis-based selectors receive the same hypotheses (drawn once), and every selector keeps
+its own prior, estimate and chained trajectory (so, with the offset fixed, each equals
+``emse3 run --selector`` with the same config). Each selector gets a complete run
 folder ``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json``,
 ``DIR/compare_top.png`` and the paper's figures and tables
 (:func:`emse3_cli.compare_report.write_compare_report`), the so(3) frame captured in the same
@@ -172,7 +173,7 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
     fast, config_path = launch.get("fast", False), launch.get("config")
     t_pass = time.perf_counter()
     reports = execute_runs(seq, cfgs, run_ods, err, on_estimate=capture, checkpoint_dir=od,
-                           launch=launch, resume=resume,
+                           launch=launch, resume=resume, shared_offset=True,
                            resume_hint=f"emse3 {od.command} --resume {shown(outdir)}")
     pass_wall_s = time.perf_counter() - t_pass
     rows, trajectories = [], {}

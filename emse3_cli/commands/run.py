@@ -205,7 +205,8 @@ def resume_run(out: str, err: Console) -> dict:
 
 def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
                  launch: dict | None = None, resume=None, resume_hint: str = "",
-                 checkpoint_interval: float | None = None, on_estimate=None) -> list[dict]:
+                 checkpoint_interval: float | None = None, on_estimate=None,
+                 shared_offset: bool = False) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
@@ -221,7 +222,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     ``partial``, the final files for the frames done) and raise
     :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
     ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
-    :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure).
+    :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure); ``shared_offset``:
+    the first config's disparity-offset estimate drives every run (``compare``).
     """
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
@@ -282,6 +284,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
 
                 t_start = time.perf_counter()
                 hook = {} if on_estimate is None else {"on_estimate": on_estimate}
+                if shared_offset:
+                    hook["shared_offset"] = True
                 results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
                                        on_boundary=on_boundary, **hook)
             for cfg, od, writer, result in zip(cfgs, ods, writers, results):
