@@ -159,14 +159,14 @@ def _synthetic_quads(rng, calib, motion, n=300, noise_px=0.1, bias_px=0.0, model
     return Matches(obs_p, obs_c, cov, cov)
 
 
-@pytest.mark.parametrize("bias", [0.0, 0.3, -0.2])
+@pytest.mark.parametrize("bias", [0.0, 0.3, -0.2, 1.5, -1.2])   # and beyond the old 1 px clamp
 def test_offset_estimator_recovers_a_disparity_bias(bias):
     from emse3_cli.geometry import SE3
     from emse3_cli.hypotheses import heiv_fit
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(5)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     for k in range(8):
         motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
         m = _synthetic_quads(rng, calib, motion, bias_px=bias)
@@ -200,23 +200,6 @@ def test_offset_estimator_ignores_a_still_camera():
     m = _synthetic_quads(rng, calib, SE3.identity(), noise_px=0.05)
     est.update(m, np.ones(len(m), bool), SE3.identity(), calib, False, 0.5)
     assert abs(est.value) < 0.1
-
-
-@pytest.mark.parametrize("bias", [1.5, -1.2])
-def test_offset_estimator_recovers_a_bias_beyond_the_old_1px_clamp(bias):
-    from emse3_cli.geometry import SE3
-    from emse3_cli.hypotheses import heiv_fit
-    from emse3_cli.types import StereoCalib
-    calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
-    rng = np.random.default_rng(11)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
-    for k in range(12):
-        motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
-        m = _synthetic_quads(rng, calib, motion, bias_px=bias)
-        lms = P.landmarks_from_matches(P.apply_disparity_offset(m, est.value, 0.0), calib)
-        fit = heiv_fit(lms, start=motion)
-        est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
-    assert abs(est.value - bias) < 0.05, est.value
 
 
 def _feed(est, d_k, a_k):
