@@ -1,0 +1,214 @@
+"""What every feature kind shares: the configuration, the frame type, grey conversion (METHOD.md section 1).
+
+:class:`MatcherConfig` holds the parameters of all kinds (one config block, ``matcher:``);
+:data:`DETECTORS` the descriptor table of each kind (OpenCV factory, norm, dtype, default
+threshold); :class:`FrameFeatures` is what :func:`emse3_cli.features.extract_frame` returns and
+:func:`emse3_cli.features.match_frames` consumes, for every kind.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, NamedTuple
+
+import cv2
+import numpy as np
+
+from ..checks import at_least, optional_positive, positive, require
+
+if TYPE_CHECKING:
+    from .klt import KltTrack
+
+__all__ = ["MatcherConfig", "FrameFeatures", "DETECTORS"]
+
+
+# ---------------------------------------------------------------------------------------------
+# configuration
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Parameters of the feature matcher (METHOD.md section 1). Every field has a unit comment."""
+
+    detector: str = "sift"               # "sift" (accurate) | "orb" | "klt" (tracked corners,
+                                         # fast mode), see DETECTORS
+    n_features: int = 2000               # features kept per image (strongest responses)
+    ratio: float = 0.8                   # Lowe ratio test: best < ratio * second best (both ways)
+    max_descriptor_distance: float | None = None  # absolute threshold in descriptor units
+                                         # (SIFT: L2 of OpenCV's 512-norm descriptors, ORB:
+                                         # Hamming bits of 256); None = detector default
+    epipolar_band_px: float = 2.0        # px, max |y_l - y_r| of a stereo match (rectified)
+    min_disparity_px: float = 0.5        # px, smallest accepted disparity x_l - x_r (> 0)
+    max_disparity_px: float = 300.0      # px, largest accepted disparity
+    subpixel: bool = True                # refine x_r by ZNCC + parabola along the row
+    subpixel_patch_radius_px: int = 4    # px, correlation patch is (2h+1) x (2h+1)
+    subpixel_search_px: int = 2          # px, integer shifts +-S searched in the first iteration
+    subpixel_iterations: int = 3         # Gauss-Newton steps after the parabola (>= 0)
+    subpixel_min_zncc: float = 0.5       # 1, drop stereo matches whose best ZNCC is below this
+    feature_sigma_px: float = 0.3        # px, σ of a median-size feature with isotropic
+                                         # median-strength G (METHOD.md section 1, eq. 18)
+    grammian_radius_px: int = 3          # px, Grammian window is (2r+1) x (2r+1) (eq. 18)
+    grammian_min_eig_ratio: float = 0.05  # 1, eigenvalue floor of G as a fraction of g_ref
+    max_temporal_motion_px: float | None = 300.0  # px, max |p_t - p_{t-1}| of a temporal
+                                         # match on the left image; None = no gate
+    sift_contrast_threshold: float = 0.04  # 1, OpenCV SIFT contrastThreshold
+    orb_subpixel_radius_px: int = 2      # px, cornerSubPix half-window for ORB keypoints (0: off)
+    orb_fast_threshold: int = 20         # intensity levels, OpenCV ORB fastThreshold
+    klt_quality_level: float = 0.001     # 1, goodFeaturesToTrack qualityLevel (fraction of the
+                                         # strongest corner's min-eigenvalue response)
+    klt_min_distance_px: float = 8.0     # px, minimum distance between two corners (spread)
+    klt_block_size_px: int = 5           # px, corner-response window; also the constant
+                                         # feature size s of eq. 18 for corners
+    klt_subpixel_radius_px: int = 3      # px, cornerSubPix half-window (0: off)
+    klt_window_px: int = 11              # px, Lucas-Kanade window (odd)
+    klt_pyramid_levels: int = 4          # 1, LK pyramid levels above the image (0: single level)
+    klt_max_roundtrip_px: float = 0.5    # px, a track (stereo or temporal) must come back within
+                                         # this distance when tracked back (left-right check,
+                                         # forward-backward consistency)
+    parallel_detect: bool = True         # detect left and right in two threads
+    min_image_size_px: int = 16          # px, smaller images yield no features
+
+    def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector must be one of {sorted(DETECTORS)}, got {self.detector!r}")
+        if self.n_features < 1:
+            raise ValueError(f"n_features must be >= 1, got {self.n_features}")
+        if not 0 < self.ratio <= 1:
+            raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
+        if not 0 < self.min_disparity_px < self.max_disparity_px:
+            raise ValueError("need 0 < min_disparity_px < max_disparity_px, got "
+                             f"{self.min_disparity_px}, {self.max_disparity_px}")
+        if self.epipolar_band_px < 0:
+            raise ValueError(f"epipolar_band_px must be >= 0, got {self.epipolar_band_px}")
+        if self.subpixel_patch_radius_px < 1 or self.subpixel_search_px < 1:
+            raise ValueError("subpixel_patch_radius_px and subpixel_search_px must be >= 1")
+        if self.subpixel_iterations < 0:
+            raise ValueError(f"subpixel_iterations must be >= 0, got {self.subpixel_iterations}")
+        if self.feature_sigma_px <= 0:
+            raise ValueError(f"feature_sigma_px must be > 0, got {self.feature_sigma_px}")
+        if self.grammian_radius_px < 1:
+            raise ValueError(f"grammian_radius_px must be >= 1, got {self.grammian_radius_px}")
+        if not 0 < self.grammian_min_eig_ratio <= 1:
+            raise ValueError("grammian_min_eig_ratio must be in (0, 1], got "
+                             f"{self.grammian_min_eig_ratio}")
+        if self.max_temporal_motion_px is not None and self.max_temporal_motion_px <= 0:
+            raise ValueError("max_temporal_motion_px must be > 0 or None")
+        if self.klt_window_px < 3 or self.klt_window_px % 2 == 0:
+            raise ValueError(f"klt_window_px must be odd and >= 3, got {self.klt_window_px}")
+        if self.klt_pyramid_levels < 0 or self.klt_block_size_px < 1 \
+                or self.klt_subpixel_radius_px < 0:
+            raise ValueError("klt_pyramid_levels and klt_subpixel_radius_px must be >= 0, "
+                             "klt_block_size_px >= 1")
+        if not 0 < self.klt_quality_level < 1 or self.klt_min_distance_px < 0:
+            raise ValueError("klt_quality_level must be in (0, 1), klt_min_distance_px >= 0")
+        if not self.klt_max_roundtrip_px > 0:
+            raise ValueError(f"klt_max_roundtrip_px must be > 0, got {self.klt_max_roundtrip_px}")
+        optional_positive(self, "max_descriptor_distance")
+        positive(self, "sift_contrast_threshold")
+        require(-1.0 <= self.subpixel_min_zncc <= 1.0, "subpixel_min_zncc", self.subpixel_min_zncc,
+                "a correlation between -1 and 1")
+        at_least(self, 0, "orb_subpixel_radius_px")
+        at_least(self, 1, "orb_fast_threshold", "min_image_size_px")
+
+    @property
+    def descriptor_threshold(self) -> float:
+        """The absolute descriptor-distance threshold in effect (config or detector default)."""
+        if self.max_descriptor_distance is not None:
+            return float(self.max_descriptor_distance)
+        return DETECTORS[self.detector].default_max_distance
+
+
+class _Detector(NamedTuple):
+    create: Callable[[MatcherConfig], "cv2.Feature2D"]
+    norm: int                 # cv2 norm type of the descriptor
+    dist_dtype: int           # cv2 depth of batchDistance output
+    desc_dtype: type          # numpy dtype of the descriptors
+    desc_dim: int             # descriptor length (elements)
+    default_max_distance: float
+
+
+DETECTORS: dict[str, _Detector] = {
+    "sift": _Detector(
+        lambda c: cv2.SIFT_create(nfeatures=c.n_features,
+                                  contrastThreshold=c.sift_contrast_threshold),
+        cv2.NORM_L2, cv2.CV_32F, np.float32, 128, 300.0),
+    "orb": _Detector(
+        lambda c: cv2.ORB_create(nfeatures=c.n_features, fastThreshold=c.orb_fast_threshold),
+        cv2.NORM_HAMMING, cv2.CV_32S, np.uint8, 32, 64.0),
+    # tracked corners: no descriptors (desc is (K, 0)); see klt.extract_klt / klt.match_klt
+    "klt": _Detector(None, cv2.NORM_L2, cv2.CV_32F, np.float32, 0, float("inf")),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FrameFeatures:
+    """The stereo matches of one rectified frame; reused as ``prev`` for the next pair.
+
+    Attributes
+    ----------
+    obs : array, shape (K, 4)
+        (x_l, y_l, x_r, y_r) absolute px; x_r is sub-pixel refined when ``config.subpixel``
+        (y_r stays the right keypoint's y). A SIFT location detected with two orientations can
+        appear twice, with different descriptors; :func:`match_frames` makes quads unique.
+    cov : array, shape (K, 2, 2, 2)
+        2x2 image covariances in px^2, [:, 0] left and [:, 1] right feature (eq. 18).
+    desc : array, shape (K, D)
+        Left descriptors of the stereo matches (float32, D = 128 for SIFT; uint8, D = 32 for ORB;
+        float32, D = 0 for KLT).
+    n_left, n_right : int
+        Raw feature counts detected in the left and right image (KLT: left corners, and the
+        corners tracked into the right image that passed the stereo checks).
+    timings_ms : dict of str to float
+        Wall time per stage: ``detect``, ``stereo``, ``subpixel``, ``covariance``, ``total``.
+    tracking : KltTrack or None
+        Only for ``detector="klt"``: what the next frame's temporal tracking needs (the LK
+        pyramids of both images and the eq. 18 normalisation of this frame). None otherwise.
+    """
+
+    obs: np.ndarray
+    cov: np.ndarray
+    desc: np.ndarray
+    n_left: int
+    n_right: int
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    tracking: "KltTrack | None" = None
+
+    def __post_init__(self) -> None:
+        for name in ("obs", "cov", "desc"):
+            a = np.array(getattr(self, name))
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        k = self.obs.shape[0]
+        if self.obs.shape != (k, 4) or self.cov.shape != (k, 2, 2, 2) or self.desc.shape[0] != k:
+            raise ValueError(f"FrameFeatures: obs (K,4), cov (K,2,2,2), desc (K,D) expected, got "
+                             f"{self.obs.shape}, {self.cov.shape}, {self.desc.shape}")
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+
+def _grey(image: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        a = cv2.cvtColor(np.ascontiguousarray(a, dtype=np.uint8),
+                         cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if a.ndim != 2:
+        raise ValueError(f"{name} image must be (H, W) grey or (H, W, 3) BGR, got {a.shape}")
+    if a.dtype != np.uint8:
+        if a.dtype == np.uint16:
+            a = (a >> 8).astype(np.uint8)
+        elif np.issubdtype(a.dtype, np.floating) and a.size and np.nanmax(a) <= 1.0:
+            a = np.clip(np.nan_to_num(a) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        else:
+            a = np.clip(np.nan_to_num(a.astype(np.float64)), 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(a)
+
+
+
+def _empty_frame(det: _Detector, n_left: int, n_right: int, timings: dict) -> FrameFeatures:
+    return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
+                         np.zeros((0, det.desc_dim), det.desc_dtype), n_left, n_right, timings)
+

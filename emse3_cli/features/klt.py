@@ -1,0 +1,207 @@
+"""Tracked corners, ``detector="klt"`` [ours] (the fast mode): no descriptors (METHOD.md section 1).
+
+Each frame detects its own corners on the left image (``cv2.goodFeaturesToTrack`` with a minimum
+distance for spread, refined by ``cv2.cornerSubPix``); stereo matches by pyramidal Lucas-Kanade
+left -> right, kept when the right -> left track returns within ``klt_max_roundtrip_px``
+(left-right consistency), inside the epipolar band and the disparity range, then x_r is refined on
+the row y_l (:mod:`emse3_cli.features.subpixel`, search +-1 px, minimum ZNCC). Temporal: the
+stereo points of t-1 are tracked prev-left -> curr-left by LK with the forward-backward round trip
+(back-and-forth consistency), and each tracked point gets its stereo observation at t by the same
+left -> right LK, started at the t-1 disparity; the quad is (stereo obs at t-1, stereo obs at t).
+FrameFeatures.tracking carries the images and the eq. 18 normalisation the next frame needs;
+``desc`` is (K, 0). LK is batched by OpenCV (no loop). Feature size s of eq. 18 is the constant
+``klt_block_size_px``; the strength reference g_ref is the frame's own (the tracked points at t
+use frame t's).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..types import Matches
+from .common import DETECTORS, FrameFeatures, MatcherConfig, _empty_frame
+from .covariance import grammian_at, grammian_covariance
+from .subpixel import refine_disparity
+
+__all__ = ["KltTrack", "extract_klt", "match_klt"]
+
+
+@dataclass(frozen=True, eq=False)
+class KltTrack:
+    """What frame t+1 needs of frame t in the ``klt`` mode (:attr:`FrameFeatures.tracking`).
+
+    left, right : array of uint8, shape (H, W)   the grey images
+    left_f, right_f : array of float32, shape (H, W) or None   for the row refinement of x_r
+    size_ref, strength_ref : float   the eq. 18 normalisation of this frame (px, levels^2/px^2)
+    """
+
+    left: np.ndarray
+    right: np.ndarray
+    left_f: np.ndarray | None
+    right_f: np.ndarray | None
+    size_ref: float
+    strength_ref: float
+
+
+_GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)
+
+
+def _lk_criteria() -> tuple:
+    return (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+
+
+def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np.ndarray,
+                config: MatcherConfig, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK a -> b from ``guess`` and back b -> a (``levels``: default the config's); (N, 2) -> pts in b (N, 2), ok (N,).
+
+    ok: both tracks converged and the backward track returns within ``klt_max_roundtrip_px``
+    of the start (left-right / forward-backward consistency). One batched OpenCV call each way.
+    (OpenCV's Python binding takes images only, not prebuilt pyramids: each call builds them.)
+    """
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+    w = int(config.klt_window_px)
+    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels if levels is None else levels), criteria=_lk_criteria(),
+              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    a = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
+    g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
+    b, st, _ = cv2.calcOpticalFlowPyrLK(img_a, img_b, a, g.copy(), **kw)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(img_b, img_a, b, a.copy(), **kw)
+    b = b.reshape(-1, 2).astype(np.float64)
+    err = np.linalg.norm(back.reshape(-1, 2).astype(np.float64) - pts, axis=1)
+    ok = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.all(np.isfinite(b), axis=1) \
+        & (err <= config.klt_max_roundtrip_px)
+    return b, ok
+
+
+def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
+                width: int, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
+
+    Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
+    disparity within [min, max], optional row refinement of x_r (``config.subpixel``, as the
+    descriptor modes: ZNCC + Gauss-Newton on the row y_l, minimum ZNCC).
+    """
+    n = len(pl)
+    if n == 0:
+        return np.zeros((0, 4)), np.zeros(0, dtype=bool)
+    guess = np.column_stack([guess_xr, pl[:, 1]])
+    pr, ok = _round_trip(tr.left, tr.right, pl, guess, config, levels)
+    obs = np.concatenate([pl, pr], axis=1)
+    if config.subpixel and ok.any():
+        xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
+                                         config.subpixel_patch_radius_px, 1,
+                                         config.subpixel_iterations)
+        idx = np.flatnonzero(ok)
+        obs[idx, 2] = xr
+        ok[idx] = np.abs(xr - pr[idx, 0]) < 1.0
+        ok[idx] &= z >= config.subpixel_min_zncc
+    d = obs[:, 0] - obs[:, 2]
+    ok &= (np.abs(obs[:, 1] - obs[:, 3]) <= config.epipolar_band_px) \
+        & (d >= config.min_disparity_px) & (d <= config.max_disparity_px) \
+        & (obs[:, 2] >= 0) & (obs[:, 2] <= width - 1)
+    return obs, ok
+
+
+def _klt_cov(tr: KltTrack, obs: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """Eq. 18 covariances (K, 2, 2, 2) of stereo observations, with the frame's normalisation."""
+    r = config.grammian_radius_px
+    k = len(obs)
+    G = np.concatenate([grammian_at(tr.left, obs[:, 0:2], r), grammian_at(tr.right, obs[:, 2:4], r)])
+    cov = grammian_covariance(G, np.full(2 * k, tr.size_ref), config.feature_sigma_px,
+                              config.grammian_min_eig_ratio, tr.size_ref, tr.strength_ref)
+    return np.stack([cov[:k], cov[k:]], axis=1)
+
+
+def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) -> FrameFeatures:
+    """Corners on the left image, LK stereo matches (see :func:`emse3_cli.features.extract_frame`)."""
+    det = DETECTORS["klt"]
+    h, w = L.shape
+    timings = {}
+    if min(L.shape) < config.min_image_size_px or int(L.max()) == int(L.min()) \
+            or int(R.max()) == int(R.min()):
+        timings.update(detect=(time.perf_counter() - t0) * 1e3, stereo=0.0, subpixel=0.0,
+                       covariance=0.0)
+        timings["total"] = timings["detect"]
+        return _empty_frame(det, 0, 0, timings)
+
+    def corners():
+        c = cv2.goodFeaturesToTrack(L, maxCorners=int(config.n_features),
+                                    qualityLevel=float(config.klt_quality_level),
+                                    minDistance=float(config.klt_min_distance_px),
+                                    blockSize=int(config.klt_block_size_px))
+        if c is None or len(c) == 0:
+            return np.zeros((0, 2))
+        r = int(config.klt_subpixel_radius_px)
+        if r > 0:
+            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.01)
+            c0 = c.copy()
+            c = cv2.cornerSubPix(L, c, (r, r), (-1, -1), crit)
+            moved = np.linalg.norm((c - c0).reshape(-1, 2), axis=1) <= r
+            c = np.where(moved[:, None], c.reshape(-1, 2), c0.reshape(-1, 2))
+        return c.reshape(-1, 2).astype(np.float64)
+
+    pl = corners()
+    sub = config.subpixel
+    tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
+                  R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0)
+    t1 = time.perf_counter()
+    timings["detect"] = (t1 - t0) * 1e3
+    n_left = len(pl)
+    obs, ok = _klt_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w)
+    obs = obs[ok]
+    t2 = time.perf_counter()
+    timings["stereo"] = (t2 - t1) * 1e3
+    timings["subpixel"] = 0.0           # part of "stereo" (LK is sub-pixel)
+    if len(obs) == 0:
+        timings["covariance"] = 0.0
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)), np.zeros((0, 0), np.float32),
+                             n_left, 0, timings, tr)
+    r = config.grammian_radius_px
+    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
+    strength = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
+    tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9))
+    cov = _klt_cov(tr, obs, config)
+    t3 = time.perf_counter()
+    timings["covariance"] = (t3 - t2) * 1e3
+    timings["total"] = (t3 - t0) * 1e3
+    return FrameFeatures(obs, cov, np.zeros((len(obs), 0), np.float32), n_left, len(obs),
+                         timings, tr)
+
+
+def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
+               empty: Matches) -> Matches:
+    """Quads by tracking: prev-left points -> curr-left (LK, forward-backward), then curr-right
+    by LK along the row from the tracked point (started at the previous disparity)."""
+    a, b = prev.tracking, curr.tracking
+    if a is None or b is None or len(prev) == 0 or len(curr) == 0:
+        return empty
+    if a.left.shape != b.left.shape:
+        raise ValueError(f"prev and curr images differ in size: {a.left.shape} vs {b.left.shape}")
+    h, w = b.left.shape
+    p0 = np.asarray(prev.obs[:, :2], dtype=np.float64)
+    p1, ok = _round_trip(a.left, b.left, p0, p0, config)
+    ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+    if config.max_temporal_motion_px is not None:
+        ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
+    idx = np.flatnonzero(ok)
+    disp0 = prev.obs[idx, 0] - prev.obs[idx, 2]
+    obs, sok = _klt_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w,
+                           min(int(config.klt_pyramid_levels), _GUIDED_LEVELS))
+    idx, obs = idx[sok], obs[sok]
+    if len(idx) == 0:
+        return empty
+    # two tracks converging on one location: keep neither (ambiguous)
+    _, inv, cnt = np.unique(np.round(obs[:, :2] * 2.0), axis=0, return_inverse=True,
+                            return_counts=True)
+    uniq = cnt[inv.reshape(-1)] == 1
+    idx, obs = idx[uniq], obs[uniq]
+    if len(idx) == 0:
+        return empty
+    return Matches(prev.obs[idx], obs, prev.cov[idx], _klt_cov(b, obs, config))
+
