@@ -20,17 +20,18 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-from rich.console import Console
-from rich.table import Table
 
 from .. import __version__
-from ..errors import UserError
-from ..compare_report import csv_value
-from ..io.output import shown
+from ..errors import UserError, shown
 from .run import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
                   effective_config_path, enforce_bridged_share, execute_runs, load_run_config)
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    from rich.console import Console
+    from rich.table import Table
 
 DEFAULT_SELECTORS = ("em-refine", "em", "ransac", "ransac-refine", "pnp")
 
@@ -160,6 +161,7 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
                      resume=None) -> dict:
     """The shared pass (checkpointed into ``od``; ``resume``: continue one) and the comparison's
     files; see :func:`execute_compare`."""
+    from ..compare_report import csv_value
     from ..io.output import atomic_open, atomic_write_text
     from ..io.results import json_clean
     from ..io.trajectory import read_kitti
@@ -238,6 +240,7 @@ def _finite(v) -> bool:
 def compare_table(result: dict) -> Table:
     """The rich table of a comparison; the best value of each scored column in bold green with a *
     (none when all selectors tie)."""
+    from rich.table import Table
     rows = result["rows"]
     cols = [c for c in _TABLE if rows and c[0] in rows[0]]
     name = shown(result["sequence"]["name"])
@@ -265,6 +268,7 @@ def compare_table(result: dict) -> Table:
 
 def table_std_table(result: dict) -> Table | None:
     """The rich table of Table I per label (table_std.md has it per segment too)."""
+    from rich.table import Table
     rep = result.get("report") or {}
     rows = rep.get("table_std_labels") or []
     if not rows:
@@ -331,6 +335,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     paper's Fig. 2 and Fig. 3 with failure-rate and NEES panels (PNG and PDF) and a Markdown
     table in OUT.
     """
+    from rich.console import Console
     err = Console(stderr=True)
     out_console = Console()
     if not out_console.is_terminal:

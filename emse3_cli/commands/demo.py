@@ -15,14 +15,17 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-from rich.console import Console
-from rich.table import Table
 
 from ..errors import UserError
 from .run import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, REPO_ROOT, enforce_bridged_share,
                   execute_run, print_summary)
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    from rich.console import Console
+    from rich.table import Table
 
 #: The KITTI clip of ``--kitti``, relative to the repository root.
 DEMO_SEQUENCE = Path("..") / "shared" / "data" / "kitti_odometry" / "sequences" / "06"
@@ -42,6 +45,7 @@ def demo_sequence() -> Path:
 
 def loop_table(result: dict) -> Table:
     """The paper's metric per selector: loop closure (m, %), and the ground-truth figures."""
+    from rich.table import Table
     t = Table(title=f"emse3 demo: {result['sequence']['name']} (rendered loop, exact ground "
                     "truth)", caption="loop closure: distance between the first and last "
                                       "estimated position, % of the estimated distance")
@@ -117,6 +121,7 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool, r
     Prints the paper's metric, the loop-closure error, per selector, with the end-point error,
     RPE, ATE and the KITTI devkit metric against the exact ground truth.
     """
+    from rich.console import Console
     err = Console(stderr=True)
     if resume:
         if kitti or overwrite or frames is not None or preset_name != "demo":
@@ -142,6 +147,7 @@ def demo_cmd(out: str, preset_name: str, frames, kitti: bool, overwrite: bool, r
 
 
 def _print_demo(result: dict, out: Path, err: Console) -> None:
+    from rich.console import Console
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=160)

@@ -3,17 +3,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
-from rich.console import Console
-from rich.table import Table
 
 from .. import __version__
 from ..errors import UserError
-from ..io.output import atomic_write_text, check_no_overlap, shown
-from ..evaluation import associate_tum, evaluate
-from ..io.trajectory import read_kitti, read_tum
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    import numpy as np
 
 # label, unit, key (order of the printed table)
 _ROWS = (
@@ -33,6 +31,7 @@ _ROWS = (
 
 
 def _fmt(v) -> str:
+    import numpy as np
     if v is None:
         return "n/a"
     if isinstance(v, (int, np.integer)):
@@ -47,6 +46,7 @@ JSON_MARK = "emse3 eval"
 def check_json_target(json_path: str, inputs: list[str], overwrite: bool) -> None:
     """Refuse a --json path that is an input, or an existing file emse3 eval did not write
     (unless ``overwrite``)."""
+    from ..io.output import check_no_overlap, shown
     check_no_overlap([json_path], inputs)
     p = Path(json_path)
     if not p.exists():
@@ -64,6 +64,8 @@ def check_json_target(json_path: str, inputs: list[str], overwrite: bool) -> Non
 
 def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read both files and pair their poses; returns (gt (N,4,4), est (N,4,4), extra info)."""
+    from ..evaluation import associate_tum
+    from ..io.trajectory import read_kitti, read_tum
     if fmt == "kitti":
         G = read_kitti(gt)
         E = read_kitti(est)
@@ -103,6 +105,10 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     alignment (as evo_ape) and the official KITTI odometry metric (100..800 m segments).
     Both trajectories are T_world_cam poses in metres, starting in the same world frame.
     """
+    from ..evaluation import evaluate
+    from ..io.output import atomic_write_text, shown
+    from rich.console import Console
+    from rich.table import Table
     try:
         if json_path is not None:
             check_json_target(json_path, [gt, est], overwrite)

@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .. import __version__
 from ..errors import UserError
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    from rich.console import Console
 
 
 def resolve_render_config(preset_name: str, config_path: str | None, frames: int | None,
@@ -51,6 +53,7 @@ def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool =
     same config is kept as it is. ``out`` must be new, empty or an earlier render (replaced with
     ``overwrite``; :func:`emse3_cli.io.output.prepare_output_dir`). Returns the render summary
     (plus ``reused``, ``wall_s``)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from ..io.output import prepare_output_dir, read_manifest
     from ..render import render_sequence, rendered_frames
     from ..render.path import LoopPath
@@ -105,6 +108,7 @@ def execute_render(cfg, out: Path, err: Console, workers: int = 2, reuse: bool =
 def render_cmd(out, preset_name, frames, seed, disparity_bias, config_path, workers,
                overwrite) -> None:
     """Render a stereo sequence of the built-in street loop with exact ground truth."""
+    from rich.console import Console
     err = Console(stderr=True)
     try:
         if frames is not None and frames < 2:

@@ -10,18 +10,16 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
-from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                           TimeElapsedColumn, TimeRemainingColumn)
-from rich.table import Table
 
 from .. import __version__
-from ..config import from_dict, read_yaml_mapping, to_dict
-from ..errors import RunFailed, UserError
-from ..io.output import shown
+from ..errors import RunFailed, UserError, shown
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    from rich.console import Console
+    from rich.table import Table
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: Least time between two checkpoints of a running pass, s (``EMSE3_CHECKPOINT_INTERVAL_S``
@@ -49,6 +47,7 @@ FAST_CONFIG = REPO_ROOT / "configs" / "run_fast.yaml"
 
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
+    from ..config import from_dict, read_yaml_mapping
     from ..run_config import RunConfig, fast_matcher
     config_path = effective_config_path(config_path, fast)
     if config_path is not None:
@@ -74,6 +73,7 @@ def _calib_line(seq) -> str:
 
 
 def _summary_table(rep: dict) -> Table:
+    from rich.table import Table
     t = Table(title=f"emse3 run: {shown(rep.get('sequence', {}).get('name', ''))} "
                     f"({rep['selector']}, {rep['detector']})")
     t.add_column("figure")
@@ -145,6 +145,7 @@ def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str |
                   cfgs: list) -> dict:
     """How a run was started, for its checkpoint (:mod:`emse3_cli.io.checkpoint`): absolute
     input paths, every resolved config, the frame count and the calibration values."""
+    from ..config import to_dict
     def absolute(p):
         return None if p is None else str(Path(p).expanduser().resolve())
     c = seq.calib
@@ -160,6 +161,7 @@ def reopen_sequence(launch: dict, where: Path):
     Returns (sequence, configs). Raises UserError naming ``where`` when the frames or the
     calibration differ from those the run started with.
     """
+    from ..config import from_dict
     from ..io.sequences import open_sequence
     from ..run_config import RunConfig
     seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"])
@@ -223,6 +225,9 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
     :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure).
     """
+    from ..config import to_dict
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
     from ..io.checkpoint import CHECKPOINT_NAME, Checkpointer
@@ -342,6 +347,7 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
 
 def _finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = None) -> dict:
     """The final files of one run folder (poses, covariances, top view, report.json ``status``)."""
+    import numpy as np
     from ..pipeline import build_report
     from ..plots_run import trajectory_top_view
     rep = build_report(result, seq)
@@ -371,6 +377,7 @@ def enforce_bridged_share(reports: list[dict], allow_bridged: bool) -> None:
 
 
 def print_summary(rep: dict, err: Console) -> None:
+    from rich.console import Console
     out_console = Console()
     if not out_console.is_terminal:
         out_console = Console(width=110)
@@ -433,6 +440,7 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     Ctrl-C (SIGINT) or SIGTERM stops at the end of the current frame with a valid partial
     result (exit 130 / 143); `emse3 run --resume OUT` continues it.
     """
+    from rich.console import Console
     err = Console(stderr=True)
     if resume is not None:
         given = [n for n, v in (("SEQUENCE", sequence), ("--calib", calib),

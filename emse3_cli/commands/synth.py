@@ -11,21 +11,18 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import click
-import yaml
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from .. import __version__
-from .. import synth as S
-from ..config import from_dict, override, read_yaml_mapping, to_dict
 from ..errors import UserError, shown
-from ..geometry import FILE_CONVENTION_TEXT
-from ..io.output import atomic_open, atomic_write_text, prepare_output_dir
 from .run import OVERWRITE_OPTION
+
+if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
+    from rich.console import Console
+    from rich.table import Table
+    from .. import synth as S
 
 #: every file an ``emse3 synth`` folder may hold (checked up front against a user's files).
 SYNTH_FILES = ("config_resolved.yaml", "trials.csv", "summary.csv", "README.md", "timing.csv",
@@ -70,6 +67,8 @@ def _parse_list(ctx, param, value: str | None):
 def _load_config(path: str | None) -> S.SynthConfig:
     """Code defaults, or a YAML of SynthConfig keys (``default_selector`` of a
     config_resolved.yaml is informational and skipped)."""
+    from .. import synth as S
+    from ..config import from_dict, read_yaml_mapping
     if path is None:
         return S.SynthConfig()
     data = read_yaml_mapping(path)
@@ -84,6 +83,7 @@ def _fmt(v: Any) -> Any:
 
 
 def _write_csv(path: Path, rows: Sequence[dict], columns: Sequence[str]) -> None:
+    from ..io.output import atomic_open
     with atomic_open(path, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         w.writeheader()
@@ -92,6 +92,8 @@ def _write_csv(path: Path, rows: Sequence[dict], columns: Sequence[str]) -> None
 
 
 def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: bool) -> str:
+    from .. import synth as S
+    from ..geometry import FILE_CONVENTION_TEXT
     figs = dict(_FIGURES)
     if timing:
         figs["fig3_timing.png"] = "Fig. 3 pair: median selector time vs hypotheses and vs landmarks"
@@ -142,6 +144,7 @@ def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: 
 
 
 def _table(summary: Sequence[dict], default: str) -> Table:
+    from rich.table import Table
     t = Table(title="emse3 synth: mean over trials (eq. 21, 22)", show_lines=False)
     for col, just in (("selector", "left"), ("outliers %", "right"), ("trans %", "right"),
                       ("rot %", "right"), ("trans med %", "right"), ("rot med %", "right"),
@@ -203,6 +206,10 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
     Ctrl-C (SIGINT) or SIGTERM stops after the next finished trial (exit 130 / 143);
     `emse3 synth --resume OUT` finishes the sweep.
     """
+    from .. import synth as S
+    from ..config import override
+    from ..io.output import prepare_output_dir
+    from rich.console import Console
     if resume is not None:
         given = [n for n, v in (("--out", out), ("--config", config_path), ("--ratios", ratios),
                                 ("--trials", trials), ("--hypotheses", hypotheses),
@@ -236,12 +243,14 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
 
 
 def _resolved(cfg: S.SynthConfig, chosen, default: str, n_proc: int) -> dict:
+    from ..config import to_dict
     return {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
             "workers": n_proc}
 
 
 def _write_status(od, resolved: dict, status: str, done: int, total: int, timing: bool,
                   **extra) -> None:
+    from ..io.output import atomic_write_text
     from ..io.results import config_hash, json_clean
     doc = {"status": status, "command": "synth", "emse3_version": __version__,
            "config_sha256": config_hash(resolved), "trials_done": done, "trials_total": total,
@@ -269,6 +278,11 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
     ``done_rows`` (``--resume``) the trials they hold are kept and not run again. SIGINT /
     SIGTERM stop at the next finished trial (status partial, trials.csv and summary.csv of the
     trials done; exit 130 / 143)."""
+    import yaml
+    from .. import synth as S
+    from ..io.output import atomic_write_text
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
     outdir = od.path
@@ -363,6 +377,8 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
 
 def resume_synth(out: str, err: Console) -> None:
     """``emse3 synth --resume OUT``: finish an interrupted sweep, keeping its finished trials."""
+    from .. import synth as S
+    from ..config import from_dict, read_yaml_mapping
     from ..io.output import reopen_output_dir
     from ..io.results import config_hash
     od = reopen_output_dir(out, "synth")

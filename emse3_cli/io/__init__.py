@@ -1,6 +1,29 @@
-"""Input/output at the edges: calibrations and stereo sequences on disk (cv2 and yaml live here)."""
-from .calibration import CalibrationFile, Rectifier, load_calibration, read_calibration, stereo_rectify
-from .sequences import LAYOUTS, Sequence, open_sequence, read_kitti_poses, read_tum
+"""Input/output at the edges: calibrations and stereo sequences on disk (cv2 and yaml live here).
+
+The names below are loaded on first use (PEP 562), so that importing a light submodule such as
+``emse3_cli.io.output`` does not import cv2 with the calibration and sequence readers.
+"""
+from __future__ import annotations
+
+import importlib
+
+#: public name -> the submodule that defines it
+_WHERE = {
+    "CalibrationFile": "calibration", "Rectifier": "calibration", "load_calibration": "calibration",
+    "read_calibration": "calibration", "stereo_rectify": "calibration",
+    "LAYOUTS": "sequences", "Sequence": "sequences", "open_sequence": "sequences",
+    "read_kitti_poses": "sequences", "read_tum": "sequences",
+}
 
 __all__ = ["Sequence", "open_sequence", "load_calibration", "read_calibration", "Rectifier",
            "CalibrationFile", "stereo_rectify", "read_kitti_poses", "read_tum", "LAYOUTS"]
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
