@@ -64,6 +64,13 @@ class MatcherConfig:
     klt_max_roundtrip_px: float = 0.5    # px, a track (stereo or temporal) must come back within
                                          # this distance when tracked back (left-right check,
                                          # forward-backward consistency)
+    klt_bucket_px: float | None = None   # px, klt: side of the square buckets that spread the
+                                         # corners (LIBVISO2's bucketing); None = no buckets
+    klt_bucket_max: int = 8              # 1, klt: strongest corners kept per bucket
+    klt_temporal_levels: int | None = None  # 1, klt: LK pyramid levels of the temporal track
+                                         # (t-1 -> t); None = klt_pyramid_levels
+    klt_lk_iterations: int = 30          # 1, klt: LK iterations per pyramid level at most
+    klt_lk_epsilon_px: float = 0.01      # px, klt: LK stops when an update is smaller
     parallel_detect: bool = True         # detect left and right in two threads
     min_image_size_px: int = 16          # px, smaller images yield no features
 
@@ -102,6 +109,11 @@ class MatcherConfig:
             raise ValueError("klt_quality_level must be in (0, 1), klt_min_distance_px >= 0")
         if not self.klt_max_roundtrip_px > 0:
             raise ValueError(f"klt_max_roundtrip_px must be > 0, got {self.klt_max_roundtrip_px}")
+        optional_positive(self, "klt_bucket_px")
+        at_least(self, 1, "klt_bucket_max", "klt_lk_iterations")
+        if self.klt_temporal_levels is not None:
+            at_least(self, 0, "klt_temporal_levels")
+        positive(self, "klt_lk_epsilon_px")
         optional_positive(self, "max_descriptor_distance")
         positive(self, "sift_contrast_threshold")
         require(-1.0 <= self.subpixel_min_zncc <= 1.0, "subpixel_min_zncc", self.subpixel_min_zncc,

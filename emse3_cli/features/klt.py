@@ -49,8 +49,27 @@ class KltTrack:
 _GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)
 
 
-def _lk_criteria() -> tuple:
-    return (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+def _lk_criteria(config: MatcherConfig) -> tuple:
+    return (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, int(config.klt_lk_iterations),
+            float(config.klt_lk_epsilon_px))
+
+
+def bucket(pts: np.ndarray, size: float, per_bucket: int) -> np.ndarray:
+    """Indices of the first ``per_bucket`` points in each ``size`` x ``size`` px bucket.
+
+    pts : array, shape (N, 2) px, strongest first (goodFeaturesToTrack's order), so the strongest
+    of each bucket are kept (LIBVISO2's bucketing spreads the features over the image). Returns
+    the kept indices in their original order, (M,).
+    """
+    if len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    cell = np.floor(np.asarray(pts, dtype=np.float64) / size).astype(np.int64)
+    key = cell[:, 1] * (int(cell[:, 0].max()) + 1) + cell[:, 0]
+    order = np.argsort(key, kind="stable")               # by bucket, strength order inside
+    k = key[order]
+    first = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    rank = np.arange(len(k)) - np.repeat(first, np.diff(np.r_[first, len(k)]))
+    return np.sort(order[rank < per_bucket])
 
 
 def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np.ndarray,
@@ -65,7 +84,7 @@ def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np
     if n == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=bool)
     w = int(config.klt_window_px)
-    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels if levels is None else levels), criteria=_lk_criteria(),
+    kw = dict(winSize=(w, w), maxLevel=int(config.klt_pyramid_levels if levels is None else levels), criteria=_lk_criteria(config),
               flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
     a = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
     g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
@@ -107,11 +126,20 @@ def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matc
     return obs, ok
 
 
-def _klt_cov(tr: KltTrack, obs: np.ndarray, config: MatcherConfig) -> np.ndarray:
-    """Eq. 18 covariances (K, 2, 2, 2) of stereo observations, with the frame's normalisation."""
+def _grammians(tr: KltTrack, obs: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """Eq. 18 Grammians (2K, 2, 2) of stereo observations (K, 4): left rows, then right rows."""
     r = config.grammian_radius_px
+    return np.concatenate([grammian_at(tr.left, obs[:, 0:2], r),
+                           grammian_at(tr.right, obs[:, 2:4], r)])
+
+
+def _klt_cov(tr: KltTrack, obs: np.ndarray, config: MatcherConfig,
+             G: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 18 covariances (K, 2, 2, 2) of stereo observations, with the frame's normalisation
+    (``G``: their :func:`_grammians`, when already at hand)."""
     k = len(obs)
-    G = np.concatenate([grammian_at(tr.left, obs[:, 0:2], r), grammian_at(tr.right, obs[:, 2:4], r)])
+    if G is None:
+        G = _grammians(tr, obs, config)
     cov = grammian_covariance(G, np.full(2 * k, tr.size_ref), config.feature_sigma_px,
                               config.grammian_min_eig_ratio, tr.size_ref, tr.strength_ref)
     return np.stack([cov[:k], cov[k:]], axis=1)
@@ -136,6 +164,8 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
                                     blockSize=int(config.klt_block_size_px))
         if c is None or len(c) == 0:
             return np.zeros((0, 2))
+        if config.klt_bucket_px is not None:
+            c = c[bucket(c.reshape(-1, 2), config.klt_bucket_px, config.klt_bucket_max)]
         r = int(config.klt_subpixel_radius_px)
         if r > 0:
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 0.01)
@@ -162,11 +192,10 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)), np.zeros((0, 0), np.float32),
                              n_left, 0, timings, tr)
-    r = config.grammian_radius_px
-    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
+    G = _grammians(tr, obs, config)
     strength = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
     tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9))
-    cov = _klt_cov(tr, obs, config)
+    cov = _klt_cov(tr, obs, config, G)     # the same Grammians, computed once
     t3 = time.perf_counter()
     timings["covariance"] = (t3 - t2) * 1e3
     timings["total"] = (t3 - t0) * 1e3
@@ -185,7 +214,7 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         raise ValueError(f"prev and curr images differ in size: {a.left.shape} vs {b.left.shape}")
     h, w = b.left.shape
     p0 = np.asarray(prev.obs[:, :2], dtype=np.float64)
-    p1, ok = _round_trip(a.left, b.left, p0, p0, config)
+    p1, ok = _round_trip(a.left, b.left, p0, p0, config, config.klt_temporal_levels)
     ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
     if config.max_temporal_motion_px is not None:
         ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
