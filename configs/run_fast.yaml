@@ -12,8 +12,8 @@ bias_correction: false       # subtract the second-order triangulation bias (ste
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
                              # with estimate_disparity_offset: the start value and prior centre
 estimate_disparity_offset: true  # on as in run.yaml: KLT points are sub-pixel in both images
-                             # (LK + row refinement), the noise model holds and the estimate is
-                             # stable (+0.2 px on KITTI 06, SIFT +0.19); ORB needed it off
+                             # (LK), the noise model holds and the estimate is stable (+0.3 px
+                             # on KITTI 06, SIFT +0.19); ORB needed it off
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
@@ -49,7 +49,8 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   epipolar_band_px: 2.0      # px, max |y_l - y_r| of a stereo match
   min_disparity_px: 0.5      # px, smallest accepted disparity
   max_disparity_px: 300.0    # px, largest accepted disparity
-  subpixel: true             # ZNCC + parabola + Gauss-Newton refinement of x_r
+  subpixel: true             # ZNCC + parabola + Gauss-Newton refinement of x_r (SIFT, ORB;
+                             # klt only with klt_row_refine)
   subpixel_patch_radius_px: 4  # px, correlation patch (2h+1)^2
   subpixel_search_px: 2      # px, integer shifts searched
   subpixel_iterations: 3     # 1, Gauss-Newton steps
@@ -65,9 +66,17 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   klt_min_distance_px: 8.0   # px, klt: minimum distance between two corners (spread)
   klt_block_size_px: 5       # px, klt: corner window; the constant feature size of eq. 18
   klt_subpixel_radius_px: 3  # px, klt: cornerSubPix half-window (0: off)
-  klt_window_px: 11          # px, klt: Lucas-Kanade window (11: 2x faster than 21, as accurate)
+  klt_window_px: 9           # px, klt: Lucas-Kanade window (9: faster than 11, as accurate)
   klt_pyramid_levels: 4      # 1, klt: LK pyramid levels (stereo from zero disparity needs 4)
   klt_max_roundtrip_px: 0.5  # px, klt: left-right and forward-backward round-trip tolerance
+  klt_bucket_px: 64.0        # px, klt: square buckets spreading the corners (LIBVISO2's
+                             # bucketing: about half the corners, the same accuracy); null = none
+  klt_bucket_max: 8          # 1, klt: strongest corners kept per bucket
+  klt_row_refine: false      # klt: ZNCC row refinement of LK's x_r (as SIFT's subpixel); off:
+                             # LK's own sub-pixel x_r was as accurate on every shared clip
+  klt_temporal_levels: null  # 1, klt: LK pyramid levels of the t-1 -> t track; null = as stereo
+  klt_lk_iterations: 30      # 1, klt: LK iterations per pyramid level at most
+  klt_lk_epsilon_px: 0.01    # px, klt: LK stops when an update is smaller than this
   parallel_detect: true      # detect left and right in two threads
   min_image_size_px: 16      # px, smaller images yield no features
 

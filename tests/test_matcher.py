@@ -401,7 +401,9 @@ def test_klt_forward_backward_check_rejects_a_shuffled_pair(kitti, klt_frames):
     left, right = kitti["imgs"][1]
     fs = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1), kitti["calib"],
                        cfg)
-    assert len(fs) > 100                                     # the frame itself is fine
+    # the frame itself has stereo matches (86 with the default buckets of 64 px x 8 corners,
+    # 107 without buckets): the check below is on tracks, not on an empty frame
+    assert len(fs) > 50
     real = len(match_frames(f0, f1, cfg))
     fooled = len(match_frames(f0, fs, cfg))
     assert fooled < 0.1 * real, (fooled, real)

@@ -59,14 +59,17 @@ class MatcherConfig:
     klt_block_size_px: int = 5           # px, corner-response window; also the constant
                                          # feature size s of eq. 18 for corners
     klt_subpixel_radius_px: int = 3      # px, cornerSubPix half-window (0: off)
-    klt_window_px: int = 11              # px, Lucas-Kanade window (odd)
+    klt_window_px: int = 9               # px, Lucas-Kanade window (odd)
     klt_pyramid_levels: int = 4          # 1, LK pyramid levels above the image (0: single level)
     klt_max_roundtrip_px: float = 0.5    # px, a track (stereo or temporal) must come back within
                                          # this distance when tracked back (left-right check,
                                          # forward-backward consistency)
-    klt_bucket_px: float | None = None   # px, klt: side of the square buckets that spread the
+    klt_bucket_px: float | None = 64.0   # px, klt: side of the square buckets that spread the
                                          # corners (LIBVISO2's bucketing); None = no buckets
     klt_bucket_max: int = 8              # 1, klt: strongest corners kept per bucket
+    klt_row_refine: bool = False         # klt: refine LK's x_r by the ZNCC row search of the
+                                         # descriptor modes (with ``subpixel``); False = LK's own
+                                         # sub-pixel x_r (as accurate on every shared clip)
     klt_temporal_levels: int | None = None  # 1, klt: LK pyramid levels of the temporal track
                                          # (t-1 -> t); None = klt_pyramid_levels
     klt_lk_iterations: int = 30          # 1, klt: LK iterations per pyramid level at most

@@ -1,10 +1,13 @@
 """Tracked corners, ``detector="klt"`` [ours] (the fast mode): no descriptors (METHOD.md section 1).
 
 Each frame detects its own corners on the left image (``cv2.goodFeaturesToTrack`` with a minimum
-distance for spread, refined by ``cv2.cornerSubPix``); stereo matches by pyramidal Lucas-Kanade
-left -> right, kept when the right -> left track returns within ``klt_max_roundtrip_px``
-(left-right consistency), inside the epipolar band and the disparity range, then x_r is refined on
-the row y_l (:mod:`emse3_cli.features.subpixel`, search +-1 px, minimum ZNCC). Temporal: the
+distance for spread, then at most ``klt_bucket_max`` of the strongest per ``klt_bucket_px``
+bucket, LIBVISO2's bucketing, refined by ``cv2.cornerSubPix``); stereo matches by pyramidal
+Lucas-Kanade left -> right, kept when the right -> left track returns within
+``klt_max_roundtrip_px`` (left-right consistency), inside the epipolar band and the disparity
+range; with ``klt_row_refine`` x_r is then refined on the row y_l
+(:mod:`emse3_cli.features.subpixel`, search +-1 px, minimum ZNCC), else LK's own sub-pixel x_r
+is kept (as accurate on every shared clip, issue 11). Temporal: the
 stereo points of t-1 are tracked prev-left -> curr-left by LK with the forward-backward round trip
 (back-and-forth consistency), and each tracked point gets its stereo observation at t by the same
 left -> right LK, started at the t-1 disparity; the quad is (stereo obs at t-1, stereo obs at t).
@@ -47,6 +50,11 @@ class KltTrack:
 
 
 _GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)
+
+
+def _row_refine(config: MatcherConfig) -> bool:
+    """Whether LK's x_r gets the ZNCC row refinement of the descriptor modes."""
+    return bool(config.subpixel and config.klt_row_refine)
 
 
 def _lk_criteria(config: MatcherConfig) -> tuple:
@@ -102,8 +110,9 @@ def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matc
     """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
 
     Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
-    disparity within [min, max], optional row refinement of x_r (``config.subpixel``, as the
-    descriptor modes: ZNCC + Gauss-Newton on the row y_l, minimum ZNCC).
+    disparity within [min, max], optional row refinement of x_r (``config.klt_row_refine`` and
+    ``config.subpixel``, as the descriptor modes: ZNCC + Gauss-Newton on the row y_l, minimum
+    ZNCC).
     """
     n = len(pl)
     if n == 0:
@@ -111,7 +120,7 @@ def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matc
     guess = np.column_stack([guess_xr, pl[:, 1]])
     pr, ok = _round_trip(tr.left, tr.right, pl, guess, config, levels)
     obs = np.concatenate([pl, pr], axis=1)
-    if config.subpixel and ok.any():
+    if _row_refine(config) and ok.any():
         xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
                                          config.subpixel_patch_radius_px, 1,
                                          config.subpixel_iterations)
@@ -176,7 +185,7 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
         return c.reshape(-1, 2).astype(np.float64)
 
     pl = corners()
-    sub = config.subpixel
+    sub = _row_refine(config)
     tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
                   R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0)
     t1 = time.perf_counter()
