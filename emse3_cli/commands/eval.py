@@ -13,6 +13,12 @@ from ..errors import UserError
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
     import numpy as np
 
+def evaluate(gt, est) -> dict:
+    """:func:`emse3_cli.evaluation.evaluate`, imported on first use (start-up time)."""
+    from ..evaluation import evaluate as _evaluate
+    return _evaluate(gt, est)
+
+
 # label, unit, key (order of the printed table)
 _ROWS = (
     ("frames", "", "frames"),
@@ -105,7 +111,6 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     alignment (as evo_ape) and the official KITTI odometry metric (100..800 m segments).
     Both trajectories are T_world_cam poses in metres, starting in the same world frame.
     """
-    from ..evaluation import evaluate
     from ..io.output import atomic_write_text, shown
     from rich.console import Console
     from rich.table import Table
