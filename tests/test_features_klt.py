@@ -1,11 +1,14 @@
-"""The fast mode's corner bucketing (emse3_cli.features.klt.bucket) against a plain loop."""
+"""The fast mode (emse3_cli.features.klt): corner bucketing against a plain loop, the motion
+prediction against projective geometry and against the ground truth of KITTI 06."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from emse3_cli.features.klt import bucket
-from emse3_cli.matcher import MatcherConfig
+from emse3_cli.features.klt import bucket, predict_left
+from emse3_cli.io.sequences import open_sequence
+from emse3_cli.matcher import MatcherConfig, Prediction, extract_frame, match_frames
+from emse3_cli.types import StereoCalib
 
 
 def _bucket_reference(pts, size, per_bucket):
@@ -46,3 +49,67 @@ def test_bucket_keeps_everything_when_the_cap_is_not_reached():
 def test_klt_knobs_are_validated(key, value):
     with pytest.raises(ValueError, match=key):
         MatcherConfig(detector="klt", **{key: value})
+
+
+# ---------------------------------------------------------------------------------------------
+# the temporal track started from a motion prediction
+# ---------------------------------------------------------------------------------------------
+
+CALIB = StereoCalib(f=700.0, cx=600.0, cy=180.0, baseline=0.5, width=1200, height=360)
+
+
+def _project(X, c):
+    return np.stack([c.f * X[:, 0] / X[:, 2] + c.cx, c.f * X[:, 1] / X[:, 2] + c.cy], axis=1)
+
+
+def test_predict_left_moves_points_as_the_motion_does():
+    rng = np.random.default_rng(3)
+    X = rng.uniform([-4, -1, 5], [4, 1, 30], size=(200, 3))       # points in camera t-1, m
+    xl = _project(X, CALIB)
+    d = CALIB.f * CALIB.baseline / X[:, 2]
+    obs = np.column_stack([xl, xl[:, 0] - d, xl[:, 1]])
+    ang = np.radians(2.0)                                          # camera t: yaw 2 deg, 1 m on
+    R = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [0.1, 0.0, 1.0]
+    Xt = (X - T[:3, 3]) @ R                                        # the same points in camera t
+    want = _project(Xt, CALIB)
+    got = predict_left(obs, Prediction(T, CALIB), (CALIB.height, CALIB.width))
+    inside = (want[:, 0] >= 0) & (want[:, 0] <= CALIB.width - 1) & (want[:, 1] >= 0) \
+        & (want[:, 1] <= CALIB.height - 1)
+    assert inside.sum() > 150
+    assert np.allclose(got[inside], want[inside], atol=1e-6)
+    assert np.array_equal(got[~inside], obs[~inside, :2])          # outside: the t-1 position
+    same = predict_left(obs, Prediction(np.eye(4), CALIB), (CALIB.height, CALIB.width))
+    assert np.allclose(same, obs[:, :2], atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def kitti012(shared_data):
+    seq = open_sequence(shared_data / "kitti_odometry" / "sequences" / "06")
+    poses = np.loadtxt(shared_data / "kitti_odometry" / "poses" / "06.txt").reshape(-1, 3, 4)
+    T = [np.vstack([p, [0, 0, 0, 1]]) for p in poses[:3]]
+    cfg = MatcherConfig(detector="klt")
+    frames = [extract_frame(*seq.load(i), seq.calib, cfg) for i in range(3)]
+    return seq.calib, cfg, frames, np.linalg.inv(T[0]) @ T[1], np.linalg.inv(T[1]) @ T[2]
+
+
+def test_predicted_tracks_agree_with_the_ground_truth(kitti012):
+    """Frames 1 -> 2 of KITTI 06 with the constant-velocity prediction (the ground-truth motion
+    0 -> 1): as many quads as without it, and their points move as the true motion 1 -> 2 says."""
+    calib, cfg, (_, f1, f2), T01, T12 = kitti012
+    plain = match_frames(f1, f2, cfg)
+    pred = match_frames(f1, f2, cfg, Prediction(T01, calib))
+    assert len(pred) >= 0.95 * len(plain) and len(pred) >= 200, (len(pred), len(plain))
+    # the tracked left points at t against the true projection of their t-1 stereo points (the
+    # ground truth itself is ~1.7 px off at this level, see test_matcher): as close as the
+    # tracks started at the t-1 positions
+    def err(m):
+        true = predict_left(m.prev, Prediction(T12, calib), (calib.height, calib.width))
+        return np.linalg.norm(m.curr[:, :2] - true, axis=1)
+    e_pred, e_plain = err(pred), err(plain)
+    assert np.median(e_pred) < 3.0 and np.mean(e_pred < 6.0) > 0.9, np.percentile(e_pred, [50, 90])
+    assert np.median(e_pred) <= np.median(e_plain) + 0.1
+    # and the tracks found from the prediction are the ones found from the t-1 positions
+    common = {tuple(np.round(r, 6)) for r in plain.prev} & {tuple(np.round(r, 6)) for r in pred.prev}
+    assert len(common) >= 0.9 * len(plain)

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..types import Matches, StereoCalib
-from .common import DETECTORS, FrameFeatures, MatcherConfig, _grey
+from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _grey
 from .covariance import grammian_at, grammian_covariance, sample_grammian, structure_tensor
 from .descriptors import extract_descriptors, match_descriptors
 from .klt import KltTrack, extract_klt, match_klt
@@ -36,7 +36,7 @@ from .subpixel import refine_disparity
 
 __all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames",
            "structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance", "refine_disparity",
-           "DETECTORS", "KINDS", "FeatureKind", "KltTrack"]
+           "DETECTORS", "KINDS", "FeatureKind", "KltTrack", "Prediction"]
 
 
 class FeatureKind(NamedTuple):
@@ -44,8 +44,10 @@ class FeatureKind(NamedTuple):
 
     extract: Callable[[np.ndarray, np.ndarray, MatcherConfig, float], FrameFeatures]
     # (grey left (H, W) uint8, grey right, config, perf_counter at the start) -> FrameFeatures
-    match: Callable[[FrameFeatures, FrameFeatures, MatcherConfig, Matches], Matches]
-    # (prev, curr, config, the empty Matches to return when nothing matches) -> Matches
+    match: Callable[[FrameFeatures, FrameFeatures, MatcherConfig, Matches, "Prediction | None"],
+                    Matches]
+    # (prev, curr, config, the empty Matches to return when nothing matches, an optional motion
+    # prediction) -> Matches
 
 
 #: detector name (``MatcherConfig.detector``) -> its feature kind; the keys equal DETECTORS'.
@@ -89,7 +91,8 @@ def extract_frame(left: np.ndarray, right: np.ndarray, calib: StereoCalib,
 
 
 def match_frames(prev: FrameFeatures, curr: FrameFeatures,
-                 config: MatcherConfig = MatcherConfig()) -> Matches:
+                 config: MatcherConfig = MatcherConfig(),
+                 prediction: Prediction | None = None) -> Matches:
     """Quad matches between two frames: by descriptors (SIFT, ORB) or by tracking (KLT).
 
     Descriptor kinds (:mod:`.descriptors`): a quad is kept when the left features of t-1 and t
@@ -99,12 +102,15 @@ def match_frames(prev: FrameFeatures, curr: FrameFeatures,
     and repeats of the same group pair keep the smallest descriptor distance. The procedure is
     symmetric: ``match_frames(curr, prev)`` yields the same quads with prev and curr swapped.
     KLT (:mod:`.klt`): the stereo points of t-1 tracked into t (forward-backward), each with its
-    stereo observation at t.
+    stereo observation at t; the track starts where ``prediction`` (e.g. the constant-velocity
+    motion) puts each point, or at its t-1 position without one.
 
     Parameters
     ----------
     prev, curr : FrameFeatures   frames t-1 and t, from :func:`extract_frame` with ``config``
     config : MatcherConfig
+    prediction : Prediction, optional   the predicted motion T_prev_curr and the calibration
+        (used by KLT to start its tracks; the descriptor kinds ignore it)
 
     Returns
     -------
@@ -119,4 +125,4 @@ def match_frames(prev: FrameFeatures, curr: FrameFeatures,
                              f"{config.detector!r}")
     empty = Matches(np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
                     np.zeros((0, 2, 2, 2)))
-    return KINDS[config.detector].match(prev, curr, config, empty)
+    return KINDS[config.detector].match(prev, curr, config, empty, prediction)

@@ -14,11 +14,12 @@ import cv2
 import numpy as np
 
 from ..checks import at_least, optional_positive, positive, require
+from ..types import StereoCalib
 
 if TYPE_CHECKING:
     from .klt import KltTrack
 
-__all__ = ["MatcherConfig", "FrameFeatures", "DETECTORS"]
+__all__ = ["MatcherConfig", "FrameFeatures", "DETECTORS", "Prediction"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -72,6 +73,8 @@ class MatcherConfig:
                                          # sub-pixel x_r (as accurate on every shared clip)
     klt_temporal_levels: int | None = None  # 1, klt: LK pyramid levels of the temporal track
                                          # (t-1 -> t); None = klt_pyramid_levels
+    klt_predicted_levels: int = 2        # 1, klt: LK pyramid levels of the t-1 -> t track when
+                                         # it starts from a motion prediction (match_frames)
     klt_lk_iterations: int = 30          # 1, klt: LK iterations per pyramid level at most
     klt_lk_epsilon_px: float = 0.01      # px, klt: LK stops when an update is smaller
     parallel_detect: bool = True         # detect left and right in two threads
@@ -114,6 +117,7 @@ class MatcherConfig:
             raise ValueError(f"klt_max_roundtrip_px must be > 0, got {self.klt_max_roundtrip_px}")
         optional_positive(self, "klt_bucket_px")
         at_least(self, 1, "klt_bucket_max", "klt_lk_iterations")
+        at_least(self, 0, "klt_predicted_levels")
         if self.klt_temporal_levels is not None:
             at_least(self, 0, "klt_temporal_levels")
         positive(self, "klt_lk_epsilon_px")
@@ -227,3 +231,16 @@ def _empty_frame(det: _Detector, n_left: int, n_right: int, timings: dict) -> Fr
     return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
                          np.zeros((0, det.desc_dim), det.desc_dtype), n_left, n_right, timings)
 
+
+
+class Prediction(NamedTuple):
+    """A motion prediction for :func:`emse3_cli.features.match_frames` (e.g. the constant-velocity
+    prior: the previous frame's motion).
+
+    T_prev_curr : array, shape (4, 4)   predicted pose of the camera at t in the camera frame at
+                                        t-1 (rectified left camera), metres
+    calib : StereoCalib                 to triangulate the t-1 points and project them into t
+    """
+
+    T_prev_curr: np.ndarray
+    calib: StereoCalib

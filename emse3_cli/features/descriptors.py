@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from ..types import Matches
-from .common import DETECTORS, FrameFeatures, MatcherConfig, _Detector, _empty_frame
+from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _Detector, _empty_frame
 from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
 
@@ -225,9 +225,10 @@ def extract_descriptors(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
 
 
 def match_descriptors(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
-                      empty: Matches) -> Matches:
+                      empty: Matches, prediction: Prediction | None = None) -> Matches:
     """Quads by temporal mutual-best descriptor matching (see
-    :func:`emse3_cli.features.match_frames`); ``empty`` is returned when nothing matches."""
+    :func:`emse3_cli.features.match_frames`); ``empty`` is returned when nothing matches.
+    ``prediction`` is not used (descriptors need no start)."""
     det = DETECTORS[config.detector]
     if len(prev) == 0 or len(curr) == 0:
         return empty

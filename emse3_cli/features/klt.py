@@ -25,11 +25,11 @@ import cv2
 import numpy as np
 
 from ..types import Matches
-from .common import DETECTORS, FrameFeatures, MatcherConfig, _empty_frame
+from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _empty_frame
 from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
 
-__all__ = ["KltTrack", "extract_klt", "match_klt"]
+__all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,10 +212,38 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
                          timings, tr)
 
 
+def predict_left(obs: np.ndarray, prediction: Prediction, shape: tuple[int, int]) -> np.ndarray:
+    """Where the stereo points of t-1 are predicted on the left image at t.
+
+    obs : array, shape (N, 4)   (x_l, y_l, x_r, y_r) at t-1, px; triangulated with the
+    prediction's calibration, moved by the inverse of T_prev_curr and projected. Points whose
+    prediction falls behind the camera (z < 0.1 m) or outside the ``shape`` (H, W) image keep
+    their t-1 position. Returns (N, 2) px.
+    """
+    c = prediction.calib
+    o = np.asarray(obs, dtype=np.float64)
+    d = np.maximum(o[:, 0] - o[:, 2], 1e-3)
+    z = c.f * c.baseline / d
+    P = np.stack([(o[:, 0] - c.cx) * z / c.f, (o[:, 1] - c.cy) * z / c.f, z], axis=1)
+    T = np.linalg.inv(np.asarray(prediction.T_prev_curr, dtype=np.float64))
+    Q = P @ T[:3, :3].T + T[:3, 3]
+    zq = Q[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.stack([c.f * Q[:, 0] / zq + c.cx, c.f * Q[:, 1] / zq + c.cy], axis=1)
+    h, w = shape
+    good = (zq > 0.1) & np.all(np.isfinite(u), axis=1) & (u[:, 0] >= 0) & (u[:, 0] <= w - 1) \
+        & (u[:, 1] >= 0) & (u[:, 1] <= h - 1)
+    return np.where(good[:, None], u, o[:, :2])
+
+
 def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
-               empty: Matches) -> Matches:
+              empty: Matches, prediction: Prediction | None = None) -> Matches:
     """Quads by tracking: prev-left points -> curr-left (LK, forward-backward), then curr-right
-    by LK along the row from the tracked point (started at the previous disparity)."""
+    by LK along the row from the tracked point (started at the previous disparity).
+
+    With a ``prediction`` the forward track starts where the predicted motion puts each point
+    (:func:`predict_left`), on ``klt_predicted_levels`` pyramid levels instead of
+    ``klt_temporal_levels`` (the track has little left to find)."""
     a, b = prev.tracking, curr.tracking
     if a is None or b is None or len(prev) == 0 or len(curr) == 0:
         return empty
@@ -223,7 +251,11 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         raise ValueError(f"prev and curr images differ in size: {a.left.shape} vs {b.left.shape}")
     h, w = b.left.shape
     p0 = np.asarray(prev.obs[:, :2], dtype=np.float64)
-    p1, ok = _round_trip(a.left, b.left, p0, p0, config, config.klt_temporal_levels)
+    if prediction is None:
+        p1, ok = _round_trip(a.left, b.left, p0, p0, config, config.klt_temporal_levels)
+    else:
+        guess = predict_left(prev.obs, prediction, (h, w))
+        p1, ok = _round_trip(a.left, b.left, p0, guess, config, config.klt_predicted_levels)
     ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
     if config.max_temporal_motion_px is not None:
         ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
