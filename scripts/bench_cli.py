@@ -98,6 +98,10 @@ def run_clip(version: Path, clip: Path, gt: Path | None, mode: str, out: Path) -
            "epe_pct": (rep.get("gt") or {}).get("end_point_error_pct"),
            "epe_m": (rep.get("gt") or {}).get("end_point_error_m"),
            "offset_px": rep.get("disparity_offset_px"), "bridged": rep["bridged_frames"],
+           "distance_m": rep.get("distance_m"),
+           "rpe_trans_m": (rep.get("gt") or {}).get("rpe_trans_rmse_m"),
+           "rpe_rot_deg": (rep.get("gt") or {}).get("rpe_rot_rmse_deg"),
+           "ate_m": (rep.get("gt") or {}).get("ate_rmse_m"),
            "poses": (out / "poses.txt").read_text()}
     shutil.rmtree(out)
     return row
@@ -210,8 +214,13 @@ def main() -> None:
                             extra = f", end point vs SIFT {d:.3f} m"
                         epe = ("n/a" if r["epe_m"] is None
                                else f"{r['epe_m']:.3f} m ({r['epe_pct']:.3f} %)")
-                        print(f"  {cname:>20s} {name:>16s} {m:>5s}: EPE {epe}{extra}, "
-                              f"{r['fps_cmd']:.2f} fps, bridged {r['bridged']}", flush=True)
+                        more = ("" if r["rpe_trans_m"] is None else
+                                f", RPE {r['rpe_trans_m']:.4f} m / {r['rpe_rot_deg']:.4f} deg, "
+                                f"ATE {r['ate_m']:.4f} m")
+                        print(f"  {cname:>20s} {name:>16s} {m:>5s}: EPE {epe}{extra}{more}, "
+                              f"path {r['distance_m']:.3f} m, {r['fps_cmd']:.2f} fps, "
+                              f"{r['cpu_s_per_frame']:.3f} CPU s/frame, bridged {r['bridged']}",
+                              flush=True)
         if a.json:
             def strip(x):                     # the pose texts stay out of the JSON
                 if isinstance(x, dict):
