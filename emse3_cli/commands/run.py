@@ -350,6 +350,7 @@ def _finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = 
     import numpy as np
     from ..pipeline import build_report
     from ..plots_run import trajectory_top_view
+    od.claim("poses.txt", "trajectory_tum.txt", "covariances.npz", "trajectory_top.png")
     rep = build_report(result, seq)
     share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated
     rep.update(bridged_share=share, max_bridged_share=cfg.max_bridged_share,

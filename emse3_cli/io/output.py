@@ -215,6 +215,17 @@ class OutputDir:
             self._write_manifest()
         return self.path / name
 
+    def claim(self, *names: str) -> None:
+        """Record several names in the manifest with one write, before any of them is written
+        (each manifest write is an fsynced atomic write: a run's eleven names cost ~0.1 s one
+        by one)."""
+        for name in names:
+            self._claim(name)
+        new = [n for n in dict.fromkeys(names) if n not in self._files]
+        if new:
+            self._files.extend(new)
+            self._write_manifest()
+
     def subdir(self, name: str) -> Path:
         """Record a sub-folder (itself a result folder with its own manifest) and return its path."""
         self._claim(name)

@@ -147,6 +147,8 @@ class ResultWriter:
         self._head = {"status": "partial", "command": "run", "emse3_version": __version__,
                       "config_sha256": config_hash(config_dict), **(meta or {})}
         self._rows = 0
+        out.claim("report.json", "config_resolved.yaml", "README.md", "frames.csv",
+                  "poses_partial.txt")
         self.write_report({}, "partial")
         atomic_write_text(out.file("config_resolved.yaml"),
                           "# emse3 run: resolved configuration (units in configs/run.yaml)\n"
@@ -202,6 +204,7 @@ class ResultWriter:
                           ("motion_covs", result.motion_covs)):
             if not np.all(np.isfinite(arr)):
                 raise RuntimeError(f"internal error: non-finite values in {name}")
+        self.dir.claim("poses.txt", "trajectory_tum.txt", "covariances.npz")
         with atomic_open(self.dir.file("poses.txt")) as fh:
             write_kitti(fh, result.poses)
         (self.out / "poses_partial.txt").unlink(missing_ok=True)
