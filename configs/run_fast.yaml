@@ -12,8 +12,8 @@ bias_correction: false       # subtract the second-order triangulation bias (ste
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
                              # with estimate_disparity_offset: the start value and prior centre
 estimate_disparity_offset: true  # on as in run.yaml: KLT points are sub-pixel in both images
-                             # (LK), the noise model holds and the estimate is stable (+0.3 px
-                             # on KITTI 06, SIFT +0.19); ORB needed it off
+                             # (LK), the noise model holds and the estimate is stable (+0.22 px
+                             # on KITTI 06, SIFT +0.20); ORB needed it off
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
