@@ -16,10 +16,17 @@ estimate_disparity_offset: true  # on as in run.yaml: KLT points are sub-pixel i
                              # on KITTI 06, SIFT +0.20); ORB needed it off
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
-disparity_offset_max_px: 1.0       # px, the estimate is clamped to +- this
+disparity_offset_max_px: 5.0       # px, sanity bound of the estimate (+- this; not a clamp in use)
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it
+disparity_offset_max_depth_baselines: null  # baselines, only landmarks nearer than this many
+                             # baselines (disparity > f / this) inform the offset; null: all
 disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
                              # is larger (noise model violated) do not inform it
+disparity_sigma_px: 0.0      # px, sigma of a systematic disparity error beyond the per-feature
+                             # noise, added to eq. 16 as x_r variance: a far point's covariance
+                             # grows along its ray by z^2 sigma / (f b), so it informs rotation by
+                             # its bearing (pipeline.add_disparity_variance)
+disparity_sigma_from_offset: false  # also add the self-calibrated offset's variance to that term
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 max_depth_baselines: 40.0    # baselines, drop landmarks farther than this many baselines (40 b =
                              # 21.5 m on KITTI, 4.4 m on EuRoC; ORB-SLAM2's close-point rule): far
