@@ -193,7 +193,8 @@ class OffsetEstimator:
     start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, sanity bound; px
     min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t are used
     max_chi2_dof : float   the noise-model check above
-    block : int   frames per block of the batch-means sigma
+    block : int   frames: before 3 frames the variance is the curvature bound times this, and
+        at least 3 x this many frames must inform the estimate before it counts as converged
     converged_sigma_px : float   sigma below which the estimate counts as converged, px
     """
 
@@ -214,10 +215,10 @@ class OffsetEstimator:
         self.skipped = 0
         self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
         self.d_k: list[float] = []   # per-frame minimum δ_k, px
-        self.f_k: list[int] = []     # frame counter of each entry (for the blocks)
         self.n_updates = 0           # update calls (estimated frames) so far
         self.value = start_px
-        self.converged_at: int | None = None   # frame counter at which sigma fell below the bound
+        self.converged_at: int | None = None   # update count at which sigma fell below the bound
+        self._variance = self._variance_of(np.ones(0))   # changes only with the evidence
 
     @property
     def frames(self) -> int:
@@ -234,15 +235,14 @@ class OffsetEstimator:
             est = float((self.w0 * self.d0 + np.sum(w * a * d)) / (self.w0 + np.sum(w * a)))
         return est, w
 
-    @property
-    def variance(self) -> float:
-        """The estimate's variance, px^2: the larger of the curvature bound and the spread of
-        the frames' minima corrected for their correlation (class docstring)."""
+    def _variance_of(self, w: np.ndarray) -> float:
+        """The estimate's variance, px^2, for the Huber weights ``w`` of the frames at δ̂: the
+        larger of the curvature bound and the spread of the frames' minima corrected for their
+        correlation (class docstring)."""
         a = np.asarray(self.a_k)
         if len(a) < 3:
             return self.block / (self.w0 + float(np.sum(a)))
         d = np.asarray(self.d_k)
-        _, w = self._combine(a, d, self.value)
         v_curv = 1.0 / (self.w0 + float(np.sum(w * a)))
         W = w * a / np.sum(w * a)
         r = d - float(np.sum(W * d))
@@ -255,6 +255,24 @@ class OffsetEstimator:
         return max(v_curv, v_ar)
 
     @property
+    def variance(self) -> float:
+        """The estimate's variance, px^2 (:meth:`_variance_of` at the current estimate)."""
+        return self._variance
+
+    def add(self, d_k: float, a_k: float) -> float:
+        """Add one frame's parabola (minimum ``d_k`` px, curvature ``a_k`` 1/px^2) and update
+        δ̂, its variance and the convergence; returns δ̂."""
+        self.a_k.append(float(a_k))
+        self.d_k.append(float(d_k))
+        est, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
+        self.value = float(np.clip(est, -self.max, self.max))
+        self._variance = self._variance_of(w)
+        if self.converged_at is None and len(self.a_k) >= 3 * self.block \
+                and self.sigma < self.converged_sigma:
+            self.converged_at = self.n_updates
+        return self.value
+
+    @property
     def sigma(self) -> float:
         """sqrt(:attr:`variance`), px."""
         return float(np.sqrt(self.variance))
@@ -264,7 +282,7 @@ class OffsetEstimator:
         return self.converged_at is not None
 
     #: what changes as frames are added (:meth:`state`, :meth:`restore`)
-    _STATE = ("skipped", "a_k", "d_k", "f_k", "n_updates", "value", "converged_at")
+    _STATE = ("skipped", "a_k", "d_k", "n_updates", "value", "converged_at")
 
     def state(self) -> dict:
         """The accumulated evidence (plain floats, ints and lists), for a checkpoint."""
@@ -276,6 +294,8 @@ class OffsetEstimator:
         for k in self._STATE:
             v = state[k]
             setattr(self, k, list(v) if isinstance(v, list) else v)
+        _, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
+        self._variance = self._variance_of(w)
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:
@@ -314,15 +334,7 @@ class OffsetEstimator:
         if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
             self.skipped += 1   # residuals beyond the noise model: the profile is biased
             return self.value
-        self.a_k.append(float(a))
-        self.d_k.append(float(-b / (2 * a)))
-        self.f_k.append(self.n_updates)
-        est, _ = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
-        self.value = float(np.clip(est, -self.max, self.max))
-        if self.converged_at is None and len(self.a_k) >= 3 * self.block \
-                and self.sigma < self.converged_sigma:
-            self.converged_at = self.n_updates
-        return self.value
+        return self.add(-b / (2 * a), a)
 
 
 def _finite(*arrays) -> bool:
@@ -530,8 +542,7 @@ class Tracker:
             sig_used, conv_used = self._offset_sigma(), self.offset.converged
         var_sys = cfg.disparity_sigma_px ** 2 + (sig_used ** 2
                                                  if cfg.disparity_sigma_from_offset else 0.0)
-        lkey = ("landmarks", d_used, var_sys, self.max_depth, mc.min_disparity_px,
-                cfg.bias_correction)
+        lkey = ("landmarks", d_used, var_sys, self.max_depth, cfg.bias_correction)  # one matcher
         if shared is not None and lkey in shared:
             matches, m_est, lms = shared[lkey]
         else:
@@ -741,6 +752,8 @@ def run_trackers(seq, configs: list[RunConfig],
     n = len(seq)
     trackers = [Tracker(c, calib, n, None if on_estimate is None else
                         (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
+    follows = [shared_offset and i > 0 and _same_offset_settings(c, configs[0])
+               for i, c in enumerate(configs)]
     prefetch = configs[0].prefetch
     prev_feat: FrameFeatures | None = None
     front_ms = 0.0
@@ -803,12 +816,12 @@ def run_trackers(seq, configs: list[RunConfig],
             t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
             front_ms += t["front"]
             cache: dict = {}                     # landmarks and hypotheses of this frame
-            lead = trackers[0]
-            lead_offset = (lead.offset.value, lead._offset_sigma(), lead.offset.converged)
+            lead = trackers[0]                   # its offset as it stands before frame k
+            lead_offset = ((lead.offset.value, lead._offset_sigma(), lead.offset.converged)
+                           if any(follows) else None)
             for i, tr in enumerate(trackers):
-                follow = shared_offset and i > 0 and _same_offset_settings(tr.cfg, lead.cfg)
                 rec = tr.step(k, ts, raw_matches, counts, dict(t), shared=cache,
-                              offset=lead_offset if follow else None)
+                              offset=lead_offset if follows[i] else None)
                 if on_frame is not None:
                     on_frame(i, rec)
             tk = time.perf_counter()
@@ -817,10 +830,15 @@ def run_trackers(seq, configs: list[RunConfig],
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    wall = wall0 + time.perf_counter() - run_t0
+    return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+
+
+def _results(trackers: list, timestamps, wall_s: float, front_ms: float) -> list[RunResult]:
+    """Each tracker's RunResult; with one tracker ``wall_s`` is its wall time, with several the
+    shared front end's time plus its own (what a run of that tracker alone would have taken)."""
     if len(trackers) == 1:
-        return [trackers[0].result(seq.timestamps, wall)]
-    return [tr.result(seq.timestamps, (front_ms + tr.own_ms) * 1e-3) for tr in trackers]
+        return [trackers[0].result(timestamps, wall_s)]
+    return [tr.result(timestamps, (front_ms + tr.own_ms) * 1e-3) for tr in trackers]
 
 
 def run_sequence(seq, config: RunConfig = RunConfig(),
@@ -850,13 +868,11 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
 
 def results_from_state(seq, configs: list[RunConfig], state: PassState) -> list[RunResult]:
     """The (partial) results a checkpointed pass holds: frames 0 .. next_frame-1 of each tracker."""
-    out = []
+    trackers = []
     for cfg, st in zip(configs, state.trackers):
-        tr = Tracker(cfg, seq.calib, len(seq))
-        tr.restore(st)
-        wall = state.wall_s if len(configs) == 1 else (state.front_ms + tr.own_ms) * 1e-3
-        out.append(tr.result(seq.timestamps, wall))
-    return out
+        trackers.append(Tracker(cfg, seq.calib, len(seq)))
+        trackers[-1].restore(st)
+    return _results(trackers, seq.timestamps, state.wall_s, state.front_ms)
 
 
 def build_report(result: RunResult, seq=None) -> dict:

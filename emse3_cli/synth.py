@@ -609,8 +609,16 @@ def n_workers(requested: int) -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _sort_key(row: dict, order: dict[str, int]):
-    return (row["outlier_ratio"], row["trial"], order.get(row["selector"], 0))
+def sort_rows(rows: list[dict[str, Any]], selectors: Sequence[str]) -> list[dict[str, Any]]:
+    """``rows`` sorted in place by outlier ratio, trial, then the order of ``selectors``."""
+    order = {s: i for i, s in enumerate(selectors)}
+    rows.sort(key=lambda r: (r["outlier_ratio"], r["trial"], order.get(r["selector"], 0)))
+    return rows
+
+
+def trial_keys(rows: Iterable[dict[str, Any]]) -> set[tuple[float, int]]:
+    """The (outlier_ratio, trial) pairs the rows hold: the finished trials."""
+    return {(float(r["outlier_ratio"]), int(r["trial"])) for r in rows}
 
 
 from .interrupts import children_ignore_sigint  # noqa: E402
@@ -634,7 +642,6 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
     done = {(float(r), int(k)) for r, k in skip}
     tasks = [(cfg, r, k, tuple(selectors)) for r in cfg.ratios for k in range(cfg.trials)
              if (float(r), k) not in done]
-    order = {s: i for i, s in enumerate(selectors)}
     rows: list[dict[str, Any]] = []
     if workers <= 1:
         for t in tasks:
@@ -659,8 +666,7 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
                 for f in futures:
                     f.cancel()
                 raise
-    rows.sort(key=lambda r: _sort_key(r, order))
-    return rows
+    return sort_rows(rows, selectors)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -35,3 +35,14 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True, deadline=None)
 settings.register_profile("explore", deadline=None)
 settings.load_profile(__import__("os").environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def render_demo_clip(tmp_path_factory, frames: int) -> Path:
+    """The first ``frames`` frames of the built-in demo loop, rendered as the folder `emse3 run`
+    reads (with its exact ground truth)."""
+    from dataclasses import replace
+
+    from emse3_cli.render import preset, render_sequence
+    out = tmp_path_factory.mktemp("demo_clip") / "clip"
+    render_sequence(replace(preset("demo"), frames=frames), out, workers=2)
+    return out

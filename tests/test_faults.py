@@ -16,24 +16,20 @@ import json
 import os
 import subprocess
 import sys
-import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from emse3_cli.io.trajectory import read_kitti
-from emse3_cli.render import preset, render_sequence
+from conftest import render_demo_clip
 
 N_FRAMES = 8
 
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("faults") / "clip"
-    render_sequence(replace(preset("demo"), frames=N_FRAMES), out, workers=2)
-    return out
+    return render_demo_clip(tmp_path_factory, N_FRAMES)
 
 
 class Tmpfs:

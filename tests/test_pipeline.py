@@ -203,13 +203,10 @@ def test_offset_estimator_ignores_a_still_camera():
 
 
 def _feed(est, d_k, a_k):
-    """Per-frame parabola minima and curvatures as :meth:`OffsetEstimator.update` keeps them."""
+    """Per-frame parabola minima and curvatures, as :meth:`OffsetEstimator.update` adds them."""
     for d, a in zip(d_k, a_k):
         est.n_updates += 1
-        est.a_k.append(float(a))
-        est.d_k.append(float(d))
-        est.f_k.append(est.n_updates)
-        est.value, _ = est._combine(np.asarray(est.a_k), np.asarray(est.d_k), est.value)
+        est.add(d, a)
 
 
 def test_offset_estimate_shrugs_off_frames_that_disagree():

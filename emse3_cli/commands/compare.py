@@ -28,7 +28,8 @@ import click
 from .. import __version__
 from ..errors import UserError, shown
 from .run import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
-                  effective_config_path, enforce_bridged_share, execute_runs, load_run_config)
+                  effective_config_path, enforce_bridged_share, execute_runs, load_run_config,
+                  resume_alone)
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
     from rich.console import Console
@@ -221,10 +222,7 @@ def resume_compare(out: str, err: Console, command: str = "compare") -> dict | N
         err.print(f"{shown(folder)}: the comparison is complete; nothing to resume",
                   markup=False, highlight=False)
         return None
-    launch, state = load_checkpoint(folder / CHECKPOINT_NAME)
-    if launch.get("command") != command:
-        raise UserError(f"{shown(folder / CHECKPOINT_NAME)}: is a checkpoint of emse3 "
-                        f"{launch.get('command')} (resume it with that command)")
+    launch, state = load_checkpoint(folder / CHECKPOINT_NAME, command)
     seq, cfgs = reopen_sequence(launch, folder)
     selectors = list(launch["selectors"])
     run_ods = [reopen_output_dir(folder / sel, "run") for sel in selectors]
@@ -342,13 +340,9 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     if not out_console.is_terminal:
         out_console = Console(width=160)
     if resume is not None:
-        given = [n for n, v in (("SOURCES", sources or None), ("--selectors", selectors),
-                                ("--calib", calib), ("--config", config_path), ("--gt", gt),
-                                ("--out", out), ("--frame", frame), ("--fast", fast or None),
-                                ("--overwrite", overwrite or None)) if v is not None]
-        if given:
-            raise click.UsageError(f"--resume OUT continues a comparison as it was started; drop "
-                                   f"{', '.join(given)}")
+        resume_alone("a comparison", SOURCES=sources, selectors=selectors, calib=calib,
+                     config=config_path, gt=gt, out=out, frame=frame, fast=fast,
+                     overwrite=overwrite)
         result = resume_compare(resume, err)
         if result is not None:
             print_compare(result, out_console, err)

@@ -148,11 +148,14 @@ def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str |
     from ..config import to_dict
     def absolute(p):
         return None if p is None else str(Path(p).expanduser().resolve())
-    c = seq.calib
     return {"command": command, "sequence": absolute(sequence), "calib": absolute(calib),
             "gt": absolute(gt), "configs": [to_dict(cfg) for cfg in cfgs], "frames": len(seq),
-            "calib_values": [float(c.f), float(c.cx), float(c.cy), float(c.baseline),
-                             int(c.width), int(c.height)]}
+            "calib_values": _calib_values(seq.calib)}
+
+
+def _calib_values(c) -> list:
+    """The rectified calibration as plain numbers (f, cx, cy, baseline, width, height)."""
+    return [float(c.f), float(c.cx), float(c.cy), float(c.baseline), int(c.width), int(c.height)]
 
 
 def reopen_sequence(launch: dict, where: Path):
@@ -165,9 +168,7 @@ def reopen_sequence(launch: dict, where: Path):
     from ..io.sequences import open_sequence
     from ..run_config import RunConfig
     seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"])
-    c = seq.calib
-    now = [float(c.f), float(c.cx), float(c.cy), float(c.baseline), int(c.width), int(c.height)]
-    if len(seq) != launch["frames"] or now != list(launch["calib_values"]):
+    if len(seq) != launch["frames"] or _calib_values(seq.calib) != list(launch["calib_values"]):
         raise UserError(f"{shown(launch['sequence'])}: has changed since the run in "
                         f"{shown(where)} started ({launch['frames']} frames then, {len(seq)} "
                         "now, or another calibration); start it again with --overwrite")
@@ -193,10 +194,7 @@ def resume_run(out: str, err: Console) -> dict:
                   highlight=False)
         rep["out"] = str(folder)
         return rep
-    launch, state = load_checkpoint(folder / CHECKPOINT_NAME)
-    if launch.get("command") != "run":
-        raise UserError(f"{shown(folder / CHECKPOINT_NAME)}: is a checkpoint of emse3 "
-                        f"{launch.get('command')} (resume it with that command)")
+    launch, state = load_checkpoint(folder / CHECKPOINT_NAME, "run")
     seq, cfgs = reopen_sequence(launch, folder)
     err.print(f"emse3 {__version__} run --resume: {shown(seq.name)} from frame "
               f"{state.next_frame} of {len(seq)} -> {shown(folder)}", markup=False,
@@ -288,11 +286,9 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                             w.write_report({"checkpoint_frames": ckpt.frames_saved}, "partial")
 
                 t_start = time.perf_counter()
-                hook = {} if on_estimate is None else {"on_estimate": on_estimate}
-                if shared_offset:
-                    hook["shared_offset"] = True
                 results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
-                                       on_boundary=on_boundary, **hook)
+                                       on_boundary=on_boundary, on_estimate=on_estimate,
+                                       shared_offset=shared_offset)
             for cfg, od, writer, result in zip(cfgs, ods, writers, results):
                 reps.append(_finish_run(seq, cfg, od, writer, result, "complete"))
             if ckpt is not None:
@@ -368,6 +364,17 @@ def _finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = 
     rep = writer.write_report(rep, status)
     rep["out"] = str(od.path)
     return rep
+
+
+def resume_alone(what: str, **given) -> None:
+    """click.UsageError unless ``--resume`` came alone: it continues ``what`` as it was
+    started. ``given``: option name (``_`` for ``-``; upper case for an argument) -> value
+    (None or False when not given)."""
+    named = [n if n.isupper() else "--" + n.replace("_", "-")
+             for n, v in given.items() if not (v is None or v is False or v == ())]
+    if named:
+        raise click.UsageError(f"--resume OUT continues {what} as it was started; drop "
+                               f"{', '.join(named)}")
 
 
 def enforce_bridged_share(reports: list[dict], allow_bridged: bool) -> None:
@@ -448,13 +455,8 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     from rich.console import Console
     err = Console(stderr=True)
     if resume is not None:
-        given = [n for n, v in (("SEQUENCE", sequence), ("--calib", calib),
-                                ("--config", config_path), ("--gt", gt), ("--out", out),
-                                ("--selector", selector), ("--fast", fast or None),
-                                ("--overwrite", overwrite or None)) if v is not None]
-        if given:
-            raise click.UsageError(f"--resume OUT continues a run as it was started; drop "
-                                   f"{', '.join(given)}")
+        resume_alone("a run", SEQUENCE=sequence, calib=calib, config=config_path, gt=gt, out=out,
+                     selector=selector, fast=fast, overwrite=overwrite)
         rep = resume_run(resume, err)
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder (or --resume OUT)")

@@ -211,15 +211,10 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
     from ..io.output import prepare_output_dir
     from rich.console import Console
     if resume is not None:
-        given = [n for n, v in (("--out", out), ("--config", config_path), ("--ratios", ratios),
-                                ("--trials", trials), ("--hypotheses", hypotheses),
-                                ("--landmarks", landmarks), ("--selectors", selectors),
-                                ("--workers", workers), ("--seed", seed),
-                                ("--timing", timing or None), ("--overwrite", overwrite or None))
-                 if v is not None]
-        if given:
-            raise click.UsageError(f"--resume OUT finishes a sweep as it was started; drop "
-                                   f"{', '.join(given)}")
+        from .run import resume_alone
+        resume_alone("a sweep", out=out, config=config_path, ratios=ratios, trials=trials,
+                     hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
+                     workers=workers, seed=seed, timing=timing, overwrite=overwrite)
         resume_synth(resume, Console(stderr=True))
         return
     if out is None:
@@ -295,7 +290,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
                       header + yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None))
     n_tasks = len(cfg.ratios) * cfg.trials
     done_rows = list(done_rows or [])
-    skip = {(float(r["outlier_ratio"]), int(r["trial"])) for r in done_rows}
+    skip = S.trial_keys(done_rows)
     _write_status(od, resolved, "partial", len(skip), n_tasks, timing)
     journal = od.file(JOURNAL)
     if done_rows:        # rebuild the journal from what was read (drops a torn last line)
@@ -308,6 +303,15 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
     t_start = time.perf_counter()
     rows = list(done_rows)
     stop = StopRequest()
+
+    def write_tables() -> list[dict]:
+        """trials.csv and summary.csv of the trials in ``rows``; returns the summary."""
+        S.sort_rows(rows, chosen)
+        _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
+        summary = S.summarize(rows, cfg.failure_pct)
+        _write_csv(od.file("summary.csv"), summary, S.SUMMARY_COLUMNS)
+        return summary
+
     try:
         with stop, journal.open("a", encoding="utf-8") as fh, Progress(
                 TextColumn("[bold]synth[/]"), BarColumn(), MofNCompleteColumn(),
@@ -324,10 +328,8 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
 
             S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial, skip=skip)
     except Interrupted as e:
-        rows.sort(key=lambda r: (r["outlier_ratio"], r["trial"], list(chosen).index(r["selector"])))
-        done = len({(r["outlier_ratio"], r["trial"]) for r in rows})
-        _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
-        _write_csv(od.file("summary.csv"), S.summarize(rows, cfg.failure_pct), S.SUMMARY_COLUMNS)
+        write_tables()
+        done = len(S.trial_keys(rows))
         hint = f"emse3 synth --resume {shown(outdir)}"
         _write_status(od, resolved, "partial", done, n_tasks, timing,
                       interrupted_by=signal_name(e.signum), resume=hint)
@@ -335,15 +337,10 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
                           f"{shown(outdir)} holds them (status.json partial; trials.csv and "
                           f"summary.csv of the trials done); resume with: {hint}") from None
     except Exception as e:
-        _write_status(od, resolved, "failed", len({(r["outlier_ratio"], r["trial"])
-                                                     for r in rows}), n_tasks, timing,
+        _write_status(od, resolved, "failed", len(S.trial_keys(rows)), n_tasks, timing,
                       error=f"{type(e).__name__}: {e}")
         raise
-    order = {name: i for i, name in enumerate(chosen)}
-    rows.sort(key=lambda r: (r["outlier_ratio"], r["trial"], order[r["selector"]]))
-    _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
-    summary = S.summarize(rows, cfg.failure_pct)
-    _write_csv(od.file("summary.csv"), summary, S.SUMMARY_COLUMNS)
+    summary = write_tables()
 
     from .. import plots
     plots.synth_errors(summary, od.file("fig2_errors.png"), default=default)
@@ -403,7 +400,7 @@ def resume_synth(out: str, err: Console) -> None:
         raise UserError(f"{shown(cfg_path)}: changed since the sweep started (its hash differs "
                         "from status.json's); start it again with --overwrite")
     rows = read_journal(folder / JOURNAL)
-    err.print(f"emse3 {__version__} synth --resume: {len({(r['outlier_ratio'], r['trial']) for r in rows})} "
+    err.print(f"emse3 {__version__} synth --resume: {len(S.trial_keys(rows))} "
               f"of {len(cfg.ratios) * cfg.trials} trials done -> {shown(folder)}", markup=False,
               highlight=False)
     execute_synth(od, cfg, chosen, default, n_proc, bool(status.get("timing")), err,

@@ -67,12 +67,13 @@ class Checkpointer:
         self.path.unlink(missing_ok=True)
 
 
-def load_checkpoint(path: Path) -> tuple[dict, Any]:
-    """(launch, PassState) of a checkpoint.
+def load_checkpoint(path: Path, command: str) -> tuple[dict, Any]:
+    """(launch, PassState) of a checkpoint written by emse3 ``command``.
 
     Raises
     ------
-    UserError   the file is missing, unreadable, not an emse3 checkpoint or of another version.
+    UserError   the file is missing, unreadable, not an emse3 checkpoint, of another version, or
+        of another command.
     """
     path = Path(path)
     if not path.is_file():
@@ -90,4 +91,8 @@ def load_checkpoint(path: Path) -> tuple[dict, Any]:
         raise UserError(f"{shown(path)}: was written by emse3 {doc.get('emse3_version')}, this "
                         f"is {__version__} (resume with that version, or start again with "
                         "--overwrite)")
-    return doc["launch"], doc["state"]
+    launch = doc["launch"]
+    if launch.get("command") != command:
+        raise UserError(f"{shown(path)}: is a checkpoint of emse3 {launch.get('command')} "
+                        "(resume it with that command)")
+    return launch, doc["state"]

@@ -209,10 +209,7 @@ class OutputDir:
 
     def file(self, name: str) -> Path:
         """Record ``name`` in the manifest (before it is written) and return its path."""
-        self._claim(name)
-        if name not in self._files:
-            self._files.append(name)
-            self._write_manifest()
+        self.claim(name)
         return self.path / name
 
     def claim(self, *names: str) -> None:
