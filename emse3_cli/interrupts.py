@@ -27,7 +27,8 @@ def signal_name(signum: int) -> str:
 
 
 class StopRequest:
-    """Context manager: ``signum`` is None until a stop is asked for; :meth:`check` raises it."""
+    """Context manager: ``signum`` is None until a stop is asked for (:attr:`requested`); the
+    pass checks it at each frame boundary."""
 
     def __init__(self) -> None:
         self.signum: int | None = None

@@ -166,7 +166,6 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
     from ..compare_report import csv_value
     from ..io.output import atomic_open, atomic_write_text
     from ..io.results import json_clean
-    from ..io.trajectory import read_kitti
     from ..plots_compare import compare_top_view
     from ..compare_report import write_compare_report
     from ..io.run_folder import read_run_folder
@@ -179,10 +178,9 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
                            launch=launch, resume=resume, shared_offset=True,
                            resume_hint=f"emse3 {od.command} --resume {shown(outdir)}")
     pass_wall_s = time.perf_counter() - t_pass
-    rows, trajectories = [], {}
-    for sel, rep in zip(selectors, reports):
-        rows.append(_row(rep, has_gt))
-        trajectories[sel] = read_kitti(outdir / sel / "poses.txt")
+    runs = {sel: read_run_folder(outdir / sel) for sel in selectors}   # read once, used twice
+    rows = [_row(rep, has_gt) for rep in reports]
+    trajectories = {sel: runs[sel].poses for sel in selectors}
     columns = list(BASE_COLUMNS) + (list(GT_COLUMNS) if has_gt else []) + ["run_dir"]
     with atomic_open(od.file("compare.csv"), newline="") as fh:
         w = csv.writer(fh)
@@ -198,7 +196,6 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
     result["reports"] = reports           # each run's report (not in compare.json)
     compare_top_view(trajectories, od.file("compare_top.png"), gt=seq.gt_poses,
                      title=f"{shown(seq.name)}: emse3 compare ({rows[0]['detector']})")
-    runs = {sel: read_run_folder(outdir / sel) for sel in selectors}
     result["report"] = write_compare_report(
         od, runs, seq.gt_poses, shown(seq.name), rows[0]["detector"],
         so3=None if capture is None else capture.data, pass_wall_s=pass_wall_s)
