@@ -22,15 +22,15 @@ disparity_offset_max_depth_baselines: null  # baselines, only landmarks nearer t
                              # baselines (disparity > f / this) inform the offset; null: all
 disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
                              # is larger (noise model violated) do not inform it
-disparity_sigma_px: 0.0      # px, sigma of a systematic disparity error beyond the per-feature
-                             # noise, added to eq. 16 as x_r variance: a far point's covariance
-                             # grows along its ray by z^2 sigma / (f b), so it informs rotation by
-                             # its bearing (pipeline.add_disparity_variance)
-disparity_sigma_from_offset: false  # also add the self-calibrated offset's variance to that term
+disparity_sigma_px: 0.5      # px, sigma of a systematic disparity error beyond the per-feature
+                             # noise (calibration, rectification), added to eq. 16 as x_r variance:
+                             # a far point's covariance grows along its ray by z^2 sigma / (f b), so
+                             # it informs rotation by its bearing (pipeline.add_disparity_variance)
+disparity_sigma_from_offset: true  # also add the self-calibrated offset's own variance to that term
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
-max_depth_baselines: 40.0    # baselines, drop landmarks farther than this many baselines (40 b =
-                             # 21.5 m on KITTI, 4.4 m on EuRoC; ORB-SLAM2's close-point rule): far
-                             # depths carry systematic disparity error ~ z^2 delta / (f b); null: no limit
+max_depth_baselines: null    # baselines, drop landmarks farther than this many baselines (e.g. 40:
+                             # ORB-SLAM2's close-point rule, 21.5 m on KITTI); null keeps all: the
+                             # systematic term above makes a far point bearing (rotation) evidence
 process_noise_trans_m: 0.3   # m, sigma of the process noise Sigma_Delta per axis, per frame
 process_noise_rot_rad: 0.02  # rad, sigma of Sigma_Delta per rotation-vector axis, per frame
 prior_trans_floor_m: 0.01    # m, sigma floor added to the prior's translation, per axis

@@ -60,19 +60,20 @@ class RunConfig:
     #                                   inform the offset estimate (None: no depth limit)
     disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
     #                                   cost per degree of freedom do not inform the estimate
-    disparity_sigma_px: float = 0.0   # px, σ of a systematic disparity error the per-feature
+    disparity_sigma_px: float = 0.5   # px, σ of a systematic disparity error the per-feature
     #                                   noise does not hold (calibration, rectification; eq. 16
     #                                   gets it as extra x_r variance): a far point's covariance
     #                                   grows along its ray by z^2 σ / (f b), so it informs
     #                                   rotation by its bearing and hardly the translation
-    disparity_sigma_from_offset: bool = False  # also add the self-calibrated offset's own
+    #                                   (pipeline.add_disparity_variance); 0: image noise only
+    disparity_sigma_from_offset: bool = True  # also add the self-calibrated offset's own
     #                                   variance (OffsetEstimator.sigma) to that term
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)
-    max_depth_baselines: float | None = 40.0  # baselines, drop landmarks farther than this many
-    #                                   stereo baselines (40 b = 21.5 m on KITTI, 4.4 m on EuRoC;
-    #                                   ORB-SLAM2's close-point rule): far depths are dominated by
-    #                                   systematic disparity error (≈ z² δ / (f b)) that the
-    #                                   noise model does not hold (None: no limit)
+    max_depth_baselines: float | None = None  # baselines, drop landmarks farther than this many
+    #                                   stereo baselines (e.g. 40: ORB-SLAM2's close-point rule,
+    #                                   21.5 m on KITTI, 4.4 m on EuRoC). None keeps every point:
+    #                                   the systematic term above already turns a far point into
+    #                                   bearing (rotation) evidence
     process_noise_trans_m: float = 0.3   # m, σ of Σ_Δ per axis (constant-velocity prior,
     #                                      Algorithm 1 step 2), per frame
     process_noise_rot_rad: float = 0.02  # rad, σ of Σ_Δ per rotation axis (rotation vector)

@@ -83,7 +83,20 @@ def rot_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
-def figures(seq, res) -> dict:
+class _Sliced:
+    """A run's poses and ground truth from frame ``k0`` on, both re-based at frame k0."""
+
+    def __init__(self, seq, res, k0: int):
+        self.gt_poses = None if seq.gt_poses is None else np.linalg.inv(seq.gt_poses[k0]) @ \
+            seq.gt_poses[k0:]
+        self.poses = np.linalg.inv(res.poses[k0]) @ res.poses[k0:]
+        self.frames = res.frames[k0:]
+        self.n_bridged = sum(f.status == "bridged" for f in self.frames[1:])
+
+
+def figures(seq, res, k0: int = 0) -> dict:
+    if k0:
+        res = seq = _Sliced(seq, res, k0)
     gt = seq.gt_poses
     lc_m, lc_pct = loop_closure_error(res.poses)
     if gt is None:             # no ground truth (KITTI raw 0001): the estimated path only
@@ -95,12 +108,20 @@ def figures(seq, res) -> dict:
     dist = path_length(gt)
     E = np.linalg.inv(gt[-1]) @ res.poses[-1]
     rdrift = rot_angle_deg(E[:3, :3]) / max(dist, 1e-9) * 100
+    # the end-point error split: along the ground truth's start-to-end chord (mostly scale) and
+    # across it (mostly heading), in % of the distance travelled
+    chord = gt[-1][:3, 3] - gt[0][:3, 3]
+    err = res.poses[-1][:3, 3] - gt[-1][:3, 3]
+    u = chord / max(np.linalg.norm(chord), 1e-9)
+    along = float(err @ u) / max(dist, 1e-9) * 100
+    across = float(np.linalg.norm(err - (err @ u) * u)) / max(dist, 1e-9) * 100
+    scale = (path_length(res.poses) / max(dist, 1e-9) - 1) * 100
     return {"end_pct": ev["end_point_error_pct"], "rpe_rot_deg": ev["rpe_rot_rmse_deg"],
             "rpe_trans_m": ev["rpe_trans_rmse_m"],
             "t_err": ev["kitti_t_err_pct"], "r_err": ev["kitti_r_err_deg_per_100m"],
             "loop_pct": lc_pct, "rot_drift_deg_100m": rdrift,
             "offset_px": res.frames[-1].disparity_offset_px, "bridged": res.n_bridged,
-            "dist_m": dist}
+            "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale}
 
 
 def main() -> None:
@@ -114,6 +135,8 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None)
     ap.add_argument("--cache", default="/tmp/emse3_accuracy_cache")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--eval-from", type=int, default=0,
+                    help="also evaluate every clip from this frame on (its own row, '@K')")
     args = ap.parse_args()
     variants = []
     for v in args.variants:
@@ -127,9 +150,14 @@ def main() -> None:
         wall = time.perf_counter() - t0
         for (name, _), r in zip(variants, res):
             results[(clip, name)] = figures(seq, r)
+            if args.eval_from and seq.gt_poses is not None:
+                results[(clip, f"{name}@{args.eval_from}")] = figures(seq, r, args.eval_from)
         print(f"# {clip}: {len(seq)} frames, {results[(clip, variants[0][0])]['dist_m']:.1f} m, "
               f"{wall:.0f} s", flush=True)
-        for name, _ in variants:
+        names = [n for n, _ in variants]
+        names += [f"{n}@{args.eval_from}" for n in names if (clip, f"{n}@{args.eval_from}")
+                  in results]
+        for name in names:
             f = results[(clip, name)]
 
             def g(k, fmt):
@@ -138,7 +166,9 @@ def main() -> None:
                   f"deg  RPE t {g('rpe_trans_m', '.4f')} m  t_err {g('t_err', '.3f'):>6} %  "
                   f"r_err {g('r_err', '.3f'):>6}  loop {g('loop_pct', '.3f'):>6} %  "
                   f"rdrift {g('rot_drift_deg_100m', '.3f')} deg/100m  offset "
-                  f"{g('offset_px', '+.3f')} px  bridged {f['bridged']}  dist {f['dist_m']:.2f} m",
+                  f"{g('offset_px', '+.3f')} px  bridged {f['bridged']}  dist {f['dist_m']:.2f} m"
+                  + (f"  along {f['along_pct']:+.3f} % across {f['across_pct']:.3f} % "
+                     f"length {f['scale_pct']:+.3f} %" if f.get("along_pct") is not None else ""),
                   flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({f"{c}|{n}": v for (c, n), v in results.items()},

@@ -87,11 +87,12 @@ def test_compare_gives_every_selector_the_same_landmarks_and_hypotheses(clip):
         assert np.array_equal(r.poses, run_sequence(seq, cfg).poses), cfg.selector
 
 
-@pytest.mark.parametrize("bias", [pytest.param(-1.0, marks=pytest.mark.slow), 0.5, 1.5])
+@pytest.mark.parametrize("bias", [pytest.param(-1.0, marks=pytest.mark.slow),
+                                  pytest.param(0.0, marks=pytest.mark.slow), 0.5, 1.5])
 def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
-    online estimate, without ground truth, ends within 0.07 px of it (0.05 for +0.5), and its
-    reported sigma is honest (|z| < 2)."""
+    online estimate, without ground truth, ends within 0.05 px of it (issue 8's target), and
+    its reported sigma is honest (|z| < 2)."""
     out = tmp_path / "biased"
     cfg = replace(preset("demo"), frames=60)
     cfg = replace(cfg, camera=replace(cfg.camera, disparity_bias_px=bias))
@@ -100,7 +101,7 @@ def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "run" / "report.json").read_text())
     err = rep["disparity_offset_px"] - bias
-    assert abs(err) < (0.05 if bias == 0.5 else 0.07), rep["disparity_offset_px"]
+    assert abs(err) < 0.05, rep["disparity_offset_px"]
     assert 0 < rep["disparity_offset_sigma_px"] < 0.15
     assert abs(err / rep["disparity_offset_sigma_px"]) < 2.0
 
@@ -112,8 +113,9 @@ def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
     from emse3_cli.pipeline import _depth_gate
     mc = cfg.matcher
     feats = [extract_frame(*seq.load(i), seq.calib, mc) for i in (k - 1, k)]
-    m = _depth_gate(match_frames(*feats, mc), seq.calib,
-                    cfg.max_depth_baselines * seq.calib.baseline)
+    limit = (None if cfg.max_depth_baselines is None
+             else cfg.max_depth_baselines * seq.calib.baseline)
+    m = _depth_gate(match_frames(*feats, mc), seq.calib, limit)
     obs = np.asarray(m.curr)
     ss = seq.renderer.cfg.camera.supersample
     qid = seq.frame(k).left_buf.qid

@@ -58,3 +58,31 @@ def test_covariance_and_bias_match_monte_carlo():
                                bias_correction=True)
     resid = corrected.reshape(n, 3, 3).mean(axis=0) - P
     assert np.all(np.abs(resid[:, 2]) < np.abs(emp_bias[:, 2]) * 0.3 + 4 * se[:, 2])
+
+
+def test_systematic_disparity_term_lies_along_the_ray_with_the_closed_form_size():
+    """pipeline.add_disparity_variance: the extra x_r variance σ² adds σ² v v^T / d² to eq. 16
+    (∂v/∂x_r = v / d): rank one along the point's ray, with the depth standard deviation
+    z² σ / (f b); across the ray the covariance is the image noise's (the bearing is kept)."""
+    from emse3_cli.pipeline import add_disparity_variance
+    from emse3_cli.stereo import landmarks_from_matches
+    from emse3_cli.types import Matches
+    P = _points()
+    obs = project(P, KITTI)
+    c2 = np.tile(np.eye(2) * 0.09, (3, 2, 1, 1))
+    m = Matches(obs, obs, c2, c2)
+    sigma = 0.7
+    base = landmarks_from_matches(m, KITTI)
+    sys_ = landmarks_from_matches(add_disparity_variance(m, sigma ** 2), KITTI)
+    d = obs[:, 0] - obs[:, 2]
+    for extra, pts in ((sys_.cov_prev - base.cov_prev, base.prev),
+                       (sys_.cov_curr - base.cov_curr, base.curr)):
+        want = sigma ** 2 * pts[:, :, None] * pts[:, None, :] / d[:, None, None] ** 2
+        np.testing.assert_allclose(extra, want, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(np.sqrt(extra[:, 2, 2]),
+                                   P[:, 2] ** 2 * sigma / (KITTI.f * KITTI.baseline), rtol=1e-9)
+        ray = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+        for i in range(3):   # nothing across the ray: both directions orthogonal to it
+            across = np.linalg.svd(ray[i][None])[2][1:]
+            np.testing.assert_allclose(across @ extra[i] @ across.T, 0.0, atol=1e-15)
+    assert add_disparity_variance(m, 0.0) is m
