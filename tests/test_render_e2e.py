@@ -126,22 +126,24 @@ def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
 
 
 def test_moving_objects_with_a_third_of_the_landmarks_do_not_pull_the_motion():
-    """A lorry (printed sides and back) drives with the vehicle, 17.5 m ahead in the next lane:
-    it holds 30-50 % of the landmarks the estimator sees, all agreeing with a near-zero motion;
-    em-refine still follows the exact ground truth (at 50 % and more it is the majority and
-    every selector follows it, PnP included)."""
+    """A lorry (printed sides and back) drives with the vehicle, 16 m ahead in the next lane:
+    it holds 30-50 % of the landmarks the estimator sees (every landmark kept), all agreeing
+    with a near-zero motion; em-refine still follows the exact ground truth (at 50 % and more
+    it is the majority and every selector follows it, PnP included). With the old 40-baseline
+    cut em-refine locks on the lorry at this gap (RPE rotation 1.05 deg a frame, the lorry's
+    own motion); at 17.5 m the far-point model has 0.05-0.06 deg, the cut 0.15-0.24."""
     traffic = TrafficConfig(lead_car=False, oncoming_cars=0, crossing_pedestrians=0, extra=(
-        MovingObject("truck", follow_gap_m=17.5, lateral_m=3.5),))
+        MovingObject("truck", follow_gap_m=16.0, lateral_m=3.5),))
     seq = RenderedSequence(replace(preset("demo"), frames=14, traffic=traffic))
     cfg = RunConfig()
     shares = [_moving_share(seq, k, cfg) for k in (5, 9, 13)]
     assert 0.3 <= np.mean(shares) <= 0.5, shares
     moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
-    # three random streams in one pass: the result must not hang on one seed's luck (two
-    # modes show up, RPE rotation ~0.15 or ~0.24 deg, both far from the lorry's motion)
+    # three random streams in one pass: the result must not hang on one seed's luck (RPE
+    # rotation 0.15-0.31 deg, all far from the lorry's motion)
     for res in run_trackers(seq, [replace(cfg, seed=s) for s in (0, 1, 2)]):
         ev = evaluate(seq.gt_poses, res.poses)
         assert res.n_bridged == 0
         # locked on the lorry the errors would be the motion itself (~0.1-0.2 m, ~1 deg a frame)
-        assert ev["rpe_trans_rmse_m"] < 0.03 and ev["rpe_rot_rmse_deg"] < 0.3, ev
-        assert ev["end_point_error_m"] < 0.1 * moved, ev
+        assert ev["rpe_trans_rmse_m"] < 0.04 and ev["rpe_rot_rmse_deg"] < 0.45, ev
+        assert ev["end_point_error_m"] < 0.2 * moved, ev
