@@ -558,17 +558,19 @@ class Tracker:
         t["landmarks"] = (t4 - t0) * 1e3
         n_lms = 0 if lms is None else len(lms)
 
+        n_draw = self.hypothesis_count()
+
         def draw():
             """The frame's hypotheses from this tracker's hypothesis stream (shared when an
             earlier tracker drew them from the same stream state on the same landmarks)."""
             st = self.rng_hyp.bit_generator.state
-            hkey = ("hypotheses", lkey, cfg.hypotheses, cfg.hypothesis_k,
+            hkey = ("hypotheses", lkey, n_draw, cfg.hypothesis_k,
                     st["state"]["state"], st["state"]["inc"], st["has_uint32"], st["uinteger"])
             if shared is not None and hkey in shared:
                 hyps, after = shared[hkey]
                 self.rng_hyp.bit_generator.state = after
                 return hyps
-            hyps = generate_hypotheses(lms, cfg.hypotheses, self.rng_hyp, k=cfg.hypothesis_k)
+            hyps = generate_hypotheses(lms, n_draw, self.rng_hyp, k=cfg.hypothesis_k)
             if shared is not None:
                 shared[hkey] = (hyps, self.rng_hyp.bit_generator.state)
             return hyps
@@ -636,6 +638,30 @@ class Tracker:
                           **counts)
         self.records.append(rec)
         return rec
+
+    #: selectors that top the count up when too few hypotheses are self-consistent
+    #: (:func:`emse3_cli.select.selectors.consistent_hypotheses`), so a low start is safe
+    ADAPTIVE_SELECTORS = ("em-refine", "ransac-refine")
+
+    def hypothesis_count(self) -> int:
+        """Hypotheses to draw for the next frame: eq. 19, ``N = log(1 - p) / log(1 - w^k)``
+        with p = 0.99, k = ``hypothesis_k`` and w the inlier share (inliers / landmarks) of the
+        last estimated frame, clipped to [``min_hypotheses``, ``hypotheses``]. The paper's
+        fixed ``hypotheses`` (293: ε = 0.5) when nothing is known yet, for the paper's own
+        selectors (em, ransac) and with ``adaptive_hypotheses: false``. Depends only on this
+        tracker's records, so a resumed run draws the same counts."""
+        cfg = self.cfg
+        if not cfg.adaptive_hypotheses or cfg.selector not in self.ADAPTIVE_SELECTORS:
+            return cfg.hypotheses
+        last = next((r for r in reversed(self.records)
+                     if r.status == "ok" and r.n_landmarks > 0), None)
+        if last is None:
+            return cfg.hypotheses
+        w = min(last.n_inliers / last.n_landmarks, 1.0 - 1e-9)
+        good = w ** cfg.hypothesis_k
+        n = (cfg.hypotheses if good <= 0.0
+             else int(np.ceil(np.log(1.0 - 0.99) / np.log1p(-good))))
+        return int(min(max(n, cfg.min_hypotheses), cfg.hypotheses))
 
     def _offset_sigma(self) -> float:
         """σ of the offset in use, px (0 when it is fixed by the config)."""

@@ -39,6 +39,11 @@ class RunConfig:
     fallback_selector: str | None = "pnp"  # tried on the same landmarks when the
     #                                   selector fails its checks (None: bridge at once)
     hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
+    adaptive_hypotheses: bool = True  # em-refine / ransac-refine: draw eq. 19's count for the
+    #                                   previous frame's inlier share instead (p 0.99, at least
+    #                                   min_hypotheses, at most hypotheses); the refine selectors
+    #                                   draw more when too few are self-consistent
+    min_hypotheses: int = 64          # 1, the adaptive count's floor
     hypothesis_k: int = 6             # 1, landmarks per minimal set
     seed: int = 0                     # 1, seeds the numpy Generator (and OpenCV's RNG for pnp)
     bias_correction: bool = False     # subtract the 2nd-order triangulation bias (stereo.py)
@@ -102,7 +107,9 @@ class RunConfig:
         for name in (self.selector, self.fallback_selector):
             if name is not None and name not in known:
                 raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
-        at_least(self, 1, "hypotheses")
+        at_least(self, 1, "hypotheses", "min_hypotheses")
+        require(isinstance(self.adaptive_hypotheses, bool), "adaptive_hypotheses",
+                self.adaptive_hypotheses, "true or false")
         at_least(self, 3, "hypothesis_k", "min_inliers")
         at_least(self, 0, "seed")
         if self.min_landmarks < self.hypothesis_k:

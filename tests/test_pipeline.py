@@ -270,3 +270,35 @@ def test_shipped_configs_match_code_defaults():
     for line in text.splitlines():   # every field line carries a comment
         if line.strip() and not line.lstrip().startswith("#") and ":" in line:
             assert "#" in line, line
+
+
+def _tracker_after(cfg: RunConfig, inliers: int | None, landmarks: int = 200) -> P.Tracker:
+    """A tracker whose last estimated frame had ``inliers`` of ``landmarks`` (None: no frame)."""
+    from scene import KITTI
+    tr = P.Tracker(cfg, KITTI, 5)
+    rec = tr.first(0.0, {"n_left": 0, "n_right": 0, "n_stereo": 0}, {})
+    if inliers is not None:
+        tr.records.append(replace(rec, index=1, status="ok", n_landmarks=landmarks,
+                                  n_inliers=inliers))
+    return tr
+
+
+def test_adaptive_hypothesis_count_is_eq19_of_the_last_inlier_share():
+    """eq. 19, N = log(1 - p) / log(1 - w^6), p = 0.99, from the last frame's inlier share w:
+    w = 0.5 gives the paper's 293; the count is clipped to [min_hypotheses, hypotheses]; the
+    paper's own selectors, a first frame and adaptive_hypotheses: false keep 293."""
+    cfg = RunConfig()
+    assert cfg.selector == "em-refine" and cfg.adaptive_hypotheses
+    assert _tracker_after(cfg, None).hypothesis_count() == 293
+    assert _tracker_after(cfg, 100).hypothesis_count() == 293        # w = 0.5: the paper's ε
+    w = 0.6
+    want = int(np.ceil(np.log(0.01) / np.log(1 - w ** 6)))
+    assert want == 97 and _tracker_after(cfg, 120).hypothesis_count() == want
+    assert _tracker_after(cfg, 180).hypothesis_count() == cfg.min_hypotheses == 64  # w = 0.9
+    assert _tracker_after(cfg, 200).hypothesis_count() == 64           # w = 1: no log(0)
+    assert _tracker_after(cfg, 20).hypothesis_count() == 293           # w = 0.1: capped
+    counts = [_tracker_after(cfg, i).hypothesis_count() for i in range(0, 201, 5)]
+    assert all(a >= b for a, b in zip(counts, counts[1:]))              # fewer for cleaner data
+    for other in (replace(cfg, selector="em"), replace(cfg, selector="ransac"),
+                  replace(cfg, adaptive_hypotheses=False)):
+        assert _tracker_after(other, 180).hypothesis_count() == 293
