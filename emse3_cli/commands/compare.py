@@ -28,6 +28,7 @@ import click
 from .. import __version__
 from ..errors import UserError, shown
 from .run import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
+                  cli_names, print_sequence_notes, sequence_inputs, source_dict, source_options,
                   effective_config_path, enforce_bridged_share, execute_runs, load_run_config,
                   resume_alone)
 
@@ -110,7 +111,7 @@ def so3_selector(selectors: list[str]) -> str | None:
 def execute_compare(sequence: str, selectors: list[str], calib: str | None,
                     config_path: str | None, gt: str | None, out: str | None, fast: bool,
                     err: Console, overwrite: bool = False, od=None,
-                    frame: int | None = None) -> dict:
+                    frame: int | None = None, source: dict | None = None) -> dict:
     """Run every selector into ``out/<selector>/`` and write the comparison; returns it as a dict.
 
     ``out`` is checked before any run (:func:`emse3_cli.io.output.prepare_output_dir`, command
@@ -118,6 +119,7 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     run, the files of its run folders), never other files. ``od``: an OutputDir the caller
     prepared already (``emse3 demo``, whose sequence lives in its own output folder).
     ``frame``: the frame of so3_ellipsoid.png (default: the largest estimated rotation).
+    ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`.
     The figures and tables are :func:`emse3_cli.compare_report.write_compare_report`'s.
 
     Returns
@@ -132,12 +134,12 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     from ..compare_report import REPORT_FILES
     from ..io.checkpoint import CHECKPOINT_NAME
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
-    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     if frame is not None and not 1 <= frame < len(seq):
         raise UserError(f"--frame {frame}: give a frame in 1..{len(seq) - 1} (the sequence has "
                         f"{len(seq)} frames; frame 0 has no motion)")
     outdir = Path(out) if out is not None else Path("emse3_compare") / seq.name
-    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
     if od is None:
         od = prepare_output_dir(outdir, "compare", inputs, overwrite,
                                 writes=(*COMPARE_FILES, *REPORT_FILES, CHECKPOINT_NAME,
@@ -146,6 +148,8 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
         outdir = od.path
     err.print(f"emse3 {__version__} compare: {shown(seq.name)} ({seq.layout}, {len(seq)} frames), "
               f"selectors {', '.join(selectors)} -> {shown(outdir)}", markup=False, highlight=False)
+    if seq.layout in ("rosbag1", "rosbag2", "video"):
+        print_sequence_notes(seq, err)
     cfgs = [load_run_config(config_path, sel, fast) for sel in selectors]
     from ..io.results import ResultWriter
     run_ods = [prepare_output_dir(od.subdir(sel), "run", inputs, overwrite,
@@ -316,11 +320,14 @@ def _is_synth_folder(p: Path) -> bool:
               metavar="OUT", help="Continue the interrupted comparison in folder OUT from its "
               "last checkpoint (give no SOURCES or other options).")
 @ALLOW_BRIDGED_OPTION
+@source_options
 def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, out, fast: bool,
-                frame, overwrite: bool, resume: str | None, allow_bridged: bool) -> None:
+                frame, overwrite: bool, resume: str | None, allow_bridged: bool,
+                **source) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo sequence, or overlay synth sweeps.
 
-    SOURCES is one stereo sequence folder: one pass over the frames (features and matches once,
+    SOURCES is one stereo sequence (a folder, a ROS bag or a stereo video, as `emse3 run` reads
+    them): one pass over the frames (features and matches once,
     every selector on the same matches) into OUT/<selector>/ (each a complete run folder, as
     `emse3 run` writes it), then the paper's figures and tables in OUT: summary.csv/.md,
     table_std.csv/.md (Table I), trajectories.png (Fig. 4), errors_per_frame.png,
@@ -339,7 +346,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     if resume is not None:
         resume_alone("a comparison", SOURCES=sources, selectors=selectors, calib=calib,
                      config=config_path, gt=gt, out=out, frame=frame, fast=fast,
-                     overwrite=overwrite)
+                     overwrite=overwrite, **cli_names(source))
         result = resume_compare(resume, err)
         if result is not None:
             print_compare(result, out_console, err)
@@ -356,7 +363,8 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
                             "synth folders or one sequence folder, not both)")
         given = [n for n, v in (("--selectors", selectors), ("--calib", calib),
                                 ("--config", config_path), ("--gt", gt), ("--frame", frame))
-                 if v is not None] + (["--fast"] if fast else [])
+                 if v is not None] + (["--fast"] if fast else []) + [
+                     "--" + k.replace("_", "-") for k in cli_names(source_dict(**source))]
         if given:
             raise UserError(f"{given[0]}: applies to a sequence, not to synth folders (drop it)")
         from ..compare_synth import execute_compare_synth
@@ -369,7 +377,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
                         "only when all were written by emse3 synth)")
     names = parse_selectors(selectors if selectors is not None else ",".join(DEFAULT_SELECTORS))
     result = execute_compare(str(paths[0]), names, calib, config_path, gt, out, fast, err,
-                             overwrite, frame=frame)
+                             overwrite, frame=frame, source=source_dict(**source))
     print_compare(result, out_console, err)
     enforce_bridged_share(result["reports"], allow_bridged)
 

@@ -109,8 +109,12 @@ def effective_config_path(config_path: str | None, fast: bool) -> str | None:
 
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
                 out: str | None, selector: str | None, fast: bool, err: Console,
-                overwrite: bool = False) -> dict:
+                overwrite: bool = False, source: dict | None = None) -> dict:
     """Open, run, write; returns the report dict. Raises UserError for user mistakes.
+
+    ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`
+    (``left_topic``, ``right_topic``, ``gt_topic``, ``stamp_tolerance_s``, ``stereo_layout``,
+    ``right_video``; None values ignored).
 
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
@@ -118,21 +122,17 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     it stops on an error. More bridged frames than ``max_bridged_share`` print a loud warning and
     set ``bridged_share_exceeded``; the caller decides the exit code (:func:`enforce_bridged_share`).
     """
-    from ..io.calibration import calibration_warnings
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
     cfg = load_run_config(config_path, selector, fast)
-    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
-    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
     od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
     err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
               f"{shown(outdir)}", markup=False, highlight=False)
-    err.print(_calib_line(seq), markup=False)
-    for w in calibration_warnings(seq.calib, seq.calib_source):
-        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
-                  soft_wrap=True)
+    print_sequence_notes(seq, err)
     err.print(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
               f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}",
               markup=False)
@@ -141,16 +141,43 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
                         resume_hint=f"emse3 run --resume {shown(outdir)}")[0]
 
 
+def sequence_inputs(seq, sequence: str, calib: str | None, config: str | None) -> list:
+    """Every path a run on ``seq`` reads (for the output-overlap check): the sequence (folder,
+    bag or video), a right video, the calibration, the config and a ground-truth file."""
+    right = seq.source_options.get("right_video")
+    gt = seq.gt_source if seq.gt_source and Path(seq.gt_source).exists() else None
+    return [sequence, right, calib, config, gt]
+
+
+def print_sequence_notes(seq, err: Console) -> None:
+    """The calibration line, its warnings and the input's notes (unpaired bag frames, ...)."""
+    from ..io.calibration import calibration_warnings
+    err.print(_calib_line(seq), markup=False, highlight=False)
+    for w in list(calibration_warnings(seq.calib, seq.calib_source)) + list(seq.notes):
+        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
+                  soft_wrap=True)
+
+
 def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str | None,
                   cfgs: list) -> dict:
     """How a run was started, for its checkpoint (:mod:`emse3_cli.io.checkpoint`): absolute
-    input paths, every resolved config, the frame count and the calibration values."""
+    input paths, the frame source's options (bag topics, video layout), every resolved config,
+    the frame count, the frame times' digest and the calibration values."""
     from ..config import to_dict
     def absolute(p):
         return None if p is None else str(Path(p).expanduser().resolve())
     return {"command": command, "sequence": absolute(sequence), "calib": absolute(calib),
-            "gt": absolute(gt), "configs": [to_dict(cfg) for cfg in cfgs], "frames": len(seq),
-            "calib_values": _calib_values(seq.calib)}
+            "gt": absolute(gt), "source": dict(seq.source_options),
+            "configs": [to_dict(cfg) for cfg in cfgs], "frames": len(seq),
+            "times_sha256": _times_digest(seq), "calib_values": _calib_values(seq.calib)}
+
+
+def _times_digest(seq) -> str:
+    """SHA-256 of the frame times (float64 bytes): another recording of the same length and
+    calibration is told apart."""
+    import hashlib
+    import numpy as np
+    return hashlib.sha256(np.ascontiguousarray(seq.timestamps, np.float64).tobytes()).hexdigest()
 
 
 def _calib_values(c) -> list:
@@ -167,11 +194,14 @@ def reopen_sequence(launch: dict, where: Path):
     from ..config import from_dict
     from ..io.sequences import open_sequence
     from ..run_config import RunConfig
-    seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"])
-    if len(seq) != launch["frames"] or _calib_values(seq.calib) != list(launch["calib_values"]):
+    seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"],
+                        **launch.get("source", {}))
+    if (len(seq) != launch["frames"] or _calib_values(seq.calib) != list(launch["calib_values"])
+            or launch.get("times_sha256", _times_digest(seq)) != _times_digest(seq)):
         raise UserError(f"{shown(launch['sequence'])}: has changed since the run in "
                         f"{shown(where)} started ({launch['frames']} frames then, {len(seq)} "
-                        "now, or another calibration); start it again with --overwrite")
+                        "now, or other frame times or another calibration); start it again "
+                        "with --overwrite")
     cfgs = [from_dict(RunConfig, d, where=f"{where}/resume.pkl") for d in launch["configs"]]
     return seq, cfgs
 
@@ -413,6 +443,50 @@ OVERWRITE_OPTION = click.option(
     help="Replace an earlier emse3 result in the output folder (only the files emse3 wrote, "
          "listed in its .emse3.json), or write into a non-empty folder beside its files "
          "(never replacing them).")
+
+
+def source_options(func):
+    """The bag and video options `run` and `compare` share (one definition, one help text)."""
+    opts = [
+        click.option("--left-topic", default=None, metavar="TOPIC",
+                     help="Bag: the left camera's image topic (sensor_msgs/Image or "
+                          "CompressedImage) [default: detected; the image topics are listed "
+                          "when it is ambiguous]."),
+        click.option("--right-topic", default=None, metavar="TOPIC",
+                     help="Bag: the right camera's image topic [default: detected]."),
+        click.option("--gt-topic", default=None, metavar="TOPIC",
+                     help="Bag: ground truth from a pose topic (geometry_msgs/PoseStamped, "
+                          "PoseWithCovarianceStamped, TransformStamped or nav_msgs/Odometry: "
+                          "the left camera's pose), associated by header stamp."),
+        click.option("--stamp-tolerance", "stamp_tolerance_s", type=float, default=None,
+                     metavar="S", help="Bag: largest difference of a left and a right header "
+                     "stamp paired into one stereo frame, seconds [default: 0.005]."),
+        click.option("--stereo-layout", type=click.Choice(["side-by-side", "top-bottom"]),
+                     default=None, help="Video: both cameras in each frame, the left camera in "
+                     "the left (side-by-side) or top (top-bottom) half; needs --calib."),
+        click.option("--right-video", type=click.Path(dir_okay=False), default=None,
+                     help="Video: the right camera's video (SEQUENCE is then the left's), frame "
+                          "k with frame k; needs --calib."),
+    ]
+    for o in reversed(opts):
+        func = o(func)
+    return func
+
+
+def cli_names(source: dict) -> dict:
+    """click's parameter names of the source options -> their option names (for messages)."""
+    return {("stamp_tolerance" if k == "stamp_tolerance_s" else k): v for k, v in source.items()}
+
+
+def source_dict(left_topic=None, right_topic=None, gt_topic=None, stamp_tolerance_s=None,
+                stereo_layout=None, right_video=None) -> dict:
+    """The given bag and video options as open_sequence keywords (None values dropped)."""
+    d = dict(left_topic=left_topic, right_topic=right_topic, gt_topic=gt_topic,
+             stamp_tolerance_s=stamp_tolerance_s, stereo_layout=stereo_layout,
+             right_video=right_video)
+    return {k: v for k, v in d.items() if v is not None}
+
+
 ALLOW_BRIDGED_OPTION = click.option(
     "--allow-bridged", is_flag=True, default=False,
     help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "
@@ -440,14 +514,17 @@ ALLOW_BRIDGED_OPTION = click.option(
               "checkpoint (give no SEQUENCE or other options): the poses equal an uninterrupted "
               "run's.")
 @ALLOW_BRIDGED_OPTION
+@source_options
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool, resume: str | None, allow_bridged: bool) -> None:
-    """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
+            overwrite: bool, resume: str | None, allow_bridged: bool, **source) -> None:
+    """Estimate the trajectory of a stereo SEQUENCE with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
-    EuRoC sequence (mav0/cam0, cam1; rectified on the fly) or a folder with left/, right/ and
-    calib.yaml. Writes poses.txt (KITTI), trajectory_tum.txt, covariances.npz, frames.csv,
-    report.json, config_resolved.yaml and trajectory_top.png to --out.
+    EuRoC sequence (mav0/cam0, cam1; rectified on the fly), a folder with left/, right/ and
+    calib.yaml, a ROS bag (ROS 1 .bag, ROS 2 .db3 / .mcap or bag folder; calibration from
+    CameraInfo) or a stereo video (--stereo-layout or --right-video, with --calib). Writes
+    poses.txt (KITTI), trajectory_tum.txt, covariances.npz, frames.csv, report.json,
+    config_resolved.yaml and trajectory_top.png to --out.
 
     Ctrl-C (SIGINT) or SIGTERM stops at the end of the current frame with a valid partial
     result (exit 130 / 143); `emse3 run --resume OUT` continues it.
@@ -456,11 +533,12 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     err = Console(stderr=True)
     if resume is not None:
         resume_alone("a run", SEQUENCE=sequence, calib=calib, config=config_path, gt=gt, out=out,
-                     selector=selector, fast=fast, overwrite=overwrite)
+                     selector=selector, fast=fast, overwrite=overwrite, **cli_names(source))
         rep = resume_run(resume, err)
     elif sequence is None:
-        raise click.UsageError("give a SEQUENCE folder (or --resume OUT)")
+        raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
     else:
-        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
+        rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite,
+                          source=source_dict(**source))
     print_summary(rep, err)
     enforce_bridged_share([rep], allow_bridged)

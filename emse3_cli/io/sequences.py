@@ -41,11 +41,10 @@ in the rectified left camera frame of frame 0, metres; ``gt_poses[0] = I``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import cv2
 import numpy as np
 
 from ..config import read_text_file
@@ -53,13 +52,14 @@ from ..errors import UserError
 from ..errors import shown as _shown
 from ..geometry.quaternion import matrix_to_q, q_to_matrix, qcanon, qconj, qexp, qlog, qmul
 from ..types import StereoCalib, frozen_array
+from .frames import FrameSource, ImageFiles, read_gray
 from .trajectory import read_kitti
 from .calibration import (CalibrationFile, Rectifier, calib_from_projections, check_calibration,
                           kitti_calib_matrix,
                           read_calibration, read_euroc_sensor, read_kitti_calib_file,
                           stereo_rectify)
 
-__all__ = ["Sequence", "open_sequence", "read_kitti_poses", "read_tum", "LAYOUTS",
+__all__ = ["Sequence", "open_sequence", "SOURCE_OPTIONS", "read_kitti_poses", "read_tum", "LAYOUTS",
            "IMAGE_EXTENSIONS", "KITTI_RATE_HZ", "GT_MATCH_TOL_S", "GT_MAX_GAP_S"]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
@@ -72,54 +72,73 @@ GT_MAX_GAP_S = 0.1          # s, largest gap between two samples we interpolate 
 
 @dataclass(frozen=True, eq=False)
 class Sequence:
-    """A rectified stereo sequence on disk.
+    """A rectified stereo sequence: its frames (files, a ROS bag or a video), calibration, times
+    and ground truth.
 
     Attributes
     ----------
-    name : str   sequence name (KITTI "06", the drive folder, the EuRoC folder, ...)
-    layout : str   "kitti_odometry" | "kitti_raw" | "euroc" | "generic"
-    root : Path   the folder the sequence was opened from (resolved)
+    name : str   sequence name (KITTI "06", the drive folder, the EuRoC folder, the bag's name, ...)
+    layout : str   "kitti_odometry" | "kitti_raw" | "euroc" | "generic" | "rosbag1" |
+        "rosbag2" | "video"
+    root : Path   the folder or file the sequence was opened from (resolved)
     calib : StereoCalib   of the rectified pair that ``load`` returns (f, cx, cy px; baseline m)
-    left, right : tuple of Path, length N   image files, one per frame, present in both cameras
+    frames : FrameSource, length N   where the images come from (:mod:`emse3_cli.io.frames`)
     timestamps : array, shape (N,)   seconds (the dataset's own clock; see the module docstring)
     gt_poses : array, shape (N, 4, 4), or None   T_cam0_camk of the rectified left camera, metres,
         ``gt_poses[0] = I``
-    calib_source : str   the file the calibration came from
+    calib_source : str   the file (or bag topics) the calibration came from
     rectifier : Rectifier or None   raw -> rectified maps (None if the images are rectified)
-    gt_source : str or None   the file the ground truth came from
+    gt_source : str or None   the file (or bag topic) the ground truth came from
+    notes : tuple of str   one-line warnings about the input (e.g. unpaired frames of a bag)
+    source_options : dict   how the frames were selected (bag topics, video layout), as given to
+        :func:`open_sequence`, so that a resumed run opens the same frames
     """
 
     name: str
     layout: str
     root: Path
     calib: StereoCalib
-    left: tuple[Path, ...]
-    right: tuple[Path, ...]
+    frames: FrameSource
     timestamps: np.ndarray
     gt_poses: np.ndarray | None
     calib_source: str
     rectifier: Rectifier | None = None
     gt_source: str | None = None
+    notes: tuple[str, ...] = ()
+    source_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "left", tuple(Path(p) for p in self.left))
-        object.__setattr__(self, "right", tuple(Path(p) for p in self.right))
         object.__setattr__(self, "timestamps", frozen_array(self.timestamps))
-        n = len(self.left)
-        if len(self.right) != n or self.timestamps.shape != (n,):
-            raise ValueError(f"Sequence: {n} left, {len(self.right)} right images and "
-                             f"{self.timestamps.shape} timestamps must agree")
+        n = len(self.frames)
+        if self.timestamps.shape != (n,):
+            raise ValueError(f"Sequence: {n} frames and {self.timestamps.shape} timestamps must "
+                             "agree")
         if self.gt_poses is not None:
             object.__setattr__(self, "gt_poses", frozen_array(self.gt_poses))
             if self.gt_poses.shape != (n, 4, 4):
                 raise ValueError(f"Sequence: gt_poses must be ({n}, 4, 4), got {self.gt_poses.shape}")
 
     def __len__(self) -> int:
-        return len(self.left)
+        return len(self.frames)
+
+    @property
+    def left(self) -> tuple[Path, ...]:
+        """The left image files (folder layouts only; a bag or a video has none)."""
+        return self._files().left
+
+    @property
+    def right(self) -> tuple[Path, ...]:
+        """The right image files (folder layouts only)."""
+        return self._files().right
+
+    def _files(self) -> ImageFiles:
+        if not isinstance(self.frames, ImageFiles):
+            raise AttributeError(f"{self.name}: a {self.layout} sequence has no image files")
+        return self.frames
 
     @property
     def raw_size(self) -> tuple[int, int]:
-        """(width, height) of the images on disk, px."""
+        """(width, height) of the images as stored, px."""
         return self.rectifier.size if self.rectifier is not None else (self.calib.width,
                                                                        self.calib.height)
 
@@ -133,32 +152,44 @@ class Sequence:
         Raises
         ------
         IndexError   i out of range
-        UserError    an image is missing, unreadable or of the wrong size (names the file)
+        UserError    an image is missing, unreadable or of the wrong size (names the file, or
+            the bag and topic)
         """
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for {self.name} ({n} frames)")
-        left = _read_gray(self.left[i], self.raw_size, self.calib_source)
-        right = _read_gray(self.right[i], self.raw_size, self.calib_source)
+        i = i % n
+        left, right = self.frames.read(i)
+        for side, img in (("left", left), ("right", right)):
+            _check_size(img, self.raw_size, self.frames.frame_name(i, side), self.calib_source)
         if self.rectifier is not None:
             left, right = self.rectifier.rectify(left, right)
         return left, right
 
+    def close(self) -> None:
+        """Close the files the frame source holds open (a bag, a video); reading reopens them."""
+        self.frames.close()
 
-def _read_gray(path: Path, size: tuple[int, int] | None = None, calib_source: str = "") -> np.ndarray:
-    """An image as gray uint8. Read by numpy and decoded by OpenCV from memory: cv2.imread cannot
-    take a path that is not UTF-8 (it crashes the process on one)."""
-    if not path.is_file():
-        raise UserError(f"{_shown(path)}: image file missing; restore it or remove the frame")
-    buf = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
-    if img is None:
-        raise UserError(f"{_shown(path)}: unreadable image (corrupt or not an image); replace the "
-                        "file")
-    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        raise UserError(f"{_shown(path)}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
+    def __enter__(self) -> "Sequence":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _check_size(img: np.ndarray, size, where: str, calib_source: str) -> None:
+    if (img.shape[1], img.shape[0]) != tuple(size):
+        raise UserError(f"{where}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
                         f"{calib_source} is for {size[0]}x{size[1]}; use the calibration of "
                         "this sequence")
+
+
+def _read_gray(path: Path, size: tuple[int, int] | None = None, calib_source: str = "") -> np.ndarray:
+    """An image file as gray uint8 (:func:`emse3_cli.io.frames.read_gray`), its size checked
+    against ``size`` when given."""
+    img = read_gray(path)
+    if size is not None:
+        _check_size(img, size, _shown(path), calib_source)
     return img
 
 
@@ -513,14 +544,27 @@ _CALIB_HINT = {
 }
 
 
+#: options of the bag and video sources (open_sequence keywords -> the CLI option)
+SOURCE_OPTIONS = {"left_topic": "--left-topic", "right_topic": "--right-topic",
+                  "gt_topic": "--gt-topic", "stamp_tolerance_s": "--stamp-tolerance",
+                  "stereo_layout": "--stereo-layout", "right_video": "--right-video"}
+_BAG_OPTIONS = ("left_topic", "right_topic", "gt_topic", "stamp_tolerance_s")
+_VIDEO_OPTIONS = ("stereo_layout", "right_video")
+
+
 def open_sequence(path: str | Path, calib_path: str | Path | None = None,
-                  gt_path: str | Path | None = None) -> Sequence:
-    """Open a stereo sequence folder, detecting its layout (see the module docstring).
+                  gt_path: str | Path | None = None, **source) -> Sequence:
+    """Open a stereo sequence: a folder (layout detected, see the module docstring), a ROS bag
+    (:func:`emse3_cli.io.bags.open_bag`) or a stereo video (:func:`emse3_cli.io.video.open_video`).
 
     Parameters
     ----------
     path : str or Path   the sequence folder (KITTI ``sequences/XX``, a KITTI raw drive folder,
-        an EuRoC sequence folder or its ``mav0``, or a folder with ``left/`` and ``right/``)
+        an EuRoC sequence folder or its ``mav0``, or a folder with ``left/`` and ``right/``), a
+        bag (``.bag``, ``.db3``, ``.mcap``, a ROS 2 bag folder) or a video file
+    **source : the bag's ``left_topic``, ``right_topic``, ``gt_topic``, ``stamp_tolerance_s``;
+        the video's ``stereo_layout`` ("side-by-side" | "top-bottom"), ``right_video``; None
+        values are ignored
     calib_path : str or Path, optional   an emse3 calibration YAML that replaces the dataset's
         calibration (its size must match the images)
     gt_path : str or Path, optional   ground truth replacing or adding to the dataset's: KITTI
@@ -537,8 +581,31 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
         left/right images, no images, unreadable first image, ground truth not covering the frames.
     """
     p = Path(path).expanduser()
+    source = {k: v for k, v in source.items() if v is not None}
+    unknown = sorted(set(source) - set(SOURCE_OPTIONS))
+    if unknown:
+        raise TypeError(f"open_sequence: unknown source option(s) {', '.join(unknown)}")
+    from .bags import is_bag
+    from .video import is_video
+    kind = "bag" if is_bag(p) else "video" if (is_video(p) or "stereo_layout" in source
+                                                or "right_video" in source) else "folder"
+    allowed = {"bag": _BAG_OPTIONS, "video": _VIDEO_OPTIONS, "folder": ()}[kind]
+    wrong = [SOURCE_OPTIONS[k] for k in source if k not in allowed]
+    if wrong:
+        what = {"bag": "a bag", "video": "a video", "folder": "a folder"}[kind]
+        raise UserError(f"{_shown(p)}: {', '.join(wrong)} {'does' if len(wrong) == 1 else 'do'} "
+                        f"not apply to {what} (bag options: --left-topic, --right-topic, "
+                        "--gt-topic, --stamp-tolerance; video options: --stereo-layout, "
+                        "--right-video); drop it")
+    if kind == "bag":
+        from .bags import open_bag
+        return open_bag(p, calib_path, gt_path, **source)
+    if kind == "video":
+        from .video import open_video
+        return open_video(p, calib_path, gt_path, **source)
     if not p.is_dir():
-        raise UserError(f"{p}: sequence folder not found; pass an existing folder ({_EXPECTED})")
+        raise UserError(f"{p}: sequence folder not found; pass an existing folder ({_EXPECTED}), "
+                        "a ROS bag (.bag, .db3, .mcap) or a video with --stereo-layout")
     p = p.resolve()
     layout = next((name for name, (detect, _) in LAYOUTS.items() if detect(p)), None)
     if layout is None:
@@ -565,6 +632,6 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
                          else np.eye(4))
         gt = _gt_from_file(gt_file, found.frames, ts, found.T_gtpose_rawcam @ T_rawcam_rect)
     return Sequence(name=found.name, layout=layout, root=found.root, calib=cal.calib,
-                    left=tuple(found.left), right=tuple(found.right), timestamps=ts,
+                    frames=ImageFiles(found.left, found.right), timestamps=ts,
                     gt_poses=gt, calib_source=cal.source, rectifier=cal.rectifier,
                     gt_source=str(gt_file) if gt_file is not None else None)

@@ -1,0 +1,103 @@
+"""Frame sources: where a sequence's stereo images come from (files, a ROS bag, a video).
+
+A :class:`FrameSource` hands out frame ``i`` of a sequence as the two gray uint8 images *as
+stored* (raw, before any rectification, which :class:`~emse3_cli.io.sequences.Sequence` applies)
+and names it for messages. :class:`ImageFiles` is the folder layouts' source (one image file per
+camera and frame); :mod:`emse3_cli.io.bags` and :mod:`emse3_cli.io.video` add the others. A
+source reads one frame at a time: nothing holds more than the frames in flight, so memory stays
+flat in the sequence length.
+
+Access is sequential in practice (the pipeline asks for 0, 1, 2, ... from one worker thread, a
+resumed run from its next frame on); random access is allowed and may cost a seek.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import UserError
+from ..errors import shown as _shown
+
+__all__ = ["FrameSource", "ImageFiles", "read_gray", "mono16_to_8"]
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """What a :class:`~emse3_cli.io.sequences.Sequence` reads its frames through.
+
+    Attributes
+    ----------
+    kind : str   "files" | "rosbag" | "video"
+    """
+
+    kind: str
+
+    def __len__(self) -> int:
+        """Number of stereo frames."""
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``i`` (0 <= i < len) as stored: left, right gray uint8 arrays (H, W)."""
+
+    def frame_name(self, i: int, side: str = "left") -> str:
+        """Where frame ``i`` of camera ``side`` ("left" | "right") lives, for messages (a file
+        path, ``bag:topic#k``, ``video#k``)."""
+
+    def close(self) -> None:
+        """Release open files (a later ``read`` opens them again)."""
+
+
+def read_gray(path: Path) -> np.ndarray:
+    """An image file as gray uint8 (H, W). Read by numpy and decoded by OpenCV from memory:
+    cv2.imread cannot take a path that is not UTF-8 (it crashes the process on one).
+
+    A 16-bit image becomes 8-bit as OpenCV's ``IMREAD_GRAYSCALE`` makes it (see
+    :func:`mono16_to_8`); colour becomes gray with OpenCV's weights.
+    """
+    import cv2
+    if not path.is_file():
+        raise UserError(f"{_shown(path)}: image file missing; restore it or remove the frame")
+    buf = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    if img is None:
+        raise UserError(f"{_shown(path)}: unreadable image (corrupt or not an image); replace the "
+                        "file")
+    return img
+
+
+def mono16_to_8(img: np.ndarray) -> np.ndarray:
+    """A 16-bit gray image (H, W) as uint8, exactly as ``cv2.imdecode(..., IMREAD_GRAYSCALE)``
+    converts a 16-bit PNG: ``v >> 8`` (the high byte), so a mono16 bag and a folder of its
+    16-bit PNGs give the same images."""
+    return (np.asarray(img, np.uint16) >> 8).astype(np.uint8)
+
+
+class ImageFiles:
+    """Frames as image files, one per camera and frame (the folder layouts).
+
+    Parameters
+    ----------
+    left, right : sequence of Path, equal length   the image files of frame 0, 1, ...
+    """
+
+    kind = "files"
+
+    def __init__(self, left, right) -> None:
+        self.left = tuple(Path(p) for p in left)
+        self.right = tuple(Path(p) for p in right)
+        if len(self.left) != len(self.right):
+            raise ValueError(f"ImageFiles: {len(self.left)} left and {len(self.right)} right "
+                             "images must agree")
+
+    def __len__(self) -> int:
+        return len(self.left)
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return read_gray(self.left[i]), read_gray(self.right[i])
+
+    def frame_name(self, i: int, side: str = "left") -> str:
+        return _shown((self.left if side == "left" else self.right)[i])
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,260 @@
+"""Stereo video as a sequence, read with OpenCV's ``VideoCapture``.
+
+Two forms:
+
+- one video holding both cameras in each frame, ``stereo_layout`` ``"side-by-side"`` (left camera
+  in the left half) or ``"top-bottom"`` (left camera in the top half); the calibration describes
+  one half;
+- two synchronized videos, the left (``path``) and the right (``right_video``), frame k of one
+  with frame k of the other (they must have the same number of frames).
+
+A video carries no calibration: ``calib_path`` (an emse3 calibration YAML, rectified or
+unrectified form) is required. Frame times are the container's presentation times of the
+(left) video (``CAP_PROP_POS_MSEC``), seconds from its start; when the container gives none
+(all zero), frame index / the container's frame rate. Frames are decoded to gray as OpenCV's
+``COLOR_BGR2GRAY``. Ground truth from a file (``gt_path``: KITTI by frame, TUM by time from the
+video's start).
+
+Streaming: one pass at opening counts the frames and reads their times (decoding each once);
+frames are then decoded one at a time, in order (a jump back reopens the file and skips ahead).
+"""
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+from ..errors import shown as _shown
+
+__all__ = ["open_video", "is_video", "VideoFrames", "VIDEO_SUFFIXES", "STEREO_LAYOUTS"]
+
+VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".ts",
+                  ".wmv", ".flv", ".mjpeg", ".h264", ".h265")
+STEREO_LAYOUTS = ("side-by-side", "top-bottom")
+
+
+def is_video(path: Path) -> bool:
+    """True for a file whose suffix is a video container's."""
+    p = Path(path)
+    return p.suffix.lower() in VIDEO_SUFFIXES and not p.is_dir()
+
+
+def _open(path: Path):
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise UserError(f"{_shown(path)}: OpenCV cannot open the video (unknown container or "
+                        "codec, or a damaged file); convert it, e.g. ffmpeg -i IN -c:v ffv1 "
+                        "OUT.mkv")
+    return cap
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    import cv2
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+
+def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float]:
+    """(times (N,) s from the container, frame size (w, h), container fps) by reading every
+    frame once."""
+    cap = _open(path)
+    try:
+        fps = float(cap.get(5) or 0.0)           # cv2.CAP_PROP_FPS
+        times, size = [], None
+        while True:
+            ok = cap.grab()
+            if not ok:
+                break
+            if size is None:
+                ok, img = cap.retrieve()
+                if not ok:
+                    break
+                size = (img.shape[1], img.shape[0])
+            times.append(cap.get(0) * 1e-3)      # cv2.CAP_PROP_POS_MSEC: this frame's time
+    finally:
+        cap.release()
+    if size is None:
+        raise UserError(f"{_shown(path)}: the video holds no frame OpenCV can decode; check "
+                        "the file")
+    return np.array(times, float), size, fps
+
+
+class VideoFrames:
+    """Stereo frames decoded from one video (split by ``layout``) or two (left, right).
+
+    Parameters
+    ----------
+    left_path : Path   the video (or the left camera's)
+    right_path : Path or None   the right camera's video (None: both in ``left_path``)
+    layout : str or None   "side-by-side" | "top-bottom" for one video, None for two
+    n : int   number of frames
+    """
+
+    kind = "video"
+
+    def __init__(self, left_path: Path, right_path: Path | None, layout: str | None,
+                 n: int) -> None:
+        self.paths = (Path(left_path),) + ((Path(right_path),) if right_path else ())
+        self.layout = layout
+        self.n = int(n)
+        self._lock = threading.Lock()
+        self._caps: list = []
+        self._next = -1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def frame_name(self, i: int, side: str = "left") -> str:
+        p = self.paths[1] if side == "right" and len(self.paths) > 1 else self.paths[0]
+        half = f" ({side} half)" if len(self.paths) == 1 else ""
+        return f"{_shown(p)}: frame {i}{half}"
+
+    def close(self) -> None:
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
+        for c in self._caps:
+            c.release()
+        self._caps, self._next = [], -1
+
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d.update(_lock=None, _caps=[], _next=-1)
+        return d
+
+    def __setstate__(self, d) -> None:
+        self.__dict__.update(d)
+        self._lock = threading.Lock()
+
+    def _seek(self, i: int) -> None:
+        self._close()
+        self._caps = [_open(p) for p in self.paths]
+        for _ in range(i):
+            for c, p in zip(self._caps, self.paths):
+                if not c.grab():
+                    raise UserError(f"{_shown(p)}: ends before frame {i} (the video changed "
+                                    "since it was opened?); open it again")
+        self._next = i
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            if self._next != i or not self._caps:
+                self._seek(i)
+            imgs = []
+            for c, p in zip(self._caps, self.paths):
+                ok, img = c.read()
+                if not ok:
+                    self._close()
+                    raise UserError(f"{_shown(p)}: frame {i} does not decode (truncated or "
+                                    "damaged video); check the file")
+                imgs.append(_gray(img))
+            self._next = i + 1
+        if len(imgs) == 2:
+            return imgs[0], imgs[1]
+        img = imgs[0]
+        h, w = img.shape
+        if self.layout == "side-by-side":
+            return img[:, :w // 2].copy(), img[:, w // 2:].copy()
+        return img[:h // 2].copy(), img[h // 2:].copy()
+
+
+def open_video(path: str | Path, calib_path=None, gt_path=None, *,
+               stereo_layout: str | None = None, right_video: str | Path | None = None):
+    """Open a stereo video as a :class:`~emse3_cli.io.sequences.Sequence` (module docstring).
+
+    Parameters
+    ----------
+    path : str or Path   the video (both cameras), or the left camera's with ``right_video``
+    calib_path : str or Path   emse3 calibration YAML of one camera's image (required)
+    gt_path : str or Path, optional   ground truth (KITTI by frame, TUM by time from the start)
+    stereo_layout : "side-by-side" | "top-bottom", optional   how one video holds both cameras
+    right_video : str or Path, optional   the right camera's video
+
+    Returns
+    -------
+    Sequence   layout "video"
+
+    Raises
+    ------
+    UserError   missing or undecodable video, no or both of stereo_layout / right_video, an odd
+        size for the layout, videos of different lengths or times, no calibration.
+    """
+    from .calibration import check_calibration, read_calibration
+    from .sequences import Sequence, _check_times, _gt_from_file
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise UserError(f"{_shown(p)}: video file not found; pass an existing video")
+    p = p.resolve()
+    if stereo_layout is None and right_video is None:
+        raise UserError(f"{_shown(p)}: a video needs --stereo-layout side-by-side|top-bottom (both "
+                        "cameras in one frame) or --right-video FILE (the right camera's video)")
+    if stereo_layout is not None and right_video is not None:
+        raise UserError(f"{_shown(p)}: give --stereo-layout or --right-video, not both")
+    if stereo_layout is not None and stereo_layout not in STEREO_LAYOUTS:
+        raise UserError(f"--stereo-layout {stereo_layout!r}: give one of "
+                        f"{', '.join(STEREO_LAYOUTS)}")
+    rp = None
+    if right_video is not None:
+        rp = Path(right_video).expanduser()
+        if not rp.is_file():
+            raise UserError(f"{_shown(rp)}: right video file not found; pass an existing video")
+        rp = rp.resolve()
+    if calib_path is None:
+        raise UserError(f"{_shown(p)}: a video carries no calibration; pass --calib with an emse3 "
+                        "calibration YAML of one camera's image (configs/calib_*.yaml)")
+    cal = read_calibration(calib_path)
+    check_calibration(cal.calib, cal.source)
+    times, size, fps = _scan(p)
+    n = len(times)
+    if rp is not None:
+        rtimes, rsize, _ = _scan(rp)
+        if len(rtimes) != n:
+            raise UserError(f"{_shown(rp)}: {len(rtimes)} frames but the left video "
+                            f"{_shown(p)} has {n}; give two videos of the same recording")
+        if rsize != size:
+            raise UserError(f"{_shown(rp)}: frames are {rsize[0]}x{rsize[1]} but the left video's "
+                            f"are {size[0]}x{size[1]}; give the two cameras' videos")
+        half = size
+    else:
+        w, h = size
+        if stereo_layout == "side-by-side":
+            if w % 2:
+                raise UserError(f"{_shown(p)}: {w}x{h} frames cannot split side by side (odd "
+                                "width); is the layout top-bottom?")
+            half = (w // 2, h)
+        else:
+            if h % 2:
+                raise UserError(f"{_shown(p)}: {w}x{h} frames cannot split top-bottom (odd "
+                                "height); is the layout side-by-side?")
+            half = (w, h // 2)
+    raw_size = cal.rectifier.size if cal.rectifier is not None else (cal.calib.width,
+                                                                     cal.calib.height)
+    if tuple(raw_size) != tuple(half):
+        raise UserError(f"{_shown(p)}: each camera's image is {half[0]}x{half[1]} but the "
+                        f"calibration {_shown(cal.source)} is for {raw_size[0]}x{raw_size[1]}; "
+                        "use the calibration of one camera of this video")
+    if n < 2:
+        raise UserError(f"{_shown(p)}: {n} frame; a run needs at least 2")
+    notes = []
+    if not np.any(times[1:]) or np.any(np.diff(times) <= 0):
+        rate = fps if fps > 0 else (cal.rate_hz or 1.0)
+        notes.append(f"{_shown(p)}: the container gives no increasing frame times; frame "
+                     f"index / {rate:g} Hz used")
+        times = np.arange(n) / rate
+    _check_times(times, p)
+    gt, gt_source = None, None
+    if gt_path is not None:
+        T_rawcam_rect = (cal.rectifier.T_rawleft_rectleft if cal.rectifier is not None
+                         else np.eye(4))
+        gt_file = Path(gt_path).expanduser()
+        gt = _gt_from_file(gt_file, np.arange(n), times, T_rawcam_rect)
+        gt_source = str(gt_file)
+    frames = VideoFrames(p, rp, stereo_layout, n)
+    return Sequence(name=p.stem, layout="video", root=p, calib=cal.calib, frames=frames,
+                    timestamps=times, gt_poses=gt, calib_source=cal.source,
+                    rectifier=cal.rectifier, gt_source=gt_source, notes=tuple(notes),
+                    source_options={"stereo_layout": stereo_layout,
+                                    "right_video": None if rp is None else str(rp)})
