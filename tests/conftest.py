@@ -46,3 +46,25 @@ def render_demo_clip(tmp_path_factory, frames: int) -> Path:
     out = tmp_path_factory.mktemp("demo_clip") / "clip"
     render_sequence(replace(preset("demo"), frames=frames), out, workers=2)
     return out
+
+
+#: frames of the clip the bag, video and API tests share
+SHARED_CLIP_FRAMES = 8
+
+
+@pytest.fixture(scope="session")
+def clip8(tmp_path_factory) -> Path:
+    """The first 8 frames of the demo loop, rendered once per test session."""
+    return render_demo_clip(tmp_path_factory, SHARED_CLIP_FRAMES)
+
+
+@pytest.fixture(scope="session")
+def clip8_run(clip8, tmp_path_factory) -> Path:
+    """``emse3 run`` of :func:`clip8` (the folder every other input of those frames must match)."""
+    from click.testing import CliRunner
+
+    from emse3_cli.cli import main
+    out = tmp_path_factory.mktemp("clip8_run") / "run"
+    r = CliRunner().invoke(main, ["run", str(clip8), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out

@@ -20,12 +20,12 @@ import yaml
 from click.testing import CliRunner
 
 from bagtools import camera_infos, write_bag
-from conftest import render_demo_clip
+from conftest import SHARED_CLIP_FRAMES
 from emse3_cli.cli import main
 from emse3_cli.io.bags import pair_stamps
 from emse3_cli.io.sequences import open_sequence
 
-N = 8
+N = SHARED_CLIP_FRAMES
 T0 = 1_600_000_000_000_000_000          # ns, an epoch-like start (float64 s keeps 0.2 us)
 
 
@@ -38,8 +38,8 @@ def invoke(*args):
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    return render_demo_clip(tmp_path_factory, N)
+def clip(clip8) -> Path:
+    return clip8
 
 
 @pytest.fixture(scope="module")
@@ -53,11 +53,8 @@ def infos(clip):
 
 
 @pytest.fixture(scope="module")
-def folder_run(clip, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("bag_ref") / "run"
-    r = invoke("run", clip, "--out", out)
-    assert r.exit_code == 0, r.output
-    return out
+def folder_run(clip8_run) -> Path:
+    return clip8_run
 
 
 @pytest.fixture(scope="module")

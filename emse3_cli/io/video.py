@@ -56,12 +56,13 @@ def _gray(img: np.ndarray) -> np.ndarray:
     return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
 
-def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float]:
-    """(times (N,) s from the container, frame size (w, h), container fps) by reading every
-    frame once."""
+def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float, int]:
+    """(times (N,) s from the container, frame size (w, h), container fps, the frame count the
+    container announces (0: none)) by reading every frame once."""
     cap = _open(path)
     try:
         fps = float(cap.get(5) or 0.0)           # cv2.CAP_PROP_FPS
+        announced = int(max(cap.get(7) or 0.0, 0.0))   # cv2.CAP_PROP_FRAME_COUNT
         times, size = [], None
         while True:
             ok = cap.grab()
@@ -78,7 +79,7 @@ def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float]:
     if size is None:
         raise UserError(f"{_shown(path)}: the video holds no frame OpenCV can decode; check "
                         "the file")
-    return np.array(times, float), size, fps
+    return np.array(times, float), size, fps, announced
 
 
 class VideoFrames:
@@ -207,10 +208,14 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
                         "calibration YAML of one camera's image (configs/calib_*.yaml)")
     cal = read_calibration(calib_path)
     check_calibration(cal.calib, cal.source)
-    times, size, fps = _scan(p)
+    times, size, fps, announced = _scan(p)
     n = len(times)
+    notes = []
+    if announced > n:
+        notes.append(f"{_shown(p)}: the container announces {announced} frames but {n} decode "
+                     "(a truncated file?); the run uses those")
     if rp is not None:
-        rtimes, rsize, _ = _scan(rp)
+        rtimes, rsize, _, _ = _scan(rp)
         if len(rtimes) != n:
             raise UserError(f"{_shown(rp)}: {len(rtimes)} frames but the left video "
                             f"{_shown(p)} has {n}; give two videos of the same recording")
@@ -238,7 +243,6 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
                         "use the calibration of one camera of this video")
     if n < 2:
         raise UserError(f"{_shown(p)}: {n} frame; a run needs at least 2")
-    notes = []
     if not np.any(times[1:]) or np.any(np.diff(times) <= 0):
         rate = fps if fps > 0 else (cal.rate_hz or 1.0)
         notes.append(f"{_shown(p)}: the container gives no increasing frame times; frame "

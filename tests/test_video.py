@@ -1,0 +1,100 @@
+"""Stereo video as input: videos written by OpenCV's VideoWriter (FFV1 in .mkv, lossless) from
+the frames of a rendered folder give that folder's images, times and poses."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from bagtools import write_video
+from emse3_cli.cli import main
+from emse3_cli.io.sequences import open_sequence
+
+
+def invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def one_line_error(r, *words):
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    lines = [ln for ln in r.output.splitlines() if ln.startswith("emse3: error:")]
+    assert len(lines) == 1, r.output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+@pytest.fixture(scope="module")
+def folder(clip8):
+    return open_sequence(clip8)
+
+
+@pytest.fixture(scope="module")
+def videos(folder, tmp_path_factory) -> dict:
+    d = tmp_path_factory.mktemp("videos")
+    pairs = [folder.load(k) for k in range(len(folder))]
+    return {
+        "side-by-side": write_video(d / "sbs.mkv", [np.hstack(p) for p in pairs]),
+        "top-bottom": write_video(d / "tb.mkv", [np.vstack(p) for p in pairs]),
+        "left": write_video(d / "left.mkv", [p[0] for p in pairs]),
+        "right": write_video(d / "right.mkv", [p[1] for p in pairs]),
+        "short": write_video(d / "short.mkv", [p[1] for p in pairs[:-1]]),
+    }
+
+
+@pytest.mark.parametrize("layout", ["side-by-side", "top-bottom", "two videos"])
+def test_a_lossless_video_gives_the_folder_images_and_times(folder, videos, clip8, layout):
+    kw = ({"right_video": videos["right"]} if layout == "two videos"
+          else {"stereo_layout": layout})
+    path = videos["left"] if layout == "two videos" else videos[layout]
+    with open_sequence(path, calib_path=clip8 / "calib.yaml", **kw) as seq:
+        assert seq.layout == "video" and len(seq) == len(folder) and seq.notes == ()
+        assert np.allclose(seq.timestamps, folder.timestamps, atol=1e-9)   # 10 Hz container
+        for k in list(range(len(seq))) + [2, 5]:          # in order, then jumps back
+            for a, b in zip(seq.load(k), folder.load(k)):
+                assert np.array_equal(a, b), (layout, k)
+
+
+def test_run_on_a_video_gives_the_poses_of_the_folder(videos, clip8, clip8_run, tmp_path):
+    for name, extra in (("sbs", ["--stereo-layout", "side-by-side"]),
+                        ("two", ["--right-video", videos["right"]])):
+        video = videos["side-by-side"] if name == "sbs" else videos["left"]
+        out = tmp_path / name
+        r = invoke("run", video, *extra, "--calib", clip8 / "calib.yaml", "--gt",
+                   clip8 / "groundtruth_kitti.txt", "--out", out)
+        assert r.exit_code == 0, r.output
+        assert (out / "poses.txt").read_bytes() == (clip8_run / "poses.txt").read_bytes()
+        assert (out / "trajectory_tum.txt").read_bytes() == \
+            (clip8_run / "trajectory_tum.txt").read_bytes()
+
+
+def test_bad_videos_are_one_line_errors(videos, clip8, tmp_path):
+    calib = clip8 / "calib.yaml"
+    one_line_error(invoke("run", videos["side-by-side"], "--calib", calib, "--out", tmp_path / "a"),
+                   "sbs.mkv", "--stereo-layout")
+    one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "side-by-side",
+                          "--out", tmp_path / "b"), "sbs.mkv", "--calib")
+    one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "top-bottom",
+                          "--calib", calib, "--out", tmp_path / "c"),
+                   "1280x240", "calib.yaml", "640x480")
+    one_line_error(invoke("run", videos["left"], "--right-video", videos["short"], "--calib",
+                          calib, "--out", tmp_path / "d"), "short.mkv", "7 frames", "has 8")
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\x00not a video" * 100)
+    one_line_error(invoke("run", junk, "--stereo-layout", "side-by-side", "--calib", calib,
+                          "--out", tmp_path / "e"), "junk.mp4")
+    cut = tmp_path / "cut.mkv"
+    raw = Path(videos["side-by-side"]).read_bytes()
+    cut.write_bytes(raw[:len(raw) // 3])
+    r = invoke("run", cut, "--stereo-layout", "side-by-side", "--calib", calib, "--out",
+               tmp_path / "f")
+    if r.exit_code == 0:             # FFV1 frames are independent: the frames before the cut
+        assert "Traceback" not in r.output
+        assert "announces 8 frames but" in " ".join(r.output.split())
+    else:
+        one_line_error(r, "cut.mkv")
+    one_line_error(invoke("run", videos["left"], "--left-topic", "/x", "--calib", calib,
+                          "--right-video", videos["right"], "--out", tmp_path / "g"),
+                   "--left-topic", "does not apply to a video")
