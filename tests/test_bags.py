@@ -134,8 +134,12 @@ def test_jpeg_bag_differs_from_the_folder_by_a_measured_amount(bagdir, folder, i
     """JPEG (quality 95) changes the images, so the poses move a little: measured here (the
     figure README.md quotes) and bounded."""
     from emse3_cli.io.trajectory import read_kitti
-    bag = make_bag(bagdir, folder, infos, "sqlite3_jpeg", "sqlite3", encoding="jpeg")
+    bag = make_bag(bagdir, folder, infos, "sqlite3_jpeg", "sqlite3", encoding="jpeg",
+                   left_topic="/stereo/left/image_raw/compressed",
+                   right_topic="/stereo/right/image_raw/compressed")
     seq = open_sequence(bag)
+    assert seq.source_options["left_topic"] == "/stereo/left/image_raw/compressed"
+    assert "/stereo/left/camera_info" in seq.calib_source
     diff = np.abs(seq.load(3)[0].astype(int) - folder.load(3)[0].astype(int))
     assert 0 < diff.mean() < 3
     out = tmp_path / "jpeg"
@@ -396,3 +400,42 @@ def test_resume_refuses_a_bag_that_changed(bagdir, folder, infos, tmp_path):
               size=(640, 480))
     with pytest.raises(UserError, match="has changed"):
         reopen_sequence(launch, tmp_path)
+
+
+def test_mono16_becomes_8_bit_as_opencv_reads_a_16_bit_png():
+    from emse3_cli.io.frames import mono16_to_8
+    a = np.random.default_rng(1).integers(0, 65536, (50, 60), dtype=np.uint16)
+    ok, buf = cv2.imencode(".png", a)
+    assert np.array_equal(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), mono16_to_8(a))
+
+
+@pytest.mark.parametrize("writer", ["ros1", "sqlite3", "mcap"])
+def test_damaged_bags_open_or_fail_with_one_line(tmp_path, bagdir, folder, infos, writer):
+    """Cut at many points and with bytes overwritten: every damaged copy opens and reads (the
+    damage fell into pixel data) or is a UserError; nothing else escapes."""
+    from emse3_cli.errors import UserError
+    src = make_bag(bagdir, folder, infos, f"{writer}_mono8", writer)
+    data = src if writer == "ros1" else next(src.glob("*.db3" if writer == "sqlite3"
+                                                      else "*.mcap"))
+    raw = data.read_bytes()
+    rng = np.random.default_rng(7)
+    damaged = [raw[:int(f * len(raw))] for f in (0.0, 0.01, 0.5, 0.999)]
+    for _ in range(6):
+        b = bytearray(raw)
+        at = rng.integers(0, len(b), 16)
+        for i in at:
+            b[i] = rng.integers(0, 256)
+        damaged.append(bytes(b))
+    outcomes = []
+    for k, blob in enumerate(damaged):
+        p = tmp_path / f"d{k}{data.suffix}"
+        p.write_bytes(blob)
+        try:
+            seq = open_sequence(p)
+            for i in range(len(seq)):
+                seq.load(i)
+            outcomes.append("ok")
+        except UserError as e:
+            assert "\n" not in str(e) and str(p) in str(e), e
+            outcomes.append("error")
+    assert outcomes[:2] == ["error", "error"]       # empty and nearly empty files

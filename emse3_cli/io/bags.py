@@ -643,6 +643,10 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
             raise UserError(f"{where}: {t} has no messages; choose an image topic with messages "
                             f"({_topic_list(topics)})")
     notes = []
+    if not L.any() or not R.any():       # a driver that leaves header stamps at zero
+        L, R = (np.array(logs[t], np.int64) for t in (lt, rt))
+        notes.append(f"{where}: {lt if not L.any() else rt} has no header stamps (all zero); the "
+                     "bag's log times pair and time the frames")
     li = first_info.get(infos[lt]) if infos[lt] else None
     ri = first_info.get(infos[rt]) if infos[rt] else None
     if how == "by_info":
