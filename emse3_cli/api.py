@@ -77,9 +77,8 @@ def load_config(config=None, *, selector: str | None = None, fast: bool = False)
     fast : bool   tracked corners (KLT) instead of SIFT, as ``--fast``
     """
     from dataclasses import replace
-    from .commands.run import load_run_config
     from .config import from_dict
-    from .run_config import RunConfig, fast_matcher
+    from .run_config import RunConfig, fast_matcher, load_run_config
     if config is None or isinstance(config, (str, Path)):
         return load_run_config(None if config is None else str(config), selector, fast)
     if isinstance(config, dict):

@@ -4,13 +4,15 @@ Every field has a unit comment; unknown YAML keys are errors (:mod:`emse3_cli.co
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from .checks import at_least, in_open_unit, non_negative, optional_positive, positive, require
 from .matcher import MatcherConfig
 from .select import DEFAULT_SELECTOR, SelectConfig
 
-__all__ = ["PnpConfig", "RunConfig", "fast_matcher"]
+__all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "effective_config_path",
+           "DEFAULT_CONFIG", "FAST_CONFIG"]
 
 
 @dataclass(frozen=True)
@@ -123,3 +125,36 @@ def fast_matcher(m: MatcherConfig) -> MatcherConfig:
     """The ``--fast`` feature mode: tracked corners (KLT) instead of SIFT, everything else as ``m``."""
     from dataclasses import replace
     return replace(m, detector="klt")
+
+
+#: The configs shipped in the repository.
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_CONFIG = CONFIGS / "run.yaml"
+FAST_CONFIG = CONFIGS / "run_fast.yaml"
+
+
+def load_run_config(config_path: str | None, selector: str | None, fast: bool):
+    """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
+    from .config import from_dict, read_yaml_mapping
+    config_path = effective_config_path(config_path, fast)
+    if config_path is not None:
+        cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
+    else:
+        cfg = RunConfig()
+    if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
+        cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
+    if selector is not None:
+        from .errors import UserError
+        from .select import REGISTRY
+        known = list(REGISTRY) + ["pnp"]
+        if selector not in known:
+            raise UserError(f"--selector {selector!r} unknown; known: {', '.join(known)}")
+        cfg = replace(cfg, selector=selector)
+    return cfg
+
+
+def effective_config_path(config_path: str | None, fast: bool) -> str | None:
+    """The YAML a run reads: ``--config``, else configs/run_fast.yaml with ``--fast``, else none."""
+    if config_path is None and fast and FAST_CONFIG.is_file():
+        return str(FAST_CONFIG)
+    return config_path

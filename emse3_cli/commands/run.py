@@ -40,29 +40,11 @@ def checkpoint_interval_s() -> float:
         raise UserError(f"EMSE3_CHECKPOINT_INTERVAL_S={v!r}: not a number of seconds >= 0 "
                         "(unset it, or give e.g. 10)")
     return x
-#: The configs shipped in the repository.
-DEFAULT_CONFIG = REPO_ROOT / "configs" / "run.yaml"
-FAST_CONFIG = REPO_ROOT / "configs" / "run_fast.yaml"
-
-
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
-    """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
-    from ..config import from_dict, read_yaml_mapping
-    from ..run_config import RunConfig, fast_matcher
-    config_path = effective_config_path(config_path, fast)
-    if config_path is not None:
-        cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
-    else:
-        cfg = RunConfig()
-    if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
-        cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
-    if selector is not None:
-        from ..select import REGISTRY
-        known = list(REGISTRY) + ["pnp"]
-        if selector not in known:
-            raise UserError(f"--selector {selector!r} unknown; known: {', '.join(known)}")
-        cfg = replace(cfg, selector=selector)
-    return cfg
+    """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``
+    (:func:`emse3_cli.run_config.load_run_config`, imported here on use: start-up time)."""
+    from ..run_config import load_run_config as _load
+    return _load(config_path, selector, fast)
 
 
 def _calib_line(seq) -> str:
@@ -101,10 +83,9 @@ def _summary_table(rep: dict) -> Table:
 
 
 def effective_config_path(config_path: str | None, fast: bool) -> str | None:
-    """The YAML a run reads: ``--config``, else configs/run_fast.yaml with ``--fast``, else none."""
-    if config_path is None and fast and FAST_CONFIG.is_file():
-        return str(FAST_CONFIG)
-    return config_path
+    """The YAML a run reads (:func:`emse3_cli.run_config.effective_config_path`)."""
+    from ..run_config import effective_config_path as _effective
+    return _effective(config_path, fast)
 
 
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,

@@ -1,4 +1,5 @@
-"""Input/output at the edges: calibrations and stereo sequences on disk (cv2 and yaml live here).
+"""Input/output at the edges: calibrations and stereo sequences (folders, ROS bags, videos; cv2,
+yaml and rosbags live here).
 
 The names below are loaded on first use (PEP 562), so that importing a light submodule such as
 ``emse3_cli.io.output`` does not import cv2 with the calibration and sequence readers.
@@ -13,10 +14,13 @@ _WHERE = {
     "read_calibration": "calibration", "stereo_rectify": "calibration",
     "LAYOUTS": "sequences", "Sequence": "sequences", "open_sequence": "sequences",
     "read_kitti_poses": "sequences", "read_tum": "sequences",
+    "FrameSource": "frames", "ImageFiles": "frames", "open_bag": "bags", "BagFrames": "bags",
+    "open_video": "video", "VideoFrames": "video",
 }
 
 __all__ = ["Sequence", "open_sequence", "load_calibration", "read_calibration", "Rectifier",
-           "CalibrationFile", "stereo_rectify", "read_kitti_poses", "read_tum", "LAYOUTS"]
+           "CalibrationFile", "stereo_rectify", "read_kitti_poses", "read_tum", "LAYOUTS",
+           "FrameSource", "ImageFiles", "open_bag", "BagFrames", "open_video", "VideoFrames"]
 
 
 def __getattr__(name: str):
