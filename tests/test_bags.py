@@ -439,3 +439,36 @@ def test_damaged_bags_open_or_fail_with_one_line(tmp_path, bagdir, folder, infos
             assert "\n" not in str(e) and str(p) in str(e), e
             outcomes.append("error")
     assert outcomes[:2] == ["error", "error"]       # empty and nearly empty files
+
+
+@pytest.mark.parametrize("msgtype", ["nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped"])
+def test_ground_truth_from_odometry_and_transform_topics(tmp_path, folder, infos, msgtype):
+    from emse3_cli.geometry.quaternion import matrix_to_q
+    ts = stamps()
+    at = {ns: T for ns, T in zip(ts, folder.gt_poses)}
+
+    def make(T, hdr):
+        P = at[hdr.stamp.sec * 10**9 + hdr.stamp.nanosec]
+        q = matrix_to_q(P[:3, :3])
+        quat = T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0])
+        if msgtype.endswith("TransformStamped"):
+            tr = T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=P[0, 3], y=P[1, 3], z=P[2, 3]),
+                rotation=quat)
+            return T[msgtype](header=hdr, child_frame_id="cam", transform=tr)
+        pose = T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=P[0, 3], y=P[1, 3], z=P[2, 3]),
+            orientation=quat)
+        twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                             angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0))
+        return T[msgtype](header=hdr, child_frame_id="cam",
+                          pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
+                                                                         covariance=np.zeros(36)),
+                          twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                              twist=twist, covariance=np.zeros(36)))
+
+    bag = write_bag(tmp_path / "odom", list(folder.left), list(folder.right), ts, writer="mcap",
+                    infos=infos, size=(640, 480), extra_topics={"/odom": (msgtype, make)})
+    seq = open_sequence(bag, gt_topic="/odom")
+    assert np.abs(seq.gt_poses - folder.gt_poses).max() < 1e-9
+    assert seq.gt_source.endswith(": /odom")
