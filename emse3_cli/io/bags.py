@@ -115,6 +115,23 @@ def _reader(path: Path):
     return r
 
 
+def _messages(reader, conns, path: Path):
+    """(connection, log time ns, message) of ``conns`` in log-time order; the exceptions of a
+    damaged bag become one UserError naming the bag and the topic."""
+    it = reader.messages(connections=conns)
+    topic = None
+    while True:
+        try:
+            conn, t_log, raw = next(it)
+            topic = conn.topic
+            msg = reader.deserialize(raw, conn.msgtype)
+        except StopIteration:
+            return
+        except _errors() as e:
+            raise _bad_bag(path, e, topic) from None
+        yield conn, t_log, msg
+
+
 def _errors():
     """The exceptions a damaged bag raises inside rosbags and its storage libraries."""
     global _READ_ERRORS
@@ -507,35 +524,41 @@ class BagFrames:
         self._pending = {}
         self._next = i
 
+    def _step(self, i: int) -> None:
+        """Take the next message; decode it into ``_pending`` when it belongs to frame >= i."""
+        topic = None
+        try:
+            conn, _t, raw = next(self._it)
+            topic = conn.topic
+        except StopIteration:
+            raise UserError(f"{_shown(self.path)}: frame {i} ended before its images on "
+                            f"{self.topics[0]} and {self.topics[1]} (the bag changed since it "
+                            "was opened?); open it again") from None
+        except _errors() as e:
+            raise _bad_bag(self.path, e, topic) from None
+        s = 0 if topic == self.topics[0] else 1
+        k = self._counts[s]
+        self._counts[s] += 1
+        fr = int(self._frame_of[s][k]) if k < len(self._frame_of[s]) else -1
+        if fr < i:
+            return
+        try:
+            msg = self._reader.deserialize(raw, conn.msgtype)
+        except _errors() as e:
+            raise _bad_bag(self.path, e, topic) from None
+        img = decode_image(msg, conn.msgtype, f"{_shown(self.path)}: {topic}")
+        self._pending.setdefault(fr, [None, None])[s] = img
+
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         with self._lock:
             if self._it is None or self._next != i or self._owner is not threading.get_ident():
                 self._seek(i)
-            topic = None
             try:
                 while not (i in self._pending and all(x is not None for x in self._pending[i])):
-                    try:
-                        conn, _t, raw = next(self._it)
-                    except StopIteration:
-                        raise UserError(f"{_shown(self.path)}: frame {i} ended before its images "
-                                        f"on {self.topics[0]} and {self.topics[1]} (the bag "
-                                        "changed since it was opened?); open it again") from None
-                    topic = conn.topic
-                    s = 0 if topic == self.topics[0] else 1
-                    k = self._counts[s]
-                    self._counts[s] += 1
-                    fr = int(self._frame_of[s][k]) if k < len(self._frame_of[s]) else -1
-                    if fr < i:
-                        continue
-                    msg = self._reader.deserialize(raw, conn.msgtype)
-                    img = decode_image(msg, conn.msgtype, f"{_shown(self.path)}: {topic}")
-                    self._pending.setdefault(fr, [None, None])[s] = img
+                    self._step(i)
             except UserError:
                 self._close()
                 raise
-            except _errors() as e:
-                self._close()
-                raise _bad_bag(self.path, e, topic) from None
             left, right = self._pending.pop(i)
             self._next = i + 1
             return left, right
@@ -608,30 +631,27 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
         info_changed: set[str] = set()
         gt_t, gt_T = [], []
         size = None
-        topic = None
-        try:
-            for conn, t_log, raw in reader.messages(connections=conns):
-                topic = conn.topic
-                msg = reader.deserialize(raw, conn.msgtype)
-                if topic in stamps:
-                    stamps[topic].append(_stamp_ns(msg.header))
-                    logs[topic].append(t_log)
-                    if size is None and topic == lt:
-                        img = decode_image(msg, conn.msgtype, f"{where}: {topic}")
-                        size = (img.shape[1], img.shape[0])
-                if topic in infos.values() and conn.msgtype == INFO:
+        for conn, t_log, msg in _messages(reader, conns, p):
+            topic = conn.topic
+            if topic in stamps:
+                stamps[topic].append(_stamp_ns(msg.header))
+                logs[topic].append(t_log)
+                if size is None and topic == lt:
+                    img = decode_image(msg, conn.msgtype, f"{where}: {topic}")
+                    size = (img.shape[1], img.shape[0])
+            if topic in infos.values() and conn.msgtype == INFO:
+                try:
                     info = _Info.of(msg)
-                    if topic not in first_info:
-                        first_info[topic] = info
-                    elif not info.same(first_info[topic]):
-                        info_changed.add(topic)
-                if topic == gt_topic:
-                    gt_t.append(_stamp_ns(msg.header))
-                    gt_T.append(_pose_matrix(msg, conn.msgtype))
-        except UserError:
-            raise
-        except _errors() as e:
-            raise _bad_bag(p, e, topic) from None
+                except ValueError:
+                    raise UserError(f"{where}: {topic}: a CameraInfo message with K, R or P of "
+                                    "the wrong size (damaged); pass --calib") from None
+                if topic not in first_info:
+                    first_info[topic] = info
+                elif not info.same(first_info[topic]):
+                    info_changed.add(topic)
+            if topic == gt_topic:
+                gt_t.append(_stamp_ns(msg.header))
+                gt_T.append(_pose_matrix(msg, conn.msgtype))
     finally:
         try:
             reader.close()
