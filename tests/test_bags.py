@@ -472,3 +472,18 @@ def test_ground_truth_from_odometry_and_transform_topics(tmp_path, folder, infos
     seq = open_sequence(bag, gt_topic="/odom")
     assert np.abs(seq.gt_poses - folder.gt_poses).max() < 1e-9
     assert seq.gt_source.endswith(": /odom")
+
+
+def test_frames_in_order_stream_from_one_reader(bagdir, folder, infos, monkeypatch):
+    """Reading frame after frame continues one iterator (a seek only at the start and on a jump),
+    so a bag is read once, not once a frame."""
+    from emse3_cli.io.bags import BagFrames
+    seeks = []
+    real = BagFrames._seek
+    monkeypatch.setattr(BagFrames, "_seek", lambda self, i: (seeks.append(i), real(self, i)))
+    seq = open_sequence(make_bag(bagdir, folder, infos, "mcap_mono8", "mcap"))
+    for k in range(len(seq)):
+        seq.load(k)
+    assert seeks == [0]
+    assert np.array_equal(seq.load(2)[0], folder.load(2)[0]) and seeks == [0, 2]
+    assert np.array_equal(seq.load(3)[1], folder.load(3)[1]) and seeks == [0, 2]

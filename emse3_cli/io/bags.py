@@ -509,7 +509,7 @@ class BagFrames:
         self._lock = threading.Lock()
 
     def _seek(self, i: int) -> None:
-        if self._reader is None or self._owner is not threading.get_ident():
+        if self._reader is None or self._owner != threading.get_ident():
             self._close()
             try:
                 self._reader = _reader(self.path)
@@ -551,7 +551,7 @@ class BagFrames:
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         with self._lock:
-            if self._it is None or self._next != i or self._owner is not threading.get_ident():
+            if self._it is None or self._next != i or self._owner != threading.get_ident():
                 self._seek(i)
             try:
                 while not (i in self._pending and all(x is not None for x in self._pending[i])):
