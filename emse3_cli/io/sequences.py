@@ -1,9 +1,11 @@
-"""Stereo sequences on disk: KITTI odometry, KITTI raw, EuRoC ASL and a generic left/right layout.
+"""Stereo sequences: KITTI odometry, KITTI raw, EuRoC ASL and a generic left/right folder layout,
+ROS bags (:mod:`emse3_cli.io.bags`) and stereo video (:mod:`emse3_cli.io.video`).
 
-:func:`open_sequence` detects the layout of a folder and returns a :class:`Sequence`: the image
-paths of the frames present in both cameras, the calibration of the *rectified* pair, timestamps
-and (when available) ground-truth poses of the rectified left camera. ``Sequence.load(i)`` reads
-frame i as rectified gray uint8 images.
+:func:`open_sequence` detects the layout of a folder (or takes a bag or a video) and returns a
+:class:`Sequence`: its frames (a :class:`~emse3_cli.io.frames.FrameSource`: for a folder the
+image files of the frames present in both cameras), the calibration of the *rectified* pair,
+timestamps and (when available) ground-truth poses of the rectified left camera.
+``Sequence.load(i)`` reads frame i as rectified gray uint8 images.
 
 Layouts (tried in this order)
 -----------------------------
