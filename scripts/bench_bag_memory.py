@@ -81,6 +81,9 @@ def main() -> int:
     ap.add_argument("--writer", choices=["ros1", "sqlite3", "mcap"], default="ros1")
     ap.add_argument("--work", type=Path, default=Path("/tmp/emse3_bench_bag"))
     ap.add_argument("--sift", action="store_true", help="SIFT instead of --fast (KLT)")
+    ap.add_argument("--also-folder", action="store_true",
+                    help="also run the same frames as a generic left/right PNG folder (what the "
+                         "run itself costs per frame, without a bag)")
     args = ap.parse_args()
     from bagtools import camera_infos, write_bag
     args.work.mkdir(parents=True, exist_ok=True)
@@ -104,6 +107,23 @@ def main() -> int:
         rows.append((n, size_mb, rss, wall, code))
         print(f"{n:6d} frames  bag {size_mb:7.1f} MB  peak RSS {rss:7.1f} MB  "
               f"{wall:6.1f} s  exit {code}", flush=True)
+        if args.also_folder:
+            import yaml
+            folder = args.work / f"folder_{n}"
+            shutil.rmtree(folder, ignore_errors=True)
+            for side, imgs in (("left", left), ("right", right)):
+                (folder / side).mkdir(parents=True)
+                for k, i in enumerate(idx):
+                    cv2.imwrite(str(folder / side / f"{k:06d}.png"), imgs[i])
+            h, w = left[0].shape
+            (folder / "calib.yaml").write_text(yaml.safe_dump(dict(cal, width=w, height=h,
+                                                                   rate_hz=10.0)))
+            fout = args.work / f"run_folder_{n}"
+            shutil.rmtree(fout, ignore_errors=True)
+            frss, fwall, fcode = peak_rss_mb([exe, "run", str(folder), "--out", str(fout)]
+                                             + ([] if args.sift else ["--fast"]))
+            print(f"{n:6d} frames  folder           peak RSS {frss:7.1f} MB  {fwall:6.1f} s  "
+                  f"exit {fcode}", flush=True)
     if len(rows) >= 2:
         (n0, s0, r0, *_), (n1, s1, r1, *_) = rows[0], rows[-1]
         print(f"peak RSS grows {r1 - r0:+.1f} MB from {n0} to {n1} frames "
