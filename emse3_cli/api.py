@@ -9,7 +9,7 @@ Stable entry points (each also importable from here)::
     result.pose_covariances       # (N, 6, 6) of the chained poses
     emse3.evaluate(seq.gt_poses, result)   # end point, RPE, ATE, KITTI metric (dict)
     emse3.plot(result, gt=seq.gt_poses, path="top.png")   # top view (matplotlib Axes)
-    emse3.render("street", frames=30)      # the built-in world with exact ground truth
+    emse3.render_loop("street", frames=30)    # the built-in world with exact ground truth
 
 ``run`` is the pipeline ``emse3 run`` runs (same frames, config and seeds: the same poses and
 covariances as its poses.txt and covariances.npz), without writing a result folder.
@@ -26,7 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["open_sequence", "run", "Result", "evaluate", "plot", "render", "load_config"]
+__all__ = ["open_sequence", "run", "Result", "evaluate", "plot", "render_loop", "load_config"]
 
 
 def open_sequence(path: str | Path, calib: str | Path | None = None, gt: str | Path | None = None,
@@ -254,7 +254,7 @@ def plot(*trajectories, gt=None, ax=None, path: str | Path | None = None, labels
     return ax
 
 
-def render(out: str | Path, frames: int | None = None, *, preset: str = "demo",
+def render_loop(out: str | Path, frames: int | None = None, *, preset: str = "demo",
            workers: int = 1, overwrite: bool = False) -> Path:
     """Render the built-in street loop (exact ground truth) into ``out``, as ``emse3 render``
     does (:func:`open_sequence` reads it); an earlier render of the same scene there is reused.

@@ -23,6 +23,8 @@ def readme_example() -> str:
 def example(tmp_path_factory):
     """The README example, run in a fresh folder: its namespace and what it printed."""
     import os
+
+    import emse3_cli.render  # noqa: F401  (as in a session that rendered before: no shadowing)
     where = tmp_path_factory.mktemp("api_example")
     cwd = os.getcwd()
     os.chdir(where)
@@ -34,6 +36,19 @@ def example(tmp_path_factory):
     finally:
         os.chdir(cwd)
     return where, ns, out.getvalue()
+
+
+def test_the_api_names_are_not_shadowed_by_subpackages():
+    """``import emse3_cli.render`` (the renderer) sets the package attribute ``render``: an API
+    name must not be a submodule's name, or it stops being the function once that is imported."""
+    import pkgutil
+
+    import emse3_cli
+    import emse3_cli.api
+    subs = {m.name for m in pkgutil.iter_modules(emse3_cli.__path__)}
+    assert not subs & set(emse3_cli._API)
+    for name in emse3_cli._API:
+        assert getattr(emse3_cli, name) is getattr(emse3_cli.api, name)
 
 
 def test_the_readme_example_runs_and_prints_what_it_says(example):
