@@ -219,10 +219,20 @@ def test_euroc_raw_frames_through_a_bag_equal_the_euroc_folder(shared_data, tmp_
     for k in (0, 5, n - 1):
         for a, b in zip(seq.load(k), ref.load(k)):
             assert np.array_equal(a, b)
-    gt = [g for g in euroc.iterdir() if g.name.startswith("groundtruth_")]
-    if gt:       # the TUM ground truth (body frame) as a file, as for the folder
-        seq = open_sequence(bag, gt_path=gt[0])
-        assert seq.gt_poses.shape == (n, 4, 4)
+    # the TUM ground truth as a file, associated by time as for the folder (the bag's pose is
+    # taken as the left camera's; the body frame's needs T_BS, so compare in that frame)
+    gt = next(g for g in euroc.iterdir() if g.name.startswith("groundtruth_"))
+    seq = open_sequence(bag, gt_path=gt)
+    T_BS = np.array(yaml.safe_load("\n".join(
+        ln for ln in (euroc / "mav0" / "cam0" / "sensor.yaml").read_text().splitlines()
+        if not ln.startswith("%YAML")))["T_BS"]["data"]).reshape(4, 4)
+    T_cam_body = np.linalg.inv(T_BS)
+    # folder: relative(T_W_B T_BS R1^T); bag: relative(T_W_B R1^T) -> conjugate by T_BS
+    R = np.eye(4)
+    R[:3, :3] = ref.rectifier.R1.T
+    conj = np.linalg.inv(R) @ T_cam_body @ R
+    expect = np.einsum("ij,njk,kl->nil", np.linalg.inv(conj), ref.gt_poses[:n], conj)
+    assert np.abs(seq.gt_poses - expect).max() < 1e-9
 
 
 # ---------------------------------------------------------------------------------------------
