@@ -68,3 +68,15 @@ def clip8_run(clip8, tmp_path_factory) -> Path:
     r = CliRunner().invoke(main, ["run", str(clip8), "--out", str(out)])
     assert r.exit_code == 0, r.output
     return out
+
+
+def assert_one_line_error(result, *words) -> str:
+    """A CliRunner result that is one ``emse3: error:`` line holding every word, exit 2, no
+    traceback; returns the line."""
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("emse3: error:")]
+    assert len(lines) == 1, result.output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]

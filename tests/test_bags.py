@@ -20,7 +20,7 @@ import yaml
 from click.testing import CliRunner
 
 from bagtools import camera_infos, write_bag
-from conftest import SHARED_CLIP_FRAMES
+from conftest import SHARED_CLIP_FRAMES, assert_one_line_error
 from emse3_cli.cli import main
 from emse3_cli.io.bags import pair_stamps
 from emse3_cli.io.sequences import open_sequence
@@ -69,17 +69,6 @@ def make_bag(bagdir, folder, infos, name, writer="ros1", **kw) -> Path:
         write_bag(out, list(folder.left), list(folder.right), kw.pop("stamps", stamps(len(folder))),
                   writer=writer, infos=infos, size=(640, 480), **kw)
     return out
-
-
-def assert_one_line_error(r, *words):
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output
-    lines = [ln for ln in r.output.splitlines() if ln.startswith("emse3: error:")]
-    assert len(lines) == 1, r.output
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    print(lines[0])
-    return lines[0]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,21 +9,13 @@ import pytest
 from click.testing import CliRunner
 
 from bagtools import write_video
+from conftest import assert_one_line_error
 from emse3_cli.cli import main
 from emse3_cli.io.sequences import open_sequence
 
 
 def invoke(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def one_line_error(r, *words):
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output
-    lines = [ln for ln in r.output.splitlines() if ln.startswith("emse3: error:")]
-    assert len(lines) == 1, r.output
-    for w in words:
-        assert w in lines[0], (w, lines[0])
 
 
 @pytest.fixture(scope="module")
@@ -72,18 +64,18 @@ def test_run_on_a_video_gives_the_poses_of_the_folder(videos, clip8, clip8_run, 
 
 def test_bad_videos_are_one_line_errors(videos, clip8, tmp_path):
     calib = clip8 / "calib.yaml"
-    one_line_error(invoke("run", videos["side-by-side"], "--calib", calib, "--out", tmp_path / "a"),
+    assert_one_line_error(invoke("run", videos["side-by-side"], "--calib", calib, "--out", tmp_path / "a"),
                    "sbs.mkv", "--stereo-layout")
-    one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "side-by-side",
+    assert_one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "side-by-side",
                           "--out", tmp_path / "b"), "sbs.mkv", "--calib")
-    one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "top-bottom",
+    assert_one_line_error(invoke("run", videos["side-by-side"], "--stereo-layout", "top-bottom",
                           "--calib", calib, "--out", tmp_path / "c"),
                    "1280x240", "calib.yaml", "640x480")
-    one_line_error(invoke("run", videos["left"], "--right-video", videos["short"], "--calib",
+    assert_one_line_error(invoke("run", videos["left"], "--right-video", videos["short"], "--calib",
                           calib, "--out", tmp_path / "d"), "short.mkv", "7 frames", "has 8")
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"\x00not a video" * 100)
-    one_line_error(invoke("run", junk, "--stereo-layout", "side-by-side", "--calib", calib,
+    assert_one_line_error(invoke("run", junk, "--stereo-layout", "side-by-side", "--calib", calib,
                           "--out", tmp_path / "e"), "junk.mp4")
     cut = tmp_path / "cut.mkv"
     raw = Path(videos["side-by-side"]).read_bytes()
@@ -94,7 +86,7 @@ def test_bad_videos_are_one_line_errors(videos, clip8, tmp_path):
         assert "Traceback" not in r.output
         assert "announces 8 frames but" in " ".join(r.output.split())
     else:
-        one_line_error(r, "cut.mkv")
-    one_line_error(invoke("run", videos["left"], "--left-topic", "/x", "--calib", calib,
+        assert_one_line_error(r, "cut.mkv")
+    assert_one_line_error(invoke("run", videos["left"], "--left-topic", "/x", "--calib", calib,
                           "--right-video", videos["right"], "--out", tmp_path / "g"),
                    "--left-topic", "does not apply to a video")

@@ -266,21 +266,27 @@ def _side_by_name(a: str, b: str) -> tuple[str, str] | None:
     return None
 
 
+def _check_topic(where: str, opt: str, topic: str, topics: dict, types, what: str,
+                 kind: str) -> None:
+    """UserError unless ``topic`` (given with ``opt``) is in the bag and of one of ``types``;
+    the message lists the bag's topics of that ``kind``."""
+    if topic not in topics:
+        raise UserError(f"{where}: {opt} {topic}: no such topic; {kind} topics: "
+                        f"{_topic_list(topics, types)}")
+    if topics[topic].msgtype not in types:
+        raise UserError(f"{where}: {opt} {topic} is {_short(topics[topic].msgtype)}, not {what}; "
+                        f"{kind} topics: {_topic_list(topics, types)}")
+
+
 def _choose_topics(path: Path, topics: dict, left: str | None, right: str | None
                    ) -> tuple[str, str, str | None]:
     """(left, right, 'how') of the image topics; UserError with the listing when ambiguous."""
     where = _shown(path)
     images = {t: i for t, i in topics.items() if i.msgtype in IMAGE_TYPES}
     for opt, t in (("--left-topic", left), ("--right-topic", right)):
-        if t is None:
-            continue
-        if t not in topics:
-            raise UserError(f"{where}: {opt} {t}: no such topic; image topics: "
-                            f"{_topic_list(topics)}")
-        if topics[t].msgtype not in IMAGE_TYPES:
-            raise UserError(f"{where}: {opt} {t} is {_short(topics[t].msgtype)}, not an image "
-                            f"(sensor_msgs/Image or CompressedImage); image topics: "
-                            f"{_topic_list(topics)}")
+        if t is not None:
+            _check_topic(where, opt, t, topics, IMAGE_TYPES, "an image "
+                         "(sensor_msgs/Image or CompressedImage)", "image")
     if left is not None and right is not None:
         if left == right:
             raise UserError(f"{where}: --left-topic and --right-topic are both {left}; give the "
@@ -615,13 +621,8 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
         topics = reader.topics
         lt, rt, how = _choose_topics(p, topics, left_topic, right_topic)
         if gt_topic is not None:
-            if gt_topic not in topics:
-                raise UserError(f"{where}: --gt-topic {gt_topic}: no such topic; pose topics: "
-                                f"{_topic_list(topics, POSE_TYPES)}")
-            if topics[gt_topic].msgtype not in POSE_TYPES:
-                raise UserError(f"{where}: --gt-topic {gt_topic} is "
-                                f"{_short(topics[gt_topic].msgtype)}, not a pose "
-                                f"({', '.join(_short(t) for t in POSE_TYPES)})")
+            _check_topic(where, "--gt-topic", gt_topic, topics, POSE_TYPES,
+                         f"a pose ({', '.join(_short(t) for t in POSE_TYPES)})", "pose")
         infos = {t: _info_topic(t, topics) for t in (lt, rt)}
         want = {lt, rt, gt_topic} | {i for i in infos.values() if i}
         conns = [c for c in reader.connections if c.topic in want]
@@ -708,13 +709,12 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
                             "calibration YAML")
         cal, kind = _calib_from_infos(li, ri, lt, rt, size, where, rectified_name)
     check_calibration(cal.calib, cal.source)
-    raw_size = cal.rectifier.size if cal.rectifier is not None else (cal.calib.width,
-                                                                     cal.calib.height)
+    raw_size = cal.raw_size
     if tuple(raw_size) != tuple(size):
         raise UserError(f"{where}: {lt} holds {size[0]}x{size[1]} images but the calibration "
                         f"{_shown(cal.source)} is for {raw_size[0]}x{raw_size[1]}; use the "
                         "calibration of these cameras")
-    T_rawcam_rect = (cal.rectifier.T_rawleft_rectleft if cal.rectifier is not None else np.eye(4))
+    T_rawcam_rect = cal.T_rawleft_rectleft
     gt, gt_source = None, None
     if gt_path is not None:
         gt_file = Path(gt_path).expanduser()

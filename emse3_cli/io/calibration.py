@@ -228,6 +228,18 @@ class CalibrationFile:
     rate_hz: float | None
     source: str
 
+    @property
+    def raw_size(self) -> tuple[int, int]:
+        """(width, height) of the images as stored (before rectification), px."""
+        return (self.rectifier.size if self.rectifier is not None
+                else (self.calib.width, self.calib.height))
+
+    @property
+    def T_rawleft_rectleft(self) -> np.ndarray:
+        """(4, 4) the rectified left camera in the stored (raw) left camera's frame (I when the
+        images are rectified)."""
+        return self.rectifier.T_rawleft_rectleft if self.rectifier is not None else np.eye(4)
+
 
 _RECTIFIED_KEYS = ("f", "fx", "fy", "cx", "cy", "baseline")
 _RAW_KEYS = ("left", "right", "T_left_right")

@@ -618,9 +618,7 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
         raise UserError(f"{p}: calibration missing; expected {_CALIB_HINT[layout]}, "
                         "or pass an emse3 calibration YAML (configs/calib_*.yaml) as calib_path")
     check_calibration(cal.calib, cal.source)
-    raw_size = cal.rectifier.size if cal.rectifier is not None else (cal.calib.width,
-                                                                     cal.calib.height)
-    _read_gray(found.left[0], raw_size, cal.source)
+    _read_gray(found.left[0], cal.raw_size, cal.source)
     if found.timestamps is not None:
         ts = np.asarray(found.timestamps, float)
         _check_times(ts, found.root)
@@ -630,9 +628,8 @@ def open_sequence(path: str | Path, calib_path: str | Path | None = None,
     gt_file = Path(gt_path).expanduser() if gt_path is not None else found.gt_path
     gt = None
     if gt_file is not None:
-        T_rawcam_rect = (cal.rectifier.T_rawleft_rectleft if cal.rectifier is not None
-                         else np.eye(4))
-        gt = _gt_from_file(gt_file, found.frames, ts, found.T_gtpose_rawcam @ T_rawcam_rect)
+        gt = _gt_from_file(gt_file, found.frames, ts,
+                           found.T_gtpose_rawcam @ cal.T_rawleft_rectleft)
     return Sequence(name=found.name, layout=layout, root=found.root, calib=cal.calib,
                     frames=ImageFiles(found.left, found.right), timestamps=ts,
                     gt_poses=gt, calib_source=cal.source, rectifier=cal.rectifier,

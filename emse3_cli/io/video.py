@@ -235,8 +235,7 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
                 raise UserError(f"{_shown(p)}: {w}x{h} frames cannot split top-bottom (odd "
                                 "height); is the layout side-by-side?")
             half = (w, h // 2)
-    raw_size = cal.rectifier.size if cal.rectifier is not None else (cal.calib.width,
-                                                                     cal.calib.height)
+    raw_size = cal.raw_size
     if tuple(raw_size) != tuple(half):
         raise UserError(f"{_shown(p)}: each camera's image is {half[0]}x{half[1]} but the "
                         f"calibration {_shown(cal.source)} is for {raw_size[0]}x{raw_size[1]}; "
@@ -251,10 +250,8 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
     _check_times(times, p)
     gt, gt_source = None, None
     if gt_path is not None:
-        T_rawcam_rect = (cal.rectifier.T_rawleft_rectleft if cal.rectifier is not None
-                         else np.eye(4))
         gt_file = Path(gt_path).expanduser()
-        gt = _gt_from_file(gt_file, np.arange(n), times, T_rawcam_rect)
+        gt = _gt_from_file(gt_file, np.arange(n), times, cal.T_rawleft_rectleft)
         gt_source = str(gt_file)
     frames = VideoFrames(p, rp, stereo_layout, n)
     return Sequence(name=p.stem, layout="video", root=p, calib=cal.calib, frames=frames,
