@@ -486,3 +486,11 @@ def test_frames_in_order_stream_from_one_reader(bagdir, folder, infos, monkeypat
     assert seeks == [0]
     assert np.array_equal(seq.load(2)[0], folder.load(2)[0]) and seeks == [0, 2]
     assert np.array_equal(seq.load(3)[1], folder.load(3)[1]) and seeks == [0, 2]
+
+
+def test_cameras_of_different_sizes_are_refused_at_opening(tmp_path, folder):
+    half = [cv2.resize(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), (320, 240)) for f in folder.right]
+    bag = write_bag(tmp_path / "sizes.bag", list(folder.left), half, stamps())
+    assert_one_line_error(invoke("run", bag, "--out", tmp_path / "o"), str(bag),
+                          "/stereo/right/image_raw holds 320x240", "640x480")
+    assert not (tmp_path / "o").exists()                # refused before any output

@@ -33,6 +33,7 @@ def videos(folder, tmp_path_factory) -> dict:
         "left": write_video(d / "left.mkv", [p[0] for p in pairs]),
         "right": write_video(d / "right.mkv", [p[1] for p in pairs]),
         "short": write_video(d / "short.mkv", [p[1] for p in pairs[:-1]]),
+        "slow": write_video(d / "slow.mkv", [p[1] for p in pairs], fps=5.0),
     }
 
 
@@ -90,3 +91,9 @@ def test_bad_videos_are_one_line_errors(videos, clip8, tmp_path):
     assert_one_line_error(invoke("run", videos["left"], "--left-topic", "/x", "--calib", calib,
                           "--right-video", videos["right"], "--out", tmp_path / "g"),
                    "--left-topic", "does not apply to a video")
+
+
+def test_two_videos_out_of_step_are_reported(videos, clip8):
+    seq = open_sequence(videos["left"], calib_path=clip8 / "calib.yaml",
+                        right_video=videos["slow"])
+    assert len(seq.notes) == 1 and "slow.mkv: frame 7 is at 1.400 s" in seq.notes[0]

@@ -631,15 +631,15 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
         first_info: dict[str, _Info] = {}
         info_changed: set[str] = set()
         gt_t, gt_T = [], []
-        size = None
+        sizes: dict[str, tuple[int, int]] = {}      # of each camera's first image
         for conn, t_log, msg in _messages(reader, conns, p):
             topic = conn.topic
             if topic in stamps:
                 stamps[topic].append(_stamp_ns(msg.header))
                 logs[topic].append(t_log)
-                if size is None and topic == lt:
+                if topic not in sizes:
                     img = decode_image(msg, conn.msgtype, f"{where}: {topic}")
-                    size = (img.shape[1], img.shape[0])
+                    sizes[topic] = (img.shape[1], img.shape[0])
             if topic in infos.values() and conn.msgtype == INFO:
                 try:
                     info = _Info.of(msg)
@@ -663,6 +663,10 @@ def open_bag(path: str | Path, calib_path=None, gt_path=None, *, left_topic: str
         if a.size == 0:
             raise UserError(f"{where}: {t} has no messages; choose an image topic with messages "
                             f"({_topic_list(topics)})")
+    size = sizes[lt]
+    if sizes[rt] != size:
+        raise UserError(f"{where}: {rt} holds {sizes[rt][0]}x{sizes[rt][1]} images but {lt} "
+                        f"{size[0]}x{size[1]}; give the two cameras of one stereo pair")
     notes = []
     if not L.any() or not R.any():       # a driver that leaves header stamps at zero
         L, R = (np.array(logs[t], np.int64) for t in (lt, rt))

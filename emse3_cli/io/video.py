@@ -222,6 +222,13 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
         if rsize != size:
             raise UserError(f"{_shown(rp)}: frames are {rsize[0]}x{rsize[1]} but the left video's "
                             f"are {size[0]}x{size[1]}; give the two cameras' videos")
+        step = float(np.median(np.diff(times))) if n > 1 else 0.0
+        off = np.abs(rtimes - times)
+        if step > 0 and off.max() > 0.5 * step:
+            k = int(np.argmax(off))
+            notes.append(f"{_shown(rp)}: frame {k} is at {rtimes[k]:.3f} s, the left video's at "
+                         f"{times[k]:.3f} s (more than half a frame apart); are the videos "
+                         "synchronized? frames are paired by index")
         half = size
     else:
         w, h = size
