@@ -208,6 +208,15 @@ def test_euroc_raw_frames_through_a_bag_equal_the_euroc_folder(shared_data, tmp_
     for k in (0, 5, n - 1):
         for a, b in zip(seq.load(k), ref.load(k)):
             assert np.array_equal(a, b)
+    # EuRoC's own bags carry no CameraInfo: the shipped unrectified calibration instead
+    bare = write_bag(tmp_path / "euroc_bare", list(ref.left[:n]), list(ref.right[:n]), ts,
+                     writer="sqlite3", left_topic="/cam0/image_raw",
+                     right_topic="/cam1/image_raw")
+    calib = Path(__file__).resolve().parents[1] / "configs" / "calib_euroc.yaml"
+    seq = open_sequence(bare, calib_path=calib)
+    assert abs(seq.calib.f - ref.calib.f) < 1e-9 and abs(seq.calib.baseline - ref.calib.baseline) < 1e-12
+    for a, b in zip(seq.load(n - 1), ref.load(n - 1)):
+        assert np.array_equal(a, b)
     # the TUM ground truth as a file, associated by time as for the folder (the bag's pose is
     # taken as the left camera's; the body frame's needs T_BS, so compare in that frame)
     gt = next(g for g in euroc.iterdir() if g.name.startswith("groundtruth_"))
