@@ -245,6 +245,14 @@ def test_left_and_right_are_told_by_camera_info_when_the_names_do_not(bagdir, fo
     assert np.array_equal(seq.load(2)[0], folder.load(2)[0])
 
 
+def test_swapped_topics_are_told_by_camera_info(bagdir, folder, infos, tmp_path):
+    bag = make_bag(bagdir, folder, infos, "ros1_mono8")
+    assert_one_line_error(invoke("run", bag, "--left-topic", "/stereo/right/image_raw",
+                                 "--right-topic", "/stereo/left/image_raw", "--out",
+                                 tmp_path / "o"),
+                          str(bag), "swap them", "--left-topic /stereo/left/image_raw")
+
+
 def test_several_image_topics_are_listed_with_their_counts(bagdir, folder, infos, tmp_path):
     bag = tmp_path / "four.bag"
     extra = {}

@@ -379,6 +379,11 @@ def _calib_from_infos(li: _Info, ri: _Info, lt: str, rt: str, size: tuple[int, i
         raise UserError(f"{where}: {_namespace(rt)}/camera_info has P[0,3] = {ri.P[0, 3]:g}: no "
                         "stereo baseline (the cameras were calibrated one by one); pass --calib "
                         "with the stereo calibration")
+    b = -(ri.P[0, 3] - li.P[0, 3]) / ri.P[0, 0]
+    if b <= 0:
+        raise UserError(f"{where}: by their CameraInfo {rt} is the left camera and {lt} the right "
+                        f"(baseline {b:.4f} m); swap them with --left-topic {rt} --right-topic "
+                        f"{lt}")
     calib = calib_from_projections(li.P, ri.P, size[0], size[1], src)
     if rectified_name or (li.rectified and ri.rectified):
         return CalibrationFile(calib, None, None, src), "rectified"
