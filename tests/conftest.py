@@ -46,3 +46,37 @@ def render_demo_clip(tmp_path_factory, frames: int) -> Path:
     out = tmp_path_factory.mktemp("demo_clip") / "clip"
     render_sequence(replace(preset("demo"), frames=frames), out, workers=2)
     return out
+
+
+#: frames of the clip the bag, video and API tests share
+SHARED_CLIP_FRAMES = 8
+
+
+@pytest.fixture(scope="session")
+def clip8(tmp_path_factory) -> Path:
+    """The first 8 frames of the demo loop, rendered once per test session."""
+    return render_demo_clip(tmp_path_factory, SHARED_CLIP_FRAMES)
+
+
+@pytest.fixture(scope="session")
+def clip8_run(clip8, tmp_path_factory) -> Path:
+    """``emse3 run`` of :func:`clip8` (the folder every other input of those frames must match)."""
+    from click.testing import CliRunner
+
+    from emse3_cli.cli import main
+    out = tmp_path_factory.mktemp("clip8_run") / "run"
+    r = CliRunner().invoke(main, ["run", str(clip8), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def assert_one_line_error(result, *words) -> str:
+    """A CliRunner result that is one ``emse3: error:`` line holding every word, exit 2, no
+    traceback; returns the line."""
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("emse3: error:")]
+    assert len(lines) == 1, result.output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
