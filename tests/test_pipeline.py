@@ -55,9 +55,13 @@ def test_run_records_every_frame_and_chains(run5):
                                atol=1e-12)
     for arr in (res.poses, res.pose_covs, res.motion_covs):
         assert np.all(np.isfinite(arr))
-    for f in res.frames[1:]:
+    for prev, f in zip(res.frames, res.frames[1:]):
         assert f.n_landmarks >= f.n_inliers >= 12
-        assert f.n_hypotheses >= 293 and f.iterations >= 1
+        # the paper's 293 first, then eq. 19 for the last inlier share (the refit may add more)
+        w = prev.n_inliers / max(prev.n_landmarks, 1)
+        want = 293 if prev.status == "first" else int(np.clip(
+            np.ceil(np.log(0.01) / np.log(1 - w ** 6)), 64, 293))
+        assert f.n_hypotheses >= want and f.iterations >= 1
         assert 0 < f.p_inlier <= 1
         assert set(P.STAGES) | {"total"} <= set(f.timings_ms)
         assert np.linalg.eigvalsh(f.motion_cov).min() > 0
