@@ -4,13 +4,15 @@ Every field has a unit comment; unknown YAML keys are errors (:mod:`emse3_cli.co
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from .checks import at_least, in_open_unit, non_negative, optional_positive, positive, require
 from .matcher import MatcherConfig
 from .select import DEFAULT_SELECTOR, SelectConfig
 
-__all__ = ["PnpConfig", "RunConfig", "fast_matcher"]
+__all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "effective_config_path",
+           "DEFAULT_CONFIG", "FAST_CONFIG"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,11 @@ class RunConfig:
     fallback_selector: str | None = "pnp"  # tried on the same landmarks when the
     #                                   selector fails its checks (None: bridge at once)
     hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
+    adaptive_hypotheses: bool = True  # em-refine / ransac-refine: draw eq. 19's count for the
+    #                                   previous frame's inlier share instead (p 0.99, at least
+    #                                   min_hypotheses, at most hypotheses); the refine selectors
+    #                                   draw more when too few are self-consistent
+    min_hypotheses: int = 64          # 1, the adaptive count's floor
     hypothesis_k: int = 6             # 1, landmarks per minimal set
     seed: int = 0                     # 1, seeds the numpy Generator (and OpenCV's RNG for pnp)
     bias_correction: bool = False     # subtract the 2nd-order triangulation bias (stereo.py)
@@ -102,7 +109,9 @@ class RunConfig:
         for name in (self.selector, self.fallback_selector):
             if name is not None and name not in known:
                 raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
-        at_least(self, 1, "hypotheses")
+        at_least(self, 1, "hypotheses", "min_hypotheses")
+        require(isinstance(self.adaptive_hypotheses, bool), "adaptive_hypotheses",
+                self.adaptive_hypotheses, "true or false")
         at_least(self, 3, "hypothesis_k", "min_inliers")
         at_least(self, 0, "seed")
         if self.min_landmarks < self.hypothesis_k:
@@ -124,3 +133,36 @@ def fast_matcher(m: MatcherConfig) -> MatcherConfig:
     """The ``--fast`` feature mode: tracked corners (KLT) instead of SIFT, everything else as ``m``."""
     from dataclasses import replace
     return replace(m, detector="klt")
+
+
+#: The configs shipped in the repository.
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_CONFIG = CONFIGS / "run.yaml"
+FAST_CONFIG = CONFIGS / "run_fast.yaml"
+
+
+def load_run_config(config_path: str | None, selector: str | None, fast: bool):
+    """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
+    from .config import from_dict, read_yaml_mapping
+    config_path = effective_config_path(config_path, fast)
+    if config_path is not None:
+        cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
+    else:
+        cfg = RunConfig()
+    if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
+        cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
+    if selector is not None:
+        from .errors import UserError
+        from .select import REGISTRY
+        known = list(REGISTRY) + ["pnp"]
+        if selector not in known:
+            raise UserError(f"--selector {selector!r} unknown; known: {', '.join(known)}")
+        cfg = replace(cfg, selector=selector)
+    return cfg
+
+
+def effective_config_path(config_path: str | None, fast: bool) -> str | None:
+    """The YAML a run reads: ``--config``, else configs/run_fast.yaml with ``--fast``, else none."""
+    if config_path is None and fast and FAST_CONFIG.is_file():
+        return str(FAST_CONFIG)
+    return config_path
