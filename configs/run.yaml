@@ -7,8 +7,9 @@ selector: em-refine          # motion selector: em-refine | em | ransac | ransac
 fallback_selector: pnp       # tried on the same landmarks when the selector fails its checks
                              # (null: bridge at once)
 hypotheses: 293              # 1, 6-point HEIV hypotheses per frame (eq. 19: p = 0.99, eps = 0.5)
-adaptive_hypotheses: true    # em-refine / ransac-refine: eq. 19's count for the previous frame's
-                             # inlier share (p = 0.99), between min_hypotheses and hypotheses
+adaptive_hypotheses: true    # em-refine / ransac-refine: fit clean_hypotheses / w^6 hypotheses
+                             # (w: the last frame's inlier share), between min_hypotheses and hypotheses
+clean_hypotheses: 32         # 1, outlier-free hypotheses expected among them
 min_hypotheses: 64           # 1, the adaptive count's floor
 hypothesis_k: 6              # 1, landmarks per minimal set
 seed: 0                      # 1, seed of the numpy Generator (and of OpenCV's RNG for pnp)

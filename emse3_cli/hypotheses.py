@@ -356,20 +356,10 @@ def heiv_fit(lms: Landmarks, start: SE3 | None = None, max_iter: int = 100,
                    bool(res.converged[0]), n)
 
 
-def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int = 6,
-                        max_iter: int = 12, tol: float = 1e-6,
-                        abandon_cost: float = 100.0) -> Hypotheses:
-    """Draw ``n`` minimal sets of ``k`` landmarks and estimate each with HEIV (batched).
-
-    Degenerate sets (collinear or coincident points, see :func:`degenerate_mask`) and sets whose
-    HEIV produced a non-finite result are replaced by fresh draws; fewer than ``n`` hypotheses
-    come back only when the landmarks cannot supply them (too few or all degenerate).
-    HEIV runs to a quaternion step below ``tol`` (1e-6: far below the spread of 6-point
-    hypotheses, about 1e-3) or ``max_iter`` iterations after two Gauss-Newton start steps; sets
-    whose cost J is still above ``abandon_cost`` after 2 iterations stop iterating there (see
-    :func:`heiv_batch`): J ~ χ²(12) for a clean 6-point set (99.9 % below 33), so 100 abandons
-    only sets with an outlier among them, whose J runs from hundreds to tens of thousands.
-    """
+def draw_minimal_sets(lms: Landmarks, n: int, rng: np.random.Generator, k: int = 6) -> np.ndarray:
+    """``n`` non-degenerate minimal sets of ``k`` landmark indices, (n, k) int (fewer only when
+    the landmarks cannot supply them). Degenerate sets (collinear or coincident points, see
+    :func:`degenerate_mask`) are replaced by fresh draws from ``rng``."""
     N = len(lms)
     if N < k:
         raise ValueError(f"need at least {k} landmarks to draw {k}-point hypotheses, got {N}")
@@ -381,10 +371,34 @@ def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int
         idx = sample_minimal_sets(N, int(need * 1.05) + 2, k, rng)
         ok = ~degenerate_mask(lms.curr[idx]) & ~degenerate_mask(lms.prev[idx])
         keep_idx = np.concatenate([keep_idx, idx[ok]])
-    idx = keep_idx[:n]
+    return keep_idx[:n]
+
+
+def fit_hypotheses(lms: Landmarks, idx: np.ndarray, max_iter: int = 12, tol: float = 1e-6,
+                   abandon_cost: float = 100.0) -> Hypotheses:
+    """HEIV on every minimal set of ``idx`` (M, k), batched; non-finite fits are dropped. Each
+    set's fit is independent of the others in the batch (a prefix of ``idx`` gives exactly the
+    first hypotheses of the whole)."""
     res = heiv_batch(lms.curr[idx], lms.prev[idx], lms.cov_curr[idx], lms.cov_prev[idx],
                      max_iter=max_iter, tol=tol, abandon_cost=abandon_cost)
     finite = (np.isfinite(res.motions.trans).all(axis=1)
               & np.isfinite(res.motions.quat_wxyz).all(axis=1)
               & np.isfinite(res.covs).all(axis=(1, 2)))
     return Hypotheses(res.motions[finite], idx[finite], res.covs[finite], res.cost[finite])
+
+
+def generate_hypotheses(lms: Landmarks, n: int, rng: np.random.Generator, k: int = 6,
+                        max_iter: int = 12, tol: float = 1e-6,
+                        abandon_cost: float = 100.0) -> Hypotheses:
+    """Draw ``n`` minimal sets of ``k`` landmarks and estimate each with HEIV (batched):
+    :func:`draw_minimal_sets` then :func:`fit_hypotheses`.
+
+    Degenerate sets are replaced by fresh draws and non-finite fits dropped; fewer than ``n``
+    hypotheses come back only when the landmarks cannot supply them (too few or all degenerate).
+    HEIV runs to a quaternion step below ``tol`` (1e-6: far below the spread of 6-point
+    hypotheses, about 1e-3) or ``max_iter`` iterations after two Gauss-Newton start steps; sets
+    whose cost J is still above ``abandon_cost`` after 2 iterations stop iterating there (see
+    :func:`heiv_batch`): J ~ χ²(12) for a clean 6-point set (99.9 % below 33), so 100 abandons
+    only sets with an outlier among them, whose J runs from hundreds to tens of thousands.
+    """
+    return fit_hypotheses(lms, draw_minimal_sets(lms, n, rng, k), max_iter, tol, abandon_cost)

@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .geometry import SE3, convert_cov
-from .hypotheses import generate_hypotheses, heiv_fit
+from .hypotheses import draw_minimal_sets, fit_hypotheses, generate_hypotheses, heiv_fit
 from .matcher import FrameFeatures, extract_frame, match_frames
 from .peers import pnp_estimate
 from .run_config import RunConfig
@@ -564,16 +564,22 @@ class Tracker:
             """The frame's hypotheses from this tracker's hypothesis stream (shared when an
             earlier tracker drew them from the same stream state on the same landmarks)."""
             st = self.rng_hyp.bit_generator.state
-            hkey = ("hypotheses", lkey, n_draw, cfg.hypothesis_k,
+            hkey = ("hypotheses", lkey, cfg.hypotheses, cfg.hypothesis_k,
                     st["state"]["state"], st["state"]["inc"], st["has_uint32"], st["uinteger"])
-            if shared is not None and hkey in shared:
-                hyps, after = shared[hkey]
-                self.rng_hyp.bit_generator.state = after
-                return hyps
-            hyps = generate_hypotheses(lms, n_draw, self.rng_hyp, k=cfg.hypothesis_k)
-            if shared is not None:
-                shared[hkey] = (hyps, self.rng_hyp.bit_generator.state)
-            return hyps
+            entry = shared.get(hkey) if shared is not None else None
+            if entry is None:
+                # the full count's sets always come from the stream (cheap), so it advances
+                # alike whatever count this tracker fits; HEIV only on the first n_draw
+                entry = {"idx": draw_minimal_sets(lms, cfg.hypotheses, self.rng_hyp,
+                                                  cfg.hypothesis_k),
+                         "after": self.rng_hyp.bit_generator.state, "fits": {}}
+                if shared is not None:
+                    shared[hkey] = entry
+            else:
+                self.rng_hyp.bit_generator.state = entry["after"]
+            if n_draw not in entry["fits"]:
+                entry["fits"][n_draw] = fit_hypotheses(lms, entry["idx"][:n_draw])
+            return entry["fits"][n_draw]
 
         prior = None
         if self.last_cov is not None:
@@ -644,12 +650,14 @@ class Tracker:
     ADAPTIVE_SELECTORS = ("em-refine", "ransac-refine")
 
     def hypothesis_count(self) -> int:
-        """Hypotheses to draw for the next frame: eq. 19, ``N = log(1 - p) / log(1 - w^k)``
-        with p = 0.99, k = ``hypothesis_k`` and w the inlier share (inliers / landmarks) of the
-        last estimated frame, clipped to [``min_hypotheses``, ``hypotheses``]. The paper's
-        fixed ``hypotheses`` (293: ε = 0.5) when nothing is known yet, for the paper's own
-        selectors (em, ransac) and with ``adaptive_hypotheses: false``. Depends only on this
-        tracker's records, so a resumed run draws the same counts."""
+        """Hypotheses to fit for the next frame: enough that ``clean_hypotheses`` of them are
+        expected to be outlier-free, ``N = clean / w^k`` with k = ``hypothesis_k`` and w the
+        inlier share (inliers / landmarks) of the last estimated frame, clipped to
+        [``min_hypotheses``, ``hypotheses``]. Eq. 19 asks for one clean set with probability
+        p; EM-SE(3) needs a cluster of them (with 32 and w = 0.5 the cap, the paper's 293,
+        holds). The paper's fixed ``hypotheses`` when nothing is known yet, for the paper's
+        own selectors (em, ransac) and with ``adaptive_hypotheses: false``. Depends only on
+        this tracker's records, so a resumed run fits the same counts."""
         cfg = self.cfg
         if not cfg.adaptive_hypotheses or cfg.selector not in self.ADAPTIVE_SELECTORS:
             return cfg.hypotheses
@@ -657,10 +665,8 @@ class Tracker:
                      if r.status == "ok" and r.n_landmarks > 0), None)
         if last is None:
             return cfg.hypotheses
-        w = min(last.n_inliers / last.n_landmarks, 1.0 - 1e-9)
-        good = w ** cfg.hypothesis_k
-        n = (cfg.hypotheses if good <= 0.0
-             else int(np.ceil(np.log(1.0 - 0.99) / np.log1p(-good))))
+        good = min(last.n_inliers / last.n_landmarks, 1.0) ** cfg.hypothesis_k
+        n = cfg.hypotheses if good <= 0.0 else int(np.ceil(cfg.clean_hypotheses / good))
         return int(min(max(n, cfg.min_hypotheses), cfg.hypotheses))
 
     def _offset_sigma(self) -> float:

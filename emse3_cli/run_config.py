@@ -41,10 +41,11 @@ class RunConfig:
     fallback_selector: str | None = "pnp"  # tried on the same landmarks when the
     #                                   selector fails its checks (None: bridge at once)
     hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
-    adaptive_hypotheses: bool = True  # em-refine / ransac-refine: draw eq. 19's count for the
-    #                                   previous frame's inlier share instead (p 0.99, at least
-    #                                   min_hypotheses, at most hypotheses); the refine selectors
-    #                                   draw more when too few are self-consistent
+    adaptive_hypotheses: bool = True  # em-refine / ransac-refine: fit enough hypotheses that
+    #                                   clean_hypotheses are expected outlier-free at the last
+    #                                   frame's inlier share, between min_hypotheses and
+    #                                   hypotheses; they draw more when too few are consistent
+    clean_hypotheses: int = 32        # 1, expected outlier-free hypotheses the count aims at
     min_hypotheses: int = 64          # 1, the adaptive count's floor
     hypothesis_k: int = 6             # 1, landmarks per minimal set
     seed: int = 0                     # 1, seeds the numpy Generator (and OpenCV's RNG for pnp)
@@ -109,7 +110,7 @@ class RunConfig:
         for name in (self.selector, self.fallback_selector):
             if name is not None and name not in known:
                 raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
-        at_least(self, 1, "hypotheses", "min_hypotheses")
+        at_least(self, 1, "hypotheses", "min_hypotheses", "clean_hypotheses")
         require(isinstance(self.adaptive_hypotheses, bool), "adaptive_hypotheses",
                 self.adaptive_hypotheses, "true or false")
         at_least(self, 3, "hypothesis_k", "min_inliers")

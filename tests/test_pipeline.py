@@ -59,8 +59,7 @@ def test_run_records_every_frame_and_chains(run5):
         assert f.n_landmarks >= f.n_inliers >= 12
         # the paper's 293 first, then eq. 19 for the last inlier share (the refit may add more)
         w = prev.n_inliers / max(prev.n_landmarks, 1)
-        want = 293 if prev.status == "first" else int(np.clip(
-            np.ceil(np.log(0.01) / np.log(1 - w ** 6)), 64, 293))
+        want = 293 if prev.status == "first" else int(np.clip(np.ceil(32 / w ** 6), 64, 293))
         assert f.n_hypotheses >= want and f.iterations >= 1
         assert 0 < f.p_inlier <= 1
         assert set(P.STAGES) | {"total"} <= set(f.timings_ms)
@@ -287,22 +286,45 @@ def _tracker_after(cfg: RunConfig, inliers: int | None, landmarks: int = 200) ->
     return tr
 
 
-def test_adaptive_hypothesis_count_is_eq19_of_the_last_inlier_share():
-    """eq. 19, N = log(1 - p) / log(1 - w^6), p = 0.99, from the last frame's inlier share w:
-    w = 0.5 gives the paper's 293; the count is clipped to [min_hypotheses, hypotheses]; the
-    paper's own selectors, a first frame and adaptive_hypotheses: false keep 293."""
+def test_adaptive_hypothesis_count_expects_32_clean_sets_at_the_last_inlier_share():
+    """N = clean / w^6 (32 outlier-free 6-point sets expected at the last frame's inlier share
+    w), clipped to [min_hypotheses, hypotheses]: w = 0.5 keeps the paper's 293, w = 0.9 the
+    floor; the paper's own selectors, a first frame and adaptive_hypotheses: false keep 293."""
     cfg = RunConfig()
-    assert cfg.selector == "em-refine" and cfg.adaptive_hypotheses
+    assert cfg.selector == "em-refine" and cfg.adaptive_hypotheses and cfg.clean_hypotheses == 32
     assert _tracker_after(cfg, None).hypothesis_count() == 293
     assert _tracker_after(cfg, 100).hypothesis_count() == 293        # w = 0.5: the paper's ε
-    w = 0.6
-    want = int(np.ceil(np.log(0.01) / np.log(1 - w ** 6)))
-    assert want == 97 and _tracker_after(cfg, 120).hypothesis_count() == want
+    w = 0.8
+    want = int(np.ceil(32 / w ** 6))
+    assert want == 123 and _tracker_after(cfg, 160).hypothesis_count() == want
     assert _tracker_after(cfg, 180).hypothesis_count() == cfg.min_hypotheses == 64  # w = 0.9
-    assert _tracker_after(cfg, 200).hypothesis_count() == 64           # w = 1: no log(0)
-    assert _tracker_after(cfg, 20).hypothesis_count() == 293           # w = 0.1: capped
+    assert _tracker_after(cfg, 200).hypothesis_count() == 64           # w = 1
+    assert _tracker_after(cfg, 0).hypothesis_count() == 293            # w = 0: capped
     counts = [_tracker_after(cfg, i).hypothesis_count() for i in range(0, 201, 5)]
     assert all(a >= b for a, b in zip(counts, counts[1:]))              # fewer for cleaner data
     for other in (replace(cfg, selector="em"), replace(cfg, selector="ransac"),
                   replace(cfg, adaptive_hypotheses=False)):
         assert _tracker_after(other, 180).hypothesis_count() == 293
+
+
+def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(kitti06):
+    """The hypothesis stream always yields the full count's sets, and HEIV of each set is
+    independent of the batch: the hypotheses of 64 are exactly the first 64 of 293, and the
+    stream ends in the same state (so a tracker's later frames do not depend on its counts)."""
+    from emse3_cli.features import extract_frame, match_frames
+    from emse3_cli.hypotheses import draw_minimal_sets, fit_hypotheses, generate_hypotheses
+    from emse3_cli.stereo import landmarks_from_matches
+    seq = kitti06
+    mc = RunConfig().matcher
+    f0, f1 = (extract_frame(*seq.load(i), seq.calib, mc) for i in (0, 1))
+    lms = landmarks_from_matches(match_frames(f0, f1, mc), seq.calib)
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    full = generate_hypotheses(lms, 293, r1)
+    idx = draw_minimal_sets(lms, 293, r2)
+    assert r1.bit_generator.state == r2.bit_generator.state
+    part = fit_hypotheses(lms, idx[:64])
+    assert len(full) == 293 and len(part) == 64
+    for a, b in ((part.motions.quat_wxyz, full.motions.quat_wxyz[:64]),
+                 (part.motions.trans, full.motions.trans[:64]), (part.covs, full.covs[:64]),
+                 (part.cost, full.cost[:64]), (part.samples, full.samples[:64])):
+        assert np.array_equal(a, b)

@@ -79,8 +79,9 @@ def test_compare_gives_every_selector_the_same_landmarks_and_hypotheses(clip):
         for i in (1, 2, 3):
             qi, pi, ci = seen[i, k]
             assert np.array_equal(pi, p0) and np.array_equal(ci, c0), (names[i], k)
-            if i < 3:
-                assert np.array_equal(qi, q0[:len(qi)]), (names[i], k)
+            if i < 3:   # em-refine fits the first of the sets em and ransac get (adaptive)
+                n = min(len(qi), len(q0))
+                assert n >= 64 and np.array_equal(qi[:n], q0[:n]), (names[i], k)
     fixed = [RunConfig(selector=n, estimate_disparity_offset=False, disparity_offset_px=0.1)
              for n in ("ransac", "em-refine")]
     for cfg, r in zip(fixed, run_trackers(seq, fixed, shared_offset=True)):
