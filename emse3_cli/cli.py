@@ -132,3 +132,5 @@ from .commands.compare import compare_cmd  # noqa: E402
 main.add_command(compare_cmd, name="compare")
 from .commands.render import render_cmd  # noqa: E402
 main.add_command(render_cmd, name="render")
+from .commands.batch import batch_cmd  # noqa: E402
+main.add_command(batch_cmd, name="batch")

@@ -26,7 +26,7 @@ __all__ = [
     "KITTI_LENGTHS_M", "KITTI_STEP_FRAMES",
     "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
     "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
-    "kitti_metrics", "evaluate", "associate_tum", "motion_nees", "CHI2_6_95",
+    "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees", "CHI2_6_95",
 ]
 
 #: chi2(6) 95 % quantile: an honest 6-dof covariance has 95 % of its NEES values below it
@@ -328,6 +328,64 @@ def kitti_metrics(gt, est) -> tuple[float | None, float | None, int]:
         return None, None, 0
     return (float(100.0 * seg["t_err"].mean()),
             float(100.0 * np.degrees(seg["r_err"].mean())), n)
+
+
+def segment_speeds(seg: dict, dt_s: float = 0.1) -> np.ndarray:
+    """Speed of each devkit segment (``calcSequenceErrors``: ``len / (0.1 * num_frames)``,
+    ``num_frames = last - first + 1``), with the sequence's frame period ``dt_s`` for 0.1 s.
+
+    Parameters
+    ----------
+    seg : dict   :func:`kitti_segment_errors`' output
+    dt_s : float   frame period, s (KITTI: 0.1)
+
+    Returns
+    -------
+    array, shape (S,)   m/s
+    """
+    n = np.asarray(seg["last"], float) - np.asarray(seg["first"], float) + 1.0
+    return np.asarray(seg["length_m"], float) / (dt_s * n)
+
+
+#: speeds at which the devkit averages the segments (m/s; a segment counts within 2 m/s)
+DEVKIT_SPEEDS_MPS = tuple(float(s) for s in range(2, 25, 2))
+
+
+def devkit_curves(length_m, t_err, r_err, speed_mps) -> dict:
+    """The devkit's error curves (``saveErrorPlots``) over any set of segments (all sequences
+    of a dataset pooled, each segment counting once).
+
+    Against path length: for each of :data:`KITTI_LENGTHS_M`, the mean over the segments of
+    that length; against speed: for each of :data:`DEVKIT_SPEEDS_MPS`, the mean over the
+    segments within 2 m/s of it. As in the devkit a point needs at least 3 segments.
+
+    Parameters
+    ----------
+    length_m, t_err, r_err, speed_mps : array, shape (S,)
+        Per segment: length (m), translational error (unitless, |t| / length), rotational
+        error (rad/m) and speed (m/s).
+
+    Returns
+    -------
+    dict   ``length``: (x m, t_err %, r_err deg/100 m) arrays; ``speed``: (x m/s, t_err %,
+        r_err deg/100 m) arrays; empty arrays where no point has 3 segments.
+    """
+    L = np.asarray(length_m, float)
+    t = np.asarray(t_err, float)
+    r = np.asarray(r_err, float)
+    v = np.asarray(speed_mps, float)
+
+    def curve(xs, sel):
+        pts = []
+        for x in xs:
+            m = sel(x)
+            if np.count_nonzero(m) > 2.5:
+                pts.append((x, 100.0 * t[m].mean(), 100.0 * np.degrees(r[m].mean())))
+        a = np.array(pts, float).reshape(-1, 3)
+        return a[:, 0], a[:, 1], a[:, 2]
+
+    return {"length": curve(KITTI_LENGTHS_M, lambda x: np.abs(L - x) < 1.0),
+            "speed": curve(DEVKIT_SPEEDS_MPS, lambda x: np.abs(v - x) < 2.0)}
 
 
 # all at once ------------------------------------------------------------------------------------

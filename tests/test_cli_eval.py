@@ -101,3 +101,17 @@ def test_help_texts():
         if p.param_type_name == "option":
             assert p.help, f"option {p.name} has no help text"
     assert "eval" in _run("--help").output
+
+
+def test_eval_plots_draws_the_devkit_figures(shared_data, tmp_path):
+    ref = shared_data / "reference_trajectories"
+    out = tmp_path / "plots"
+    args = ["eval", str(ref / "KITTI_00_gt.txt"), str(ref / "KITTI_00_ORB.txt"), "--plots",
+            str(out)]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    for name in ("errors_vs_length.png", "errors_vs_speed.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = CliRunner().invoke(main, args)            # an earlier result: refused, one line
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    assert CliRunner().invoke(main, args + ["--overwrite"]).exit_code == 0

@@ -100,16 +100,21 @@ def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.
               default=None, help="Also write the metrics to this JSON file (null = undefined).")
 @click.option("--max-diff", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
               help="TUM only: largest timestamp difference, in seconds, for a matched pair.")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
+              help="Also draw the KITTI devkit's plots into this folder: errors_vs_length.png and "
+                   "errors_vs_speed.png (translation and rotation error against segment length "
+                   "and speed; frames taken at 10 Hz).")
 @click.option("--overwrite", is_flag=True, default=False,
               help="Replace an existing --json file that emse3 eval did not write (one it wrote "
-                   "is replaced without this flag).")
+                   "is replaced without this flag), or earlier --plots.")
 def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float,
-             overwrite: bool) -> None:
+             plots_dir: str | None, overwrite: bool) -> None:
     """Compare the estimated trajectory EST with the ground truth GT.
 
     Prints the end-point error, frame-to-frame RPE (as evo_rpe), ATE without and with SE(3)
     alignment (as evo_ape) and the official KITTI odometry metric (100..800 m segments).
     Both trajectories are T_world_cam poses in metres, starting in the same world frame.
+    --plots DIR adds the devkit's error plots against path length and speed.
     """
     from ..io.output import atomic_write_text, shown
     from rich.console import Console
@@ -119,6 +124,12 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
             check_json_target(json_path, [gt, est], overwrite)
         G, E, extra = _load(gt, est, fmt, max_diff)
         metrics = evaluate(G, E)
+        od = None
+        if plots_dir is not None:
+            from ..io.output import prepare_output_dir
+            from ..plots_devkit import DEVKIT_FIGURES
+            od = prepare_output_dir(plots_dir, "eval", [gt, est], overwrite,
+                                    writes=tuple(DEVKIT_FIGURES))
     except ValueError as e:  # shapes the readers let through (kept one-line for the user)
         raise UserError(f"{shown(gt)} vs {shown(est)}: {e}") from None
 
@@ -133,6 +144,12 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
                       f"of {extra['est_poses']} est / {extra['gt_poses']} gt")
     Console(width=100).print(table)
 
+    if od is not None:
+        from ..evaluation import kitti_segment_errors, segment_speeds
+        from ..plots_devkit import DEVKIT_FIGURES, devkit_figures
+        seg = kitti_segment_errors(G, E)
+        devkit_figures(seg["length_m"], seg["t_err"], seg["r_err"], segment_speeds(seg, 0.1),
+                       {n: od.file(n) for n in DEVKIT_FIGURES}, title=Path(est).name)
     if json_path is not None:
         doc = {"command": JSON_MARK, "emse3_version": __version__, "gt": shown(gt),
                "est": shown(est), "format": fmt, **extra, "metrics": metrics}

@@ -51,7 +51,9 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     from ..run_config import RunConfig, fast_matcher
     config_path = effective_config_path(config_path, fast)
     if config_path is not None:
-        cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
+        data = read_yaml_mapping(config_path)
+        data.pop("emse3_version", None)    # a run folder's config_resolved.yaml says which emse3
+        cfg = from_dict(RunConfig, data, where=str(config_path))
     else:
         cfg = RunConfig()
     if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
@@ -109,8 +111,12 @@ def effective_config_path(config_path: str | None, fast: bool) -> str | None:
 
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
                 out: str | None, selector: str | None, fast: bool, err: Console,
-                overwrite: bool = False) -> dict:
+                overwrite: bool = False, cfg=None, on_progress=None) -> dict:
     """Open, run, write; returns the report dict. Raises UserError for user mistakes.
+
+    ``cfg``: the resolved RunConfig to use instead of reading ``config_path`` (``emse3 batch``
+    applies a manifest's overrides; ``config_path`` still counts as an input). ``on_progress``:
+    called with the number of frames done after each frame (``batch``'s cluster-wide progress).
 
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
@@ -122,7 +128,8 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
-    cfg = load_run_config(config_path, selector, fast)
+    if cfg is None:
+        cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
     inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
@@ -138,7 +145,8 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
               markup=False)
     launch = launch_record("run", seq, sequence, calib, gt, [cfg])
     return execute_runs(seq, [cfg], [od], err, checkpoint_dir=od, launch=launch,
-                        resume_hint=f"emse3 run --resume {shown(outdir)}")[0]
+                        resume_hint=f"emse3 run --resume {shown(outdir)}",
+                        on_progress=on_progress)[0]
 
 
 def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str | None,
@@ -206,7 +214,7 @@ def resume_run(out: str, err: Console) -> dict:
 def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
                  launch: dict | None = None, resume=None, resume_hint: str = "",
                  checkpoint_interval: float | None = None, on_estimate=None,
-                 shared_offset: bool = False) -> list[dict]:
+                 shared_offset: bool = False, on_progress=None) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
@@ -223,7 +231,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
     ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
     :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure); ``shared_offset``:
-    the first config's disparity-offset estimate drives every run (``compare``).
+    the first config's disparity-offset estimate drives every run (``compare``);
+    ``on_progress``: called with the number of frames done after each frame.
     """
     from ..config import to_dict
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
@@ -272,6 +281,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                     nb = sum(state["bridged"])
                     prog.update(task, advance=1, fps=f"{fps:.1f}",
                                 status=f"{nb} bridged" if nb else "")
+                    if on_progress is not None:
+                        on_progress(done0 + state["n"])
 
                 def on_boundary(k, make_state):
                     state["make"] = make_state

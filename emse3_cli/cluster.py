@@ -1,0 +1,93 @@
+"""The Dask cluster emse3 runs its parallel work on (``batch``, ``run --chunks``, ``synth``).
+
+One entry point, :func:`dask_client`: a ``distributed.LocalCluster`` of ``workers`` single-
+threaded worker processes on 127.0.0.1 by default, or an existing cluster by its scheduler
+address (``--scheduler tcp://HOST:8786``; start one with ``dask scheduler`` and ``dask worker``,
+README "On a cluster"). dask is imported here only, inside the function, so ``emse3 --help``
+and the commands that do not use it never pay its import.
+
+Workers of an existing cluster must run the same emse3 (``pip install -e .`` of this
+repository) and see the inputs and the output folder at the same paths as this machine.
+"""
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from typing import Iterator
+
+from .errors import UserError, shown
+
+__all__ = ["dask_client", "n_local_workers", "CONNECT_TIMEOUT_S"]
+
+#: seconds to wait for a scheduler given by address, and for its first worker, before giving
+#: up (``EMSE3_DASK_TIMEOUT_S`` overrides it)
+CONNECT_TIMEOUT_S = 20.0
+
+
+def _timeout_s() -> float:
+    try:
+        return max(0.5, float(os.environ.get("EMSE3_DASK_TIMEOUT_S", CONNECT_TIMEOUT_S)))
+    except ValueError:
+        return CONNECT_TIMEOUT_S
+
+
+def n_local_workers(requested: int | None, default: int | None = None) -> int:
+    """Worker processes of a LocalCluster: ``requested``, 0 for all cores, else ``default``
+    (all cores when None)."""
+    if requested is None:
+        requested = default if default is not None else 0
+    if requested > 0:
+        return int(requested)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator:
+    """A ``distributed.Client``: connected to ``scheduler`` (an address such as
+    ``tcp://127.0.0.1:8786``), or to a new LocalCluster of ``workers`` processes (one thread
+    each, no dashboard, on 127.0.0.1), closed again on exit.
+
+    Raises
+    ------
+    UserError   the scheduler cannot be reached (one line naming the address), or it has no
+        worker within :data:`CONNECT_TIMEOUT_S`.
+    """
+    import logging
+
+    from distributed import Client, LocalCluster
+    if scheduler is not None:
+        timeout = _timeout_s()
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except (OSError, TimeoutError, ValueError) as e:
+            raise UserError(f"--scheduler {shown(scheduler)}: cannot connect to a Dask scheduler "
+                            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}; "
+                            "start one with `dask scheduler` and check the address)") from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=timeout)
+            except (TimeoutError, OSError):
+                raise UserError(f"--scheduler {shown(scheduler)}: the scheduler has no worker "
+                                f"after {timeout:g} s (start workers with `dask worker "
+                                f"{shown(scheduler)}`)") from None
+            yield client
+        finally:
+            client.close()
+        return
+    n = n_local_workers(workers)
+    # one thread per worker process: the work is CPU-bound numpy / OpenCV and the processes
+    # already use the cores; the environment reaches the spawned workers
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
