@@ -45,7 +45,6 @@ from __future__ import annotations
 import os
 import time
 import zlib
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Sequence
@@ -570,16 +569,15 @@ def _trial_task(args) -> list[dict[str, Any]]:
     return run_trial(cfg, ratio, trial, selectors)
 
 
-def _worker_init() -> None:
-    import signal
-    # Ctrl-C reaches the whole process group: the parent decides when to stop (at a trial
-    # boundary), so the workers ignore it rather than die with a traceback mid-trial
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:   # one thread per process: the pool already uses every core
+def _dask_trial_task(args) -> list[dict[str, Any]]:
+    """:func:`_trial_task` on a Dask worker: OpenCV single-threaded there (the cluster's
+    processes already use the cores; the results do not depend on it)."""
+    try:
         import cv2
         cv2.setNumThreads(1)
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
+    return _trial_task(args)
 
 
 @contextmanager
@@ -626,46 +624,55 @@ from .interrupts import children_ignore_sigint  # noqa: E402
 
 def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
               on_trial: Callable[[list[dict[str, Any]]], None] | None = None,
-              skip: Iterable[tuple[float, int]] = ()) -> list[dict[str, Any]]:
+              skip: Iterable[tuple[float, int]] = (),
+              scheduler: str | None = None) -> list[dict[str, Any]]:
     """Run every (ratio, trial) of ``cfg`` with ``selectors``; rows sorted by ratio, trial, selector.
 
     Parameters
     ----------
     workers : int
-        Processes (spawned); 1 runs in this process. Results do not depend on it (seeding per
-        trial, see the module docstring), only ``time_ms`` does.
+        1 runs the trials in this process; more run them as tasks on a Dask LocalCluster of
+        that many single-threaded processes (:func:`emse3_cli.cluster.dask_client`). Results do
+        not depend on it (seeding per trial, see the module docstring), only ``time_ms`` does.
     on_trial : callable, optional
         Called with the rows of each finished trial as they come in (any order). An exception
         it raises (an interrupt) cancels the trials not started.
     skip : (outlier_ratio, trial) pairs already done (``--resume``): not run, not returned
+    scheduler : str, optional
+        The address of an existing Dask cluster to run the trials on (``workers`` is then
+        ignored); its workers need the same emse3.
     """
     done = {(float(r), int(k)) for r, k in skip}
     tasks = [(cfg, r, k, tuple(selectors)) for r in cfg.ratios for k in range(cfg.trials)
              if (float(r), k) not in done]
     rows: list[dict[str, Any]] = []
-    if workers <= 1:
+    if workers <= 1 and scheduler is None:
         for t in tasks:
             out = _trial_task(t)
             rows.extend(out)
             if on_trial:
                 on_trial(out)
-    else:
-        import multiprocessing as mp
-        with _single_threaded_children(), ProcessPoolExecutor(
-                max_workers=workers, mp_context=mp.get_context("spawn"),
-                initializer=_worker_init) as ex:
-            with children_ignore_sigint():      # the workers are spawned by these submits
-                futures = [ex.submit(_trial_task, t) for t in tasks]
-            try:
-                for fut in as_completed(futures):
-                    out = fut.result()
-                    rows.extend(out)
-                    if on_trial:
-                        on_trial(out)
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
+        return sort_rows(rows, selectors)
+    from .cluster import dask_client
+    # the local workers are spawned here: single-threaded BLAS, and SIGINT ignored (the parent
+    # decides when to stop, at a trial boundary)
+    with _single_threaded_children(), children_ignore_sigint():
+        ctx = dask_client(scheduler, None if scheduler else workers)
+        client = ctx.__enter__()
+    try:
+        from distributed import as_completed
+        futures = [client.submit(_dask_trial_task, t, pure=False) for t in tasks]
+        try:
+            for fut in as_completed(futures):
+                out = fut.result()
+                rows.extend(out)
+                if on_trial:
+                    on_trial(out)
+        except BaseException:
+            client.cancel(futures)
+            raise
+    finally:
+        ctx.__exit__(None, None, None)
     return sort_rows(rows, selectors)
 
 

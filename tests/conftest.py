@@ -1,7 +1,10 @@
 """Shared test fixtures. Real data is read from ../shared/data beside the checkout (never copied)."""
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -46,3 +49,44 @@ def render_demo_clip(tmp_path_factory, frames: int) -> Path:
     out = tmp_path_factory.mktemp("demo_clip") / "clip"
     render_sequence(replace(preset("demo"), frames=frames), out, workers=2)
     return out
+
+
+_BIN = Path(__import__("sys").executable).parent
+
+
+def _wait_for(path: Path, timeout: float = 60.0) -> None:
+    t0 = time.time()
+    while not path.is_file() or not path.read_text().strip():
+        if time.time() - t0 > timeout:
+            raise TimeoutError(f"{path} not written in {timeout} s")
+        time.sleep(0.2)
+
+
+@pytest.fixture
+def external_cluster(tmp_path):
+    """`dask scheduler` and `dask worker` (2 worker processes, one thread each) started as
+    separate processes on 127.0.0.1; yields the scheduler's address."""
+    sfile = tmp_path / "scheduler.json"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([str(_BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
+                               "0", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                               "--scheduler-file", str(sfile)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                              cwd=tmp_path)]
+    try:
+        _wait_for(sfile)
+        addr = json.loads(sfile.read_text())["address"]
+        assert addr.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen([str(_BIN / "dask"), "worker", addr, "--nworkers", "2",
+                                       "--nthreads", "1", "--no-dashboard", "--host",
+                                       "127.0.0.1"], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, env=env, cwd=tmp_path))
+        yield addr
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()

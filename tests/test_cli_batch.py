@@ -169,41 +169,6 @@ def test_resume_keeps_the_finished_sequences(local_batch, dataset, tmp_path):
     assert r.returncode == 2 and "--overwrite" in r.stderr and len(r.stderr.splitlines()) == 1
 
 
-def _wait_for(path: Path, timeout: float = 60.0) -> None:
-    t0 = time.time()
-    while not path.is_file() or not path.read_text().strip():
-        if time.time() - t0 > timeout:
-            raise TimeoutError(f"{path} not written in {timeout} s")
-        time.sleep(0.2)
-
-
-@pytest.fixture
-def external_cluster(tmp_path):
-    """`dask scheduler` and `dask worker` as separate processes on 127.0.0.1; the address."""
-    sfile = tmp_path / "scheduler.json"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
-                               "0", "--no-dashboard", "--scheduler-file", str(sfile)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
-    try:
-        _wait_for(sfile)
-        addr = json.loads(sfile.read_text())["address"]
-        assert addr.startswith("tcp://127.0.0.1:")
-        procs.append(subprocess.Popen([str(BIN / "dask"), "worker", addr, "--nworkers", "1",
-                                       "--nthreads", "1", "--no-dashboard", "--host",
-                                       "127.0.0.1"], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, env=env, cwd=tmp_path))
-        yield addr
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-
-
 def test_manifest_on_a_scheduler_reached_by_address(external_cluster, dataset, plain_runs,
                                                     tmp_path):
     man = tmp_path / "manifest.yaml"

@@ -131,3 +131,31 @@ def test_missing_out_and_help():
                  "--workers", "--seed", "--config", "--out", "--timing"):
         assert flag in res.output
     assert "synth" in CliRunner().invoke(main, ["--help"]).output
+
+
+def test_summary_is_the_same_in_process_on_a_local_cluster_and_on_remote_workers(
+        tiny_run, external_cluster, tmp_path):
+    """summary.csv equal for 1 worker (in-process), a LocalCluster of 2 and a scheduler reached
+    by address with its own 2 workers (separate processes): every column but the times."""
+    timed = {"time_ms_median", "time_ms_mean"}
+
+    def summary(out):
+        return [{k: v for k, v in r.items() if k not in timed} for r in _csv(out / "summary.csv")]
+
+    base = summary(tiny_run[0])
+    tiny_dask = [a for a in TINY if a not in ("--workers", "1")]
+    local = tmp_path / "local"
+    r = _invoke("--out", str(local), *tiny_dask, "--workers", "2")
+    assert r.exit_code == 0, r.output
+    assert "2 Dask workers" in r.output
+    remote = tmp_path / "remote"
+    r = _invoke("--out", str(remote), *tiny_dask, "--scheduler", external_cluster)
+    assert r.exit_code == 0, r.output
+    assert external_cluster in r.output
+    assert summary(local) == base and summary(remote) == base
+    trials = [{k: v for k, v in r.items() if k != "time_ms"} for r in _csv(remote / "trials.csv")]
+    assert trials == [{k: v for k, v in r.items() if k != "time_ms"}
+                      for r in _csv(tiny_run[0] / "trials.csv")]
+    r = _invoke("--out", str(tmp_path / "x"), *tiny_dask, "--scheduler", external_cluster,
+                "--workers", "2")
+    assert r.exit_code == 2 and "drop --workers" in r.output

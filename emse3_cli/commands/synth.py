@@ -73,6 +73,7 @@ def _load_config(path: str | None) -> S.SynthConfig:
         return S.SynthConfig()
     data = read_yaml_mapping(path)
     data.pop("default_selector", None)
+    data.pop("scheduler", None)        # where a sweep ran, not how
     return from_dict(S.SynthConfig, data, where=str(path))
 
 
@@ -184,7 +185,11 @@ def _table(summary: Sequence[dict], default: str) -> Table:
               help="Comma-separated selector names (default: every registered one plus oracle, "
                    "pnp-magsac, pnp-default).")
 @click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="Worker processes (0: all cores). Results do not depend on it.")
+              help="Worker processes of the local Dask cluster (0: all cores; 1: no cluster, "
+                   "in this process). Results do not depend on it.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run the trials on an existing Dask cluster (e.g. tcp://10.0.0.5:8786); "
+                   "summary.csv is the same as on local workers.")
 @click.option("--seed", type=int, default=None, help="Seed of the whole sweep.")
 @click.option("--timing", is_flag=True, default=False,
               help="Also time em, ransac and the default against hypotheses and landmarks "
@@ -194,7 +199,7 @@ def _table(summary: Sequence[dict], default: str) -> Table:
               metavar="OUT", help="Finish the interrupted sweep in folder OUT (give no other "
               "option): its finished trials are kept, the rest are run.")
 def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypotheses, landmarks,
-              selectors, workers, seed, timing: bool, overwrite: bool,
+              selectors, workers, scheduler, seed, timing: bool, overwrite: bool,
               resume: str | None) -> None:
     """Reproduce the paper's synthetic experiment (Fig. 2, 3) for every selector.
 
@@ -214,11 +219,15 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
         from .run import resume_alone
         resume_alone("a sweep", out=out, config=config_path, ratios=ratios, trials=trials,
                      hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
-                     workers=workers, seed=seed, timing=timing, overwrite=overwrite)
+                     workers=workers, scheduler=scheduler, seed=seed, timing=timing,
+                     overwrite=overwrite)
         resume_synth(resume, Console(stderr=True))
         return
     if out is None:
         raise click.UsageError("Missing option '--out' (or --resume OUT).")
+    if scheduler is not None and workers is not None:
+        raise click.UsageError("--workers sizes the local cluster; with --scheduler the "
+                               "cluster's own workers run the trials (drop --workers)")
     cfg = _load_config(config_path)
     cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
                    hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
@@ -234,13 +243,18 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
         raise UserError(f"{config_path}: selectors: {msg}")
     n_proc = S.n_workers(cfg.workers)
     od = prepare_output_dir(out, "synth", [config_path], overwrite, writes=SYNTH_FILES)
-    execute_synth(od, cfg, chosen, default, n_proc, timing, Console(stderr=True))
+    execute_synth(od, cfg, chosen, default, n_proc, timing, Console(stderr=True),
+                  scheduler=scheduler)
 
 
-def _resolved(cfg: S.SynthConfig, chosen, default: str, n_proc: int) -> dict:
+def _resolved(cfg: S.SynthConfig, chosen, default: str, n_proc: int,
+              scheduler: str | None = None) -> dict:
     from ..config import to_dict
-    return {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
-            "workers": n_proc}
+    doc = {"default_selector": default, **to_dict(cfg), "selectors": list(chosen),
+           "workers": n_proc}
+    if scheduler is not None:     # where the trials ran (the results do not depend on it)
+        doc["scheduler"] = scheduler
+    return doc
 
 
 def _write_status(od, resolved: dict, status: str, done: int, total: int, timing: bool,
@@ -268,7 +282,8 @@ def read_journal(path: Path) -> list[dict]:
 
 
 def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bool,
-                  err: Console, done_rows: list[dict] | None = None) -> None:
+                  err: Console, done_rows: list[dict] | None = None,
+                  scheduler: str | None = None) -> None:
     """The sweep into the prepared folder ``od`` (status.json partial -> complete); with
     ``done_rows`` (``--resume``) the trials they hold are kept and not run again. SIGINT /
     SIGTERM stop at the next finished trial (status partial, trials.csv and summary.csv of the
@@ -281,7 +296,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
     outdir = od.path
-    resolved = _resolved(cfg, chosen, default, n_proc)
+    resolved = _resolved(cfg, chosen, default, n_proc, scheduler)
     header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth.py; 'select' is\n"
               f"# emse3_cli.select.SelectConfig). emse3 {__version__}. Lengths m, angles deg, image\n"
               "# noise px. default_selector is informational (the core's DEFAULT_SELECTOR).\n"
@@ -326,7 +341,8 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
                 if stop.requested:
                     raise Interrupted(stop.signum)
 
-            S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial, skip=skip)
+            S.run_sweep(cfg, chosen, workers=n_proc, on_trial=on_trial, skip=skip,
+                        scheduler=scheduler)
     except Interrupted as e:
         write_tables()
         done = len(S.trial_keys(rows))
@@ -368,7 +384,9 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
         out_console = Console(width=150)
     out_console.print(_table(summary, default))
     n_err = sum(r["n_errors"] for r in summary)
-    err.print(f"wrote {outdir} in {wall:.1f} s ({n_proc} worker{'s' if n_proc > 1 else ''})"
+    where = (f"on {scheduler}" if scheduler else
+             f"{n_proc} Dask worker{'s' if n_proc > 1 else ''}" if n_proc > 1 else "in-process")
+    err.print(f"wrote {outdir} in {wall:.1f} s ({where})"
               + (f"; {n_err} trial(s) with errors, see the 'error' column" if n_err else ""))
 
 
@@ -392,10 +410,11 @@ def resume_synth(out: str, err: Console) -> None:
     cfg_path = folder / "config_resolved.yaml"
     data = read_yaml_mapping(cfg_path)
     default = data.pop("default_selector", S.default_selector())
+    scheduler = data.pop("scheduler", None)
     chosen = tuple(data.get("selectors") or S.selector_names())
     cfg = from_dict(S.SynthConfig, data, where=str(cfg_path))
     n_proc = int(data.get("workers") or S.n_workers(cfg.workers))
-    resolved = _resolved(cfg, chosen, default, n_proc)
+    resolved = _resolved(cfg, chosen, default, n_proc, scheduler)
     if config_hash(resolved) != status.get("config_sha256"):
         raise UserError(f"{shown(cfg_path)}: changed since the sweep started (its hash differs "
                         "from status.json's); start it again with --overwrite")
@@ -404,4 +423,4 @@ def resume_synth(out: str, err: Console) -> None:
               f"of {len(cfg.ratios) * cfg.trials} trials done -> {shown(folder)}", markup=False,
               highlight=False)
     execute_synth(od, cfg, chosen, default, n_proc, bool(status.get("timing")), err,
-                  done_rows=rows)
+                  done_rows=rows, scheduler=scheduler)
