@@ -319,8 +319,12 @@ def _segments(seq, poses) -> dict | None:
     return {k: np.asarray(v).tolist() for k, v in seg.items()}
 
 
-def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False) -> dict:
+def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
+             chunks: int = 1) -> dict:
     """Run one item into ``run_dir`` (a Dask task; also callable in-process).
+
+    ``chunks`` > 1: the sequence is run in that many chunks (:mod:`emse3_cli.chunks`) submitted
+    from this task to the same cluster (``distributed.worker_client``).
 
     Returns
     -------
@@ -346,9 +350,18 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False) -> dict
             row["status"] = "skipped"
         else:
             quiet = Console(file=io.StringIO(), quiet=True)
-            rep = execute_run(item.path, item.calib, item.config, item.gt, run_dir,
-                              None, item.fast, quiet, overwrite=True, cfg=cfg,
-                              on_progress=_progress_sender(item.name, len(seq)))
+            if chunks > 1 and len(seq) > 2:   # the chunks as tasks of this worker's cluster
+                from distributed import worker_client
+
+                from .commands.run import execute_chunked_run
+                with worker_client() as client:
+                    rep = execute_chunked_run(item.path, item.calib, item.config, item.gt,
+                                              run_dir, None, item.fast, quiet, overwrite=True,
+                                              chunks=chunks, cfg=cfg, client=client)
+            else:
+                rep = execute_run(item.path, item.calib, item.config, item.gt, run_dir,
+                                  None, item.fast, quiet, overwrite=True, cfg=cfg,
+                                  on_progress=_progress_sender(item.name, len(seq)))
             row["status"] = "complete"
         row["report"] = rep
         row["segments"] = _segments(seq, read_kitti(Path(run_dir) / "poses.txt"))

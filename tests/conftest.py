@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -51,6 +52,12 @@ def render_demo_clip(tmp_path_factory, frames: int) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def demo_clip12(tmp_path_factory) -> Path:
+    """The first 12 frames of the demo loop, rendered once for the batch and chunk tests."""
+    return render_demo_clip(tmp_path_factory, 12)
+
+
 _BIN = Path(__import__("sys").executable).parent
 
 
@@ -90,3 +97,15 @@ def external_cluster(tmp_path):
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def truncated_copy(src: Path, dst: Path, n: int, first: int = 0) -> Path:
+    """Frames ``first`` .. ``first + n - 1`` of a rendered clip (images symlinked, ground truth cut)."""
+    for cam in ("left", "right"):
+        (dst / cam).mkdir(parents=True)
+        for p in sorted((src / cam).iterdir())[first:first + n]:
+            (dst / cam / p.name).symlink_to(p)
+    shutil.copy(src / "calib.yaml", dst / "calib.yaml")
+    lines = (src / "groundtruth_kitti.txt").read_text().splitlines(True)[first:first + n]
+    (dst / "groundtruth_kitti.txt").write_text("".join(lines))
+    return dst

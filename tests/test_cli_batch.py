@@ -12,7 +12,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +19,11 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from conftest import render_demo_clip
+from conftest import truncated_copy
 from emse3_cli.cli import main
 
 BIN = Path(sys.executable).parent
-N_FRAMES = 10
+N_FRAMES = 12
 
 
 def _emse3(*args, cwd=None, timeout=300, env=None):
@@ -32,27 +31,15 @@ def _emse3(*args, cwd=None, timeout=300, env=None):
                           timeout=timeout, cwd=cwd, env=env)
 
 
-def _truncated_copy(src: Path, dst: Path, n: int) -> Path:
-    """The first ``n`` frames of a rendered clip (images symlinked, ground truth cut)."""
-    for cam in ("left", "right"):
-        (dst / cam).mkdir(parents=True)
-        for p in sorted((src / cam).iterdir())[:n]:
-            (dst / cam / p.name).symlink_to(p)
-    shutil.copy(src / "calib.yaml", dst / "calib.yaml")
-    lines = (src / "groundtruth_kitti.txt").read_text().splitlines(True)[:n]
-    (dst / "groundtruth_kitti.txt").write_text("".join(lines))
-    return dst
-
-
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    """A folder of three rendered sequences: a (10 frames), b (its first 7), c (a broken
+def dataset(tmp_path_factory, demo_clip12) -> Path:
+    """A folder of three rendered sequences: a (12 frames), b (its first 7), c (a broken
     calibration: negative baseline), plus a folder that is no sequence."""
-    clip = render_demo_clip(tmp_path_factory, N_FRAMES)
+    clip = demo_clip12
     root = tmp_path_factory.mktemp("batch_ds") / "ds"
-    _truncated_copy(clip, root / "a", N_FRAMES)
-    _truncated_copy(clip, root / "b", 7)
-    _truncated_copy(clip, root / "c", 5)
+    truncated_copy(clip, root / "a", N_FRAMES)
+    truncated_copy(clip, root / "b", 7)
+    truncated_copy(clip, root / "c", 5)
     cal = (root / "c" / "calib.yaml")
     cal.unlink()
     cal.write_text((root / "a" / "calib.yaml").read_text().replace("baseline: 0.4",

@@ -140,7 +140,8 @@ def execute_batch(od, items, launch: dict, err: Console) -> list:
             if todo:
                 client.subscribe_topic(PROGRESS_TOPIC, on_event)
                 futs = {client.submit(run_item, it, str(run_dirs[it.name]),
-                                      bool(launch.get("allow_bridged")), pure=False,
+                                      bool(launch.get("allow_bridged")),
+                                      int(launch.get("chunks") or 1), pure=False,
                                       key=f"emse3-batch-{i}-{it.name}"): it.name
                         for i, it in enumerate(items) if it in todo}
             pending = set(futs)
@@ -210,13 +211,14 @@ def execute_batch(od, items, launch: dict, err: Console) -> list:
 
 
 def _launch(source: str, config: str | None, fast: bool, selector: str | None,
-            workers: int | None, scheduler: str | None, allow_bridged: bool) -> dict:
+            workers: int | None, scheduler: str | None, allow_bridged: bool,
+            chunks: int = 1) -> dict:
     from ..cluster import n_local_workers
     return {"source": str(Path(source).expanduser().resolve()),
             "config": None if config is None else str(Path(config).expanduser().resolve()),
             "fast": fast, "selector": selector, "scheduler": scheduler,
             "workers": None if scheduler else n_local_workers(workers),
-            "allow_bridged": allow_bridged}
+            "allow_bridged": allow_bridged, "chunks": chunks}
 
 
 def _check_failed(lrows) -> None:
@@ -266,8 +268,11 @@ def resume_batch(folder: str, err: Console) -> list:
               metavar="OUT", help="Finish the batch in folder OUT as it was started (give no "
               "SOURCE or other option): complete sequences of the same config are kept.")
 @ALLOW_BRIDGED_OPTION
+@click.option("--chunks", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Run each sequence in K chunks of frames on the cluster, as emse3 run "
+                   "--chunks (for a few long sequences on many workers).")
 def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, overwrite,
-              resume, allow_bridged) -> None:
+              resume, allow_bridged, chunks) -> None:
     """Run every sequence of SOURCE and write the KITTI-style leaderboard.
 
     SOURCE is a dataset root (a KITTI odometry folder with sequences/NN and poses/, a folder of
@@ -284,7 +289,7 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     if resume is not None:
         resume_alone("a batch", SOURCE=source, out=out, workers=workers, scheduler=scheduler,
                      config=config_path, fast=fast, selector=selector, overwrite=overwrite,
-                     allow_bridged=allow_bridged)
+                     allow_bridged=allow_bridged, chunks=None if chunks == 1 else chunks)
         _check_failed(resume_batch(resume, err))
         return
     if source is None:
@@ -303,5 +308,6 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     inputs = [source, config_path] + [p for it in items for p in it.inputs]
     od = prepare_output_dir(out, "batch", inputs, overwrite,
                             writes=BATCH_FILES + tuple(it.name for it in items))
-    launch = _launch(source, config_path, fast, selector, workers, scheduler, allow_bridged)
+    launch = _launch(source, config_path, fast, selector, workers, scheduler, allow_bridged,
+                     chunks)
     _check_failed(execute_batch(od, items, launch, err))

@@ -149,6 +149,66 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
                         on_progress=on_progress)[0]
 
 
+def execute_chunked_run(sequence: str, calib: str | None, config_path: str | None,
+                        gt: str | None, out: str | None, selector: str | None, fast: bool,
+                        err: Console, overwrite: bool = False, *, chunks: int, cfg=None,
+                        client=None, scheduler: str | None = None,
+                        workers: int | None = None) -> dict:
+    """``emse3 run --chunks K``: the sequence split into K overlapping frame ranges run as
+    parallel Dask tasks and chained (:mod:`emse3_cli.chunks`), written as the folder
+    ``emse3 run`` writes (report.json adds ``chunks``: ranges, seams, each chunk's wall time).
+
+    ``client``: a Dask client to use (``batch`` passes its worker's); else one is made for
+    ``scheduler`` or a LocalCluster of ``workers`` (default: K, at most the cores). Not
+    resumable: an interrupted chunked run is run again with ``--overwrite``.
+    """
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..chunks import chunk_ranges, run_chunked
+    from ..cluster import dask_client, n_local_workers
+    from ..config import to_dict
+    from ..io.output import prepare_output_dir
+    from ..io.results import ResultWriter
+    from ..io.sequences import open_sequence
+    if cfg is None:
+        cfg = load_run_config(config_path, selector, fast)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    if len(seq) < 2:
+        raise UserError(f"{shown(sequence)}: {len(seq)} frame; --chunks needs at least 2")
+    outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
+    inputs = [sequence, calib, effective_config_path(config_path, fast), seq.gt_source]
+    od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
+    k = len(chunk_ranges(len(seq), chunks))
+    err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
+              f"{shown(outdir)} in {k} chunks", markup=False, highlight=False)
+    err.print(_calib_line(seq), markup=False)
+    meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                         "frames": len(seq)}}
+    writer = ResultWriter(od, to_dict(cfg), meta=meta)
+    absolute = [None if p is None else str(Path(p).expanduser().resolve())
+                for p in (sequence, calib, gt)]
+    try:
+        ctx = (nullcontext(client) if client is not None else
+               dask_client(scheduler, None if scheduler else n_local_workers(workers, min(k, n_local_workers(0)))))
+        with ctx as cl, Progress(TextColumn("[bold]run[/] chunks"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(), console=err) as prog:
+            task = prog.add_task("chunks", total=k)
+            result, chunks_rec = run_chunked(cl, absolute[0], absolute[1], absolute[2], cfg,
+                                             len(seq), k, seq.timestamps,
+                                             on_chunk=lambda d: prog.update(task, completed=d))
+        for rec in result.frames:
+            writer.frame(rec)
+        rep = _finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+    except BaseException as e:
+        writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        writer.close()
+    return rep
+
+
 def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str | None,
                   cfgs: list) -> dict:
     """How a run was started, for its checkpoint (:mod:`emse3_cli.io.checkpoint`): absolute
@@ -451,8 +511,19 @@ ALLOW_BRIDGED_OPTION = click.option(
               "checkpoint (give no SEQUENCE or other options): the poses equal an uninterrupted "
               "run's.")
 @ALLOW_BRIDGED_OPTION
+@click.option("--chunks", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Split the frames into K ranges overlapping by one frame, run them as "
+                   "parallel Dask tasks and chain them into one trajectory (seams in "
+                   "report.json; not resumable).")
+@click.option("--workers", type=click.IntRange(min=0), default=None,
+              help="With --chunks: worker processes of the local Dask cluster (default K, at "
+                   "most the cores; 0: all cores).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="With --chunks: run the chunks on an existing Dask cluster (its workers "
+                   "need the sequence at the same path).")
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool, resume: str | None, allow_bridged: bool) -> None:
+            overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
+            workers: int | None, scheduler: str | None) -> None:
     """Estimate the trajectory of a stereo SEQUENCE folder with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -467,10 +538,20 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     err = Console(stderr=True)
     if resume is not None:
         resume_alone("a run", SEQUENCE=sequence, calib=calib, config=config_path, gt=gt, out=out,
-                     selector=selector, fast=fast, overwrite=overwrite)
+                     selector=selector, fast=fast, overwrite=overwrite,
+                     chunks=None if chunks == 1 else chunks, workers=workers,
+                     scheduler=scheduler)
         rep = resume_run(resume, err)
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder (or --resume OUT)")
+    elif chunks > 1:
+        if scheduler is not None and workers is not None:
+            raise click.UsageError("--workers sizes the local cluster; with --scheduler the "
+                                   "cluster's own workers run the chunks (drop --workers)")
+        rep = execute_chunked_run(sequence, calib, config_path, gt, out, selector, fast, err,
+                                  overwrite, chunks=chunks, scheduler=scheduler, workers=workers)
+    elif workers is not None or scheduler is not None:
+        raise click.UsageError("--workers and --scheduler run chunks; give --chunks K (K > 1)")
     else:
         rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite)
     print_summary(rep, err)
