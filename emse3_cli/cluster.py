@@ -80,12 +80,14 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     n = n_local_workers(workers)
     # one thread per worker process: the work is CPU-bound numpy / OpenCV and the processes
     # already use the cores; the environment reaches the spawned workers
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           # no dashboard; the scheduler's small HTTP server (health, metrics)
-                           # on a free port, not 8787, which another cluster may hold
-                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                           silence_logs=logging.ERROR)
+    from .interrupts import children_ignore_sigint
+    with children_ignore_sigint():  # a Ctrl-C reaches the process group: the parent decides
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               # no dashboard; the scheduler's small HTTP server (health,
+                               # metrics) on a free port, not 8787, which another cluster may hold
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                               silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:

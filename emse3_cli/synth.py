@@ -619,7 +619,6 @@ def trial_keys(rows: Iterable[dict[str, Any]]) -> set[tuple[float, int]]:
     return {(float(r["outlier_ratio"]), int(r["trial"])) for r in rows}
 
 
-from .interrupts import children_ignore_sigint  # noqa: E402
 
 
 def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
@@ -654,9 +653,9 @@ def run_sweep(cfg: SynthConfig, selectors: Sequence[str], workers: int = 1,
                 on_trial(out)
         return sort_rows(rows, selectors)
     from .cluster import dask_client
-    # the local workers are spawned here: single-threaded BLAS, and SIGINT ignored (the parent
-    # decides when to stop, at a trial boundary)
-    with _single_threaded_children(), children_ignore_sigint():
+    # the local workers are spawned here with single-threaded BLAS (dask_client has them
+    # ignore SIGINT: the parent decides when to stop, at a trial boundary)
+    with _single_threaded_children():
         ctx = dask_client(scheduler, None if scheduler else workers)
         client = ctx.__enter__()
     try:
