@@ -18,7 +18,8 @@ import click
 
 from .. import __version__
 from ..errors import RunFailed, UserError, shown
-from .run import ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, resume_alone
+from .run import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, dask_options, local_or_remote,
+                  resume_alone)
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
     from rich.console import Console
@@ -221,12 +222,14 @@ def _launch(source: str, config: str | None, fast: bool, selector: str | None,
             "allow_bridged": allow_bridged, "chunks": chunks}
 
 
-def _check_failed(lrows) -> None:
+def _check_failed(lrows, folder) -> None:
+    """RunFailed (exit 1) naming the failed sequences, when any failed."""
     bad = [r for r in lrows if r.status == "failed"]
     if bad:
-        raise RunFailed(f"{len(bad)} of {len(lrows)} sequences failed ({', '.join(r.sequence for r in bad[:5])}"
-                        f"{', ...' if len(bad) > 5 else ''}; their errors are in the table and "
-                        "leaderboard.md; fix them and run emse3 batch --resume DIR)")
+        names = ", ".join(r.sequence for r in bad[:5]) + (", ..." if len(bad) > 5 else "")
+        raise RunFailed(f"{len(bad)} of {len(lrows)} sequences failed ({names}; their errors "
+                        "are in the table and leaderboard.md; fix them and run emse3 batch "
+                        f"--resume {shown(folder)})")
 
 
 def resume_batch(folder: str, err: Console) -> list:
@@ -251,12 +254,8 @@ def resume_batch(folder: str, err: Console) -> list:
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Output folder (created): one run folder per sequence, leaderboard.csv/.md, "
                    "the devkit's plots.")
-@click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="Worker processes of the local Dask cluster (default and 0: all cores). "
-                   "Results do not depend on it.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Run on an existing Dask cluster (e.g. tcp://10.0.0.5:8786) instead of a local "
-                   "one; its workers need the data and --out at the same paths.")
+@dask_options("the sequences", "Worker processes of the local Dask cluster "
+              "(default and 0: all cores). Results do not depend on it.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="Run configuration YAML for every sequence (a manifest's own config wins).")
 @click.option("--fast", is_flag=True, default=False,
@@ -290,15 +289,13 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
         resume_alone("a batch", SOURCE=source, out=out, workers=workers, scheduler=scheduler,
                      config=config_path, fast=fast, selector=selector, overwrite=overwrite,
                      allow_bridged=allow_bridged, chunks=None if chunks == 1 else chunks)
-        _check_failed(resume_batch(resume, err))
+        _check_failed(resume_batch(resume, err), resume)
         return
     if source is None:
         raise click.UsageError("give a SOURCE dataset folder or manifest (or --resume OUT)")
     if out is None:
         raise click.UsageError("Missing option '--out' (or --resume OUT).")
-    if scheduler is not None and workers is not None:
-        raise click.UsageError("--workers sizes the local cluster; with --scheduler the "
-                               "cluster's own workers run the batch (drop --workers)")
+    local_or_remote(scheduler, workers, "the batch")
     from ..batch import discover
     from ..io.output import prepare_output_dir
     if selector is not None:
@@ -310,4 +307,4 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
                             writes=BATCH_FILES + tuple(it.name for it in items))
     launch = _launch(source, config_path, fast, selector, workers, scheduler, allow_bridged,
                      chunks)
-    _check_failed(execute_batch(od, items, launch, err))
+    _check_failed(execute_batch(od, items, launch, err), od.path)

@@ -484,6 +484,28 @@ OVERWRITE_OPTION = click.option(
     help="Replace an earlier emse3 result in the output folder (only the files emse3 wrote, "
          "listed in its .emse3.json), or write into a non-empty folder beside its files "
          "(never replacing them).")
+
+
+def dask_options(what: str, workers_help: str):
+    """``--workers N`` and ``--scheduler ADDRESS`` of a command that runs ``what`` on Dask
+    (run --chunks, batch, synth): one definition, each command's own words."""
+    def deco(f):
+        f = click.option("--scheduler", default=None, metavar="ADDRESS",
+                         help=f"Run {what} on an existing Dask cluster (e.g. "
+                              "tcp://10.0.0.5:8786) instead of a local one; its workers need "
+                              "the same emse3 and the files at the same paths.")(f)
+        return click.option("--workers", type=click.IntRange(min=0), default=None,
+                            help=workers_help)(f)
+    return deco
+
+
+def local_or_remote(scheduler: str | None, workers: int | None, what: str) -> None:
+    """click.UsageError when both --scheduler and --workers are given."""
+    if scheduler is not None and workers is not None:
+        raise click.UsageError(f"--workers sizes the local cluster; with --scheduler the "
+                               f"cluster's own workers run {what} (drop --workers)")
+
+
 ALLOW_BRIDGED_OPTION = click.option(
     "--allow-bridged", is_flag=True, default=False,
     help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "
@@ -515,12 +537,8 @@ ALLOW_BRIDGED_OPTION = click.option(
               help="Split the frames into K ranges overlapping by one frame, run them as "
                    "parallel Dask tasks and chain them into one trajectory (seams in "
                    "report.json; not resumable).")
-@click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="With --chunks: worker processes of the local Dask cluster (default K, at "
-                   "most the cores; 0: all cores).")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="With --chunks: run the chunks on an existing Dask cluster (its workers "
-                   "need the sequence at the same path).")
+@dask_options("the chunks (with --chunks)", "With --chunks: worker processes of the local Dask "
+              "cluster (default K, at most the cores; 0: all cores).")
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
             overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
             workers: int | None, scheduler: str | None) -> None:
@@ -545,9 +563,7 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder (or --resume OUT)")
     elif chunks > 1:
-        if scheduler is not None and workers is not None:
-            raise click.UsageError("--workers sizes the local cluster; with --scheduler the "
-                                   "cluster's own workers run the chunks (drop --workers)")
+        local_or_remote(scheduler, workers, "the chunks")
         rep = execute_chunked_run(sequence, calib, config_path, gt, out, selector, fast, err,
                                   overwrite, chunks=chunks, scheduler=scheduler, workers=workers)
     elif workers is not None or scheduler is not None:

@@ -17,7 +17,7 @@ import click
 
 from .. import __version__
 from ..errors import UserError, shown
-from .run import OVERWRITE_OPTION
+from .run import OVERWRITE_OPTION, dask_options, local_or_remote
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
     from rich.console import Console
@@ -184,12 +184,9 @@ def _table(summary: Sequence[dict], default: str) -> Table:
 @click.option("--selectors", callback=_parse_list, default=None,
               help="Comma-separated selector names (default: every registered one plus oracle, "
                    "pnp-magsac, pnp-default).")
-@click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="Worker processes of the local Dask cluster (0: all cores; 1: no cluster, "
-                   "in this process). Results do not depend on it.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Run the trials on an existing Dask cluster (e.g. tcp://10.0.0.5:8786); "
-                   "summary.csv is the same as on local workers.")
+@dask_options("the trials", "Worker processes of the local Dask "
+              "cluster (0: all cores; 1: no cluster, in this process). Results do not depend "
+              "on it.")
 @click.option("--seed", type=int, default=None, help="Seed of the whole sweep.")
 @click.option("--timing", is_flag=True, default=False,
               help="Also time em, ransac and the default against hypotheses and landmarks "
@@ -225,9 +222,7 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
         return
     if out is None:
         raise click.UsageError("Missing option '--out' (or --resume OUT).")
-    if scheduler is not None and workers is not None:
-        raise click.UsageError("--workers sizes the local cluster; with --scheduler the "
-                               "cluster's own workers run the trials (drop --workers)")
+    local_or_remote(scheduler, workers, "the trials")
     cfg = _load_config(config_path)
     cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
                    hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
