@@ -140,7 +140,8 @@ def execute_batch(od, items, launch: dict, err: Console) -> list:
             futs = {}
             if todo:
                 client.subscribe_topic(PROGRESS_TOPIC, on_event)
-                futs = {client.submit(run_item, it, str(run_dirs[it.name]),
+                # absolute paths: a remote worker's working folder is not ours
+                futs = {client.submit(run_item, it, str(run_dirs[it.name].resolve()),
                                       bool(launch.get("allow_bridged")),
                                       int(launch.get("chunks") or 1), pure=False,
                                       key=f"emse3-batch-{i}-{it.name}"): it.name
@@ -301,6 +302,8 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     if selector is not None:
         from .run import load_run_config
         load_run_config(None, selector, False)          # an unknown selector: one line now
+    if config_path is not None:      # as the workers will see it, whatever their folder
+        config_path = str(Path(config_path).expanduser().resolve())
     items = discover(source, config_path, fast, selector)
     inputs = [source, config_path] + [p for it in items for p in it.inputs]
     od = prepare_output_dir(out, "batch", inputs, overwrite,
