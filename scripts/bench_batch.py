@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -45,12 +46,21 @@ CLIPS = {
 EXE = Path(sys.executable).parent / "emse3"
 
 
+#: CPU time (user + sys, s) of the last :func:`emse3` command and its reaped descendants
+#: (the LocalCluster's worker processes included)
+LAST_CPU = [0.0]
+
+
 def emse3(*args) -> float:
-    """Run ``emse3 ARGS``; its wall time, s (a non-zero exit is an error, with its stderr)."""
+    """Run ``emse3 ARGS``; its wall time, s (a non-zero exit is an error, with its stderr).
+    Its CPU time goes to LAST_CPU: less sensitive to the machine's other load."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run([str(EXE), *map(str, args)], stdout=subprocess.DEVNULL,
                        stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    LAST_CPU[0] = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if r.returncode != 0:
         raise SystemExit(f"emse3 {' '.join(map(str, args))} exited {r.returncode}:\n{r.stderr}")
     return wall
@@ -118,8 +128,10 @@ def chunk_part(a, work: Path) -> None:
     print(f"chunks on {long} ({'fast' if a.fast else 'SIFT'}): load average {load()}", flush=True)
     seq_out, ch_out = work / "long_sequential", work / f"long_chunks{a.chunks}"
     w_seq = emse3("run", long, "--out", seq_out, "--overwrite", *mode)
+    cpu_seq = LAST_CPU[0]
     w_ch = emse3("run", long, "--out", ch_out, "--overwrite", "--chunks", a.chunks,
                  "--workers", a.chunks, *mode)
+    cpu_ch = LAST_CPU[0]
     r_seq = json.loads((seq_out / "report.json").read_text())
     r_ch = json.loads((ch_out / "report.json").read_text())
     g_seq, g_ch = r_seq["gt"] or {}, r_ch["gt"] or {}
@@ -131,6 +143,9 @@ def chunk_part(a, work: Path) -> None:
           f"({g_ch.get('end_point_error_pct'):.3f} %), t_err {g_ch.get('kitti_t_err_pct')} %, "
           f"r_err {g_ch.get('kitti_r_err_deg_per_100m')} deg/100m; seams "
           f"{r_ch['chunks']['seams']}, chunk wall {r_ch['chunks']['chunk_wall_s']}", flush=True)
+    print(f"  CPU time (user + sys, with the cluster's processes): sequential {cpu_seq:.1f} s, "
+          f"chunked {cpu_ch:.1f} s; wall x cores / CPU: sequential used "
+          f"{cpu_seq / w_seq:.2f} cores, chunked {cpu_ch / w_ch:.2f}", flush=True)
     print(f"chunks: wall ratio {w_ch / w_seq:.2f} (target <= 0.6), end-point ratio "
           f"{ep_c / ep_s:.2f} (target <= 1.1); load average now {load()}", flush=True)
 
