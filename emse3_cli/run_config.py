@@ -147,7 +147,9 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     from .config import from_dict, read_yaml_mapping
     config_path = effective_config_path(config_path, fast)
     if config_path is not None:
-        cfg = from_dict(RunConfig, read_yaml_mapping(config_path), where=str(config_path))
+        data = read_yaml_mapping(config_path)
+        data.pop("emse3_version", None)    # a run folder's config_resolved.yaml says which emse3
+        cfg = from_dict(RunConfig, data, where=str(config_path))
     else:
         cfg = RunConfig()
     if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names

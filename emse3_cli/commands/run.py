@@ -40,6 +40,8 @@ def checkpoint_interval_s() -> float:
         raise UserError(f"EMSE3_CHECKPOINT_INTERVAL_S={v!r}: not a number of seconds >= 0 "
                         "(unset it, or give e.g. 10)")
     return x
+
+
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``
     (:func:`emse3_cli.run_config.load_run_config`, imported here on use: start-up time)."""
@@ -90,12 +92,16 @@ def effective_config_path(config_path: str | None, fast: bool) -> str | None:
 
 def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: str | None,
                 out: str | None, selector: str | None, fast: bool, err: Console,
-                overwrite: bool = False, source: dict | None = None) -> dict:
+                overwrite: bool = False, source: dict | None = None, cfg=None,
+                on_progress=None) -> dict:
     """Open, run, write; returns the report dict. Raises UserError for user mistakes.
 
     ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`
     (``left_topic``, ``right_topic``, ``gt_topic``, ``stamp_tolerance_s``, ``stereo_layout``,
-    ``right_video``; None values ignored).
+    ``right_video``; None values ignored). ``cfg``: the resolved RunConfig to use instead of
+    reading ``config_path`` (``emse3 batch`` applies a manifest's overrides; ``config_path``
+    still counts as an input). ``on_progress``: called with the number of frames done after
+    each frame (``batch``'s cluster-wide progress).
 
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
@@ -106,7 +112,8 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
     from ..io.sequences import open_sequence
-    cfg = load_run_config(config_path, selector, fast)
+    if cfg is None:
+        cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
     inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
@@ -119,7 +126,68 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
               markup=False)
     launch = launch_record("run", seq, sequence, calib, gt, [cfg])
     return execute_runs(seq, [cfg], [od], err, checkpoint_dir=od, launch=launch,
-                        resume_hint=f"emse3 run --resume {shown(outdir)}")[0]
+                        resume_hint=f"emse3 run --resume {shown(outdir)}",
+                        on_progress=on_progress)[0]
+
+
+def execute_chunked_run(sequence: str, calib: str | None, config_path: str | None,
+                        gt: str | None, out: str | None, selector: str | None, fast: bool,
+                        err: Console, overwrite: bool = False, *, chunks: int, cfg=None,
+                        client=None, scheduler: str | None = None,
+                        workers: int | None = None) -> dict:
+    """``emse3 run --chunks K``: the sequence split into K overlapping frame ranges run as
+    parallel Dask tasks and chained (:mod:`emse3_cli.chunks`), written as the folder
+    ``emse3 run`` writes (report.json adds ``chunks``: ranges, seams, each chunk's wall time).
+
+    ``client``: a Dask client to use (``batch`` passes its worker's); else one is made for
+    ``scheduler`` or a LocalCluster of ``workers`` (default: K, at most the cores). Not
+    resumable: an interrupted chunked run is run again with ``--overwrite``.
+    """
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..chunks import chunk_ranges, run_chunked
+    from ..cluster import dask_client, n_local_workers
+    from ..config import to_dict
+    from ..io.output import prepare_output_dir
+    from ..io.results import ResultWriter
+    from ..io.sequences import open_sequence
+    if cfg is None:
+        cfg = load_run_config(config_path, selector, fast)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    if len(seq) < 2:
+        raise UserError(f"{shown(sequence)}: {len(seq)} frame; --chunks needs at least 2")
+    outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
+    inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
+    od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
+    k = len(chunk_ranges(len(seq), chunks))
+    err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
+              f"{shown(outdir)} in {k} chunks", markup=False, highlight=False)
+    err.print(_calib_line(seq), markup=False)
+    meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                         "frames": len(seq)}}
+    writer = ResultWriter(od, to_dict(cfg), meta=meta)
+    absolute = [None if p is None else str(Path(p).expanduser().resolve())
+                for p in (sequence, calib, gt)]
+    try:
+        ctx = (nullcontext(client) if client is not None else
+               dask_client(scheduler, None if scheduler else n_local_workers(workers, min(k, n_local_workers(0)))))
+        with ctx as cl, Progress(TextColumn("[bold]run[/] chunks"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(), console=err) as prog:
+            task = prog.add_task("chunks", total=k)
+            result, chunks_rec = run_chunked(cl, absolute[0], absolute[1], absolute[2], cfg,
+                                             len(seq), k, seq.timestamps,
+                                             on_chunk=lambda d: prog.update(task, completed=d))
+        for rec in result.frames:
+            writer.frame(rec)
+        rep = _finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+    except BaseException as e:
+        writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        writer.close()
+    return rep
 
 
 def sequence_inputs(seq, sequence: str, calib: str | None, config: str | None) -> list:
@@ -217,7 +285,7 @@ def resume_run(out: str, err: Console) -> dict:
 def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=None,
                  launch: dict | None = None, resume=None, resume_hint: str = "",
                  checkpoint_interval: float | None = None, on_estimate=None,
-                 shared_offset: bool = False) -> list[dict]:
+                 shared_offset: bool = False, on_progress=None) -> list[dict]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns the reports.
@@ -234,7 +302,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
     :class:`~emse3_cli.errors.Interrupted` with ``resume_hint`` (the command that resumes).
     ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
     :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure); ``shared_offset``:
-    the first config's disparity-offset estimate drives every run (``compare``).
+    the first config's disparity-offset estimate drives every run (``compare``);
+    ``on_progress``: called with the number of frames done after each frame.
     """
     from ..config import to_dict
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
@@ -283,6 +352,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                     nb = sum(state["bridged"])
                     prog.update(task, advance=1, fps=f"{fps:.1f}",
                                 status=f"{nb} bridged" if nb else "")
+                    if on_progress is not None:
+                        on_progress(done0 + state["n"])
 
                 def on_boundary(k, make_state):
                     state["make"] = make_state
@@ -468,6 +539,26 @@ def source_dict(left_topic=None, right_topic=None, gt_topic=None, stamp_toleranc
     return {k: v for k, v in d.items() if v is not None}
 
 
+def dask_options(what: str, workers_help: str):
+    """``--workers N`` and ``--scheduler ADDRESS`` of a command that runs ``what`` on Dask
+    (run --chunks, batch, synth): one definition, each command's own words."""
+    def deco(f):
+        f = click.option("--scheduler", default=None, metavar="ADDRESS",
+                         help=f"Run {what} on an existing Dask cluster (e.g. "
+                              "tcp://10.0.0.5:8786) instead of a local one; its workers need "
+                              "the same emse3 and the files at the same paths.")(f)
+        return click.option("--workers", type=click.IntRange(min=0), default=None,
+                            help=workers_help)(f)
+    return deco
+
+
+def local_or_remote(scheduler: str | None, workers: int | None, what: str) -> None:
+    """click.UsageError when both --scheduler and --workers are given."""
+    if scheduler is not None and workers is not None:
+        raise click.UsageError(f"--workers sizes the local cluster; with --scheduler the "
+                               f"cluster's own workers run {what} (drop --workers)")
+
+
 ALLOW_BRIDGED_OPTION = click.option(
     "--allow-bridged", is_flag=True, default=False,
     help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "
@@ -496,8 +587,15 @@ ALLOW_BRIDGED_OPTION = click.option(
               "run's.")
 @ALLOW_BRIDGED_OPTION
 @source_options
+@click.option("--chunks", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Split the frames into K ranges overlapping by one frame, run them as "
+                   "parallel Dask tasks and chain them into one trajectory (seams in "
+                   "report.json; not resumable).")
+@dask_options("the chunks (with --chunks)", "With --chunks: worker processes of the local Dask "
+              "cluster (default K, at most the cores; 0: all cores).")
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool, resume: str | None, allow_bridged: bool, **source) -> None:
+            overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
+            workers: int | None, scheduler: str | None, **source) -> None:
     """Estimate the trajectory of a stereo SEQUENCE with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -514,10 +612,21 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     err = Console(stderr=True)
     if resume is not None:
         resume_alone("a run", SEQUENCE=sequence, calib=calib, config=config_path, gt=gt, out=out,
-                     selector=selector, fast=fast, overwrite=overwrite, **cli_names(source))
+                     selector=selector, fast=fast, overwrite=overwrite,
+                     chunks=None if chunks == 1 else chunks, workers=workers,
+                     scheduler=scheduler, **cli_names(source))
         rep = resume_run(resume, err)
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
+    elif chunks > 1:
+        if source_dict(**source):
+            raise click.UsageError("--chunks runs sequence folders and bags whose topics are "
+                                   "detected; drop the bag or video options or --chunks")
+        local_or_remote(scheduler, workers, "the chunks")
+        rep = execute_chunked_run(sequence, calib, config_path, gt, out, selector, fast, err,
+                                  overwrite, chunks=chunks, scheduler=scheduler, workers=workers)
+    elif workers is not None or scheduler is not None:
+        raise click.UsageError("--workers and --scheduler run chunks; give --chunks K (K > 1)")
     else:
         rep = execute_run(sequence, calib, config_path, gt, out, selector, fast, err, overwrite,
                           source=source_dict(**source))
