@@ -60,8 +60,11 @@ def sub_sequence(seq, first: int, last: int):
     if seq.gt_poses is not None:
         g = np.asarray(seq.gt_poses)
         gt = np.linalg.inv(g[first]) @ g[first:last + 1]
-    return replace(seq, left=seq.left[first:last + 1], right=seq.right[first:last + 1],
-                   timestamps=np.asarray(seq.timestamps)[first:last + 1], gt_poses=gt)
+    from .io.frames import FrameRange, ImageFiles
+    frames = (ImageFiles(seq.left[first:last + 1], seq.right[first:last + 1])
+              if isinstance(seq.frames, ImageFiles) else FrameRange(seq.frames, first, last + 1))
+    return replace(seq, frames=frames, timestamps=np.asarray(seq.timestamps)[first:last + 1],
+                   gt_poses=gt)
 
 
 def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int, last: int):

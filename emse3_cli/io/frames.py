@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import UserError
 from ..errors import shown as _shown
 
-__all__ = ["FrameSource", "ImageFiles", "read_gray", "mono16_to_8"]
+__all__ = ["FrameSource", "ImageFiles", "FrameRange", "read_gray", "mono16_to_8"]
 
 
 @runtime_checkable
@@ -101,3 +101,37 @@ class ImageFiles:
 
     def close(self) -> None:
         pass
+
+
+class FrameRange:
+    """Frames ``first .. stop - 1`` of another source, as a source of their own (the chunks of
+    ``emse3 run --chunks``); frame ``i`` here is frame ``first + i`` there.
+
+    Parameters
+    ----------
+    source : FrameSource
+    first, stop : int   0 <= first < stop <= len(source)
+    """
+
+    def __init__(self, source, first: int, stop: int) -> None:
+        if not 0 <= first < stop <= len(source):
+            raise ValueError(f"FrameRange: {first}..{stop} outside 0..{len(source)}")
+        self.source, self.first, self.stop = source, int(first), int(stop)
+        self.kind = source.kind
+
+    def __len__(self) -> int:
+        return self.stop - self.first
+
+    def _at(self, i: int) -> int:
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} outside 0..{len(self) - 1}")
+        return self.first + i
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.source.read(self._at(i))
+
+    def frame_name(self, i: int, side: str = "left") -> str:
+        return self.source.frame_name(self._at(i), side)
+
+    def close(self) -> None:
+        self.source.close()
