@@ -76,9 +76,8 @@ def load_config(config=None, *, selector: str | None = None, fast: bool = False)
     selector : str, optional   em-refine (default), em, ransac, ransac-refine, pnp
     fast : bool   tracked corners (KLT) instead of SIFT, as ``--fast``
     """
-    from dataclasses import replace
     from .config import from_dict
-    from .run_config import RunConfig, fast_matcher, load_run_config
+    from .run_config import RunConfig, load_run_config, with_mode
     if config is None or isinstance(config, (str, Path)):
         return load_run_config(None if config is None else str(config), selector, fast)
     if isinstance(config, dict):
@@ -87,12 +86,7 @@ def load_config(config=None, *, selector: str | None = None, fast: bool = False)
         cfg = config
     else:
         raise TypeError(f"config: a path, a dict or a RunConfig, not {type(config).__name__}")
-    if fast and cfg.matcher.detector == "sift":
-        cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
-    if selector is not None:
-        load_run_config(None, selector, False)          # a known selector, or its UserError
-        cfg = replace(cfg, selector=selector)
-    return cfg
+    return with_mode(cfg, selector, fast)
 
 
 @dataclass(frozen=True, eq=False)

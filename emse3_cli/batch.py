@@ -151,14 +151,6 @@ def discover(source: str | Path, config: str | None = None, fast: bool = False,
     return _check_names(items, shown(p))
 
 
-def _merge(base: dict, over: dict) -> dict:
-    """``over`` merged into a copy of ``base``, mappings key by key (``matcher: {...}``)."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def _entry(d: Any, where: str, keys: tuple[str, ...]) -> dict:
     if not isinstance(d, dict):
         raise UserError(f"{where}: expected a mapping with keys {', '.join(keys)}")
@@ -200,7 +192,7 @@ def read_manifest(path: str | Path, config: str | None = None, fast: bool = Fals
     ``config``, ``fast`` and ``selector`` (the command line's) are the defaults under the
     manifest's own.
     """
-    from .config import read_yaml_mapping
+    from .config import merge_mapping, read_yaml_mapping
     p = Path(path).expanduser()
     data = read_yaml_mapping(p)
     where = shown(p)
@@ -238,7 +230,7 @@ def read_manifest(path: str | Path, config: str | None = None, fast: bool = Fals
             config=rel(e.get("config") or dflt.get("config")) or config,
             fast=bool(e.get("fast", dflt.get("fast", fast))),
             selector=e.get("selector") or dflt.get("selector") or selector,
-            overrides=_merge(dflt.get("overrides") or {}, e.get("overrides") or {}), where=w))
+            overrides=merge_mapping(dflt.get("overrides") or {}, e.get("overrides") or {}), where=w))
     return _check_names(items, where)
 
 
@@ -249,11 +241,11 @@ def item_config(item: BatchItem):
     """The resolved RunConfig of an item: its config YAML (or the defaults), ``fast``,
     ``selector``, then the overrides (validated as a config file's keys)."""
     from .commands.run import load_run_config
-    from .config import from_dict, to_dict
+    from .config import from_dict, merge_mapping, to_dict
     from .run_config import RunConfig
     cfg = load_run_config(item.config, item.selector, item.fast)
     if item.overrides:
-        cfg = from_dict(RunConfig, _merge(to_dict(cfg), item.overrides),
+        cfg = from_dict(RunConfig, merge_mapping(to_dict(cfg), item.overrides),
                         where=f"{item.where}.overrides")
     return cfg
 

@@ -67,8 +67,10 @@ def sub_sequence(seq, first: int, last: int):
                    gt_poses=gt)
 
 
-def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int, last: int):
-    """One chunk (a Dask task): open the sequence on the worker, run frames first..last.
+def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int, last: int,
+              source: dict | None = None):
+    """One chunk (a Dask task): open the sequence on the worker (with ``source``, the bag or
+    video options of :func:`~emse3_cli.io.sequences.open_sequence`), run frames first..last.
 
     Returns
     -------
@@ -81,7 +83,7 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
         cv2.setNumThreads(1)       # one worker process per core already
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
-    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     return run_sequence(sub_sequence(seq, first, last), cfg)
 
 
@@ -140,8 +142,10 @@ def chunks_record(ranges: list[tuple[int, int]], pieces: list) -> dict:
 
 
 def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n: int, k: int,
-                timestamps, on_chunk: Callable[[int], None] | None = None):
-    """Run the K chunks of an ``n``-frame sequence as Dask tasks on ``client`` and stitch them.
+                timestamps, on_chunk: Callable[[int], None] | None = None,
+                source: dict | None = None):
+    """Run the K chunks of an ``n``-frame sequence as Dask tasks on ``client`` and stitch them
+    (``source``: the input's bag or video options, as :func:`run_chunk` takes them).
 
     Returns
     -------
@@ -154,7 +158,7 @@ def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n
     from distributed import as_completed
     ranges = chunk_ranges(n, k)
     t0 = time.perf_counter()
-    futs = [client.submit(run_chunk, sequence, calib, gt, cfg, a, b, pure=False)
+    futs = [client.submit(run_chunk, sequence, calib, gt, cfg, a, b, source, pure=False)
             for a, b in ranges]
     index = {f.key: i for i, f in enumerate(futs)}
     pieces: list = [None] * len(ranges)

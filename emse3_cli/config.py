@@ -26,7 +26,8 @@ from .errors import shown as _shown
 
 T = TypeVar("T")
 
-__all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override"]
+__all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override",
+           "merge_mapping"]
 
 
 def _key(where: str, key: str) -> str:
@@ -165,3 +166,13 @@ def override(cfg: T, where: str = "override", **changes: Any) -> T:
     merged = to_dict(cfg)
     merged.update(changes)
     return from_dict(type(cfg), merged, where)
+
+
+def merge_mapping(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``, mappings key by key (``matcher: {...}`` changes
+    only the keys it names)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = (merge_mapping(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict)
+                  else v)
+    return out

@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .geometry import SE3, convert_cov
-from .hypotheses import draw_minimal_sets, fit_hypotheses, generate_hypotheses, heiv_fit
+from .hypotheses import draw_minimal_sets, fit_hypotheses, heiv_fit
 from .matcher import FrameFeatures, extract_frame, match_frames
 from .peers import pnp_estimate
 from .run_config import RunConfig
@@ -418,15 +418,15 @@ def _pnp(lms: Landmarks, matches: Matches, calib, cfg: RunConfig,
 
 
 def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Prior | None,
-              rng: np.random.Generator, t: dict, keep: dict | None = None,
-              draw: Callable[[], object] | None = None):
+              rng: np.random.Generator, t: dict, draw: Callable[[], object],
+              keep: dict | None = None):
     """Hypotheses + selector, then the fallback selector if the first fails its checks.
 
     Returns (estimate or None, T (4, 4) or None, cov (6, 6) or None, n_hypotheses, reason);
     ``reason`` is "" for the configured selector, "fallback after: ..." when the fallback was
     used, or why both failed. ``keep`` (optional) receives ``"hypotheses"``: the Hypotheses
-    drawn (None for pnp), for :class:`Tracker`'s ``on_estimate`` hook. ``draw`` returns the
-    frame's hypotheses (default: drawn from ``rng``); the selector draws from ``rng``.
+    drawn (None for pnp), for :class:`Tracker`'s ``on_estimate`` hook. ``draw()`` returns the
+    frame's hypotheses (the tracker's own stream); the selector draws from ``rng``.
     """
     t["hypotheses"] = t["select"] = 0.0
     names = [cfg.selector] + ([cfg.fallback_selector] if cfg.fallback_selector
@@ -440,8 +440,7 @@ def _estimate(lms: Landmarks, matches: Matches, calib, cfg: RunConfig, prior: Pr
             est = _pnp(lms, matches, calib, cfg, rng)
         else:
             if hyps is None:
-                hyps = (draw() if draw is not None else
-                        generate_hypotheses(lms, cfg.hypotheses, rng, k=cfg.hypothesis_k))
+                hyps = draw()
                 if keep is not None:
                     keep["hypotheses"] = hyps
                 t["hypotheses"] = (time.perf_counter() - ts) * 1e3
@@ -594,7 +593,7 @@ class Tracker:
             try:
                 keep = {} if self.on_estimate is not None else None
                 est, motion, cov, n_h, reason = _estimate(lms, m_est, calib, cfg, prior,
-                                                          self.rng, t, keep, draw)
+                                                          self.rng, t, draw, keep)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as e:
                 est, motion, cov, reason = None, None, None, f"estimator error: {e}"
                 t.setdefault("hypotheses", 0.0)

@@ -11,7 +11,8 @@ from .checks import at_least, in_open_unit, non_negative, optional_positive, pos
 from .matcher import MatcherConfig
 from .select import DEFAULT_SELECTOR, SelectConfig
 
-__all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "effective_config_path",
+__all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "with_mode",
+           "effective_config_path",
            "DEFAULT_CONFIG", "FAST_CONFIG"]
 
 
@@ -132,7 +133,6 @@ class RunConfig:
 
 def fast_matcher(m: MatcherConfig) -> MatcherConfig:
     """The ``--fast`` feature mode: tracked corners (KLT) instead of SIFT, everything else as ``m``."""
-    from dataclasses import replace
     return replace(m, detector="klt")
 
 
@@ -152,7 +152,13 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
         cfg = from_dict(RunConfig, data, where=str(config_path))
     else:
         cfg = RunConfig()
-    if fast and cfg.matcher.detector == "sift":  # --fast keeps a fast detector a config names
+    return with_mode(cfg, selector, fast)
+
+
+def with_mode(cfg: RunConfig, selector: str | None, fast: bool) -> RunConfig:
+    """``cfg`` with ``--fast`` (KLT instead of SIFT; a fast detector the config names is kept)
+    and ``--selector`` (UserError for an unknown one) applied."""
+    if fast and cfg.matcher.detector == "sift":
         cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
     if selector is not None:
         from .errors import UserError

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emse3_cli.config import from_dict, read_yaml_mapping, to_dict
+from emse3_cli.config import from_dict, merge_mapping, read_yaml_mapping, to_dict
 from emse3_cli.evaluation import evaluate, loop_closure_error, path_length
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import run_trackers
@@ -38,16 +38,9 @@ from emse3_cli.run_config import RunConfig
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def variant_config(over: dict) -> RunConfig:
     base = to_dict(from_dict(RunConfig, read_yaml_mapping(REPO / "configs" / "run.yaml")))
-    return from_dict(RunConfig, _merge(base, over), where="variant")
+    return from_dict(RunConfig, merge_mapping(base, over), where="variant")
 
 
 def clips(args) -> list[tuple[str, Path]]:

@@ -2,6 +2,7 @@
 the frames of a rendered folder give that folder's images, times and poses."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,20 @@ def test_run_on_a_video_gives_the_poses_of_the_folder(videos, clip8, clip8_run, 
         assert (out / "poses.txt").read_bytes() == (clip8_run / "poses.txt").read_bytes()
         assert (out / "trajectory_tum.txt").read_bytes() == \
             (clip8_run / "trajectory_tum.txt").read_bytes()
+
+
+def test_chunks_reopen_a_video_with_its_options(videos, clip8, clip8_run, tmp_path):
+    """--chunks on two videos: the chunk workers reopen the input with --right-video (the
+    source options travel with the tasks), and the first chunk equals the folder's run."""
+    out = tmp_path / "chunked"
+    r = invoke("run", videos["left"], "--right-video", videos["right"], "--calib",
+               clip8 / "calib.yaml", "--gt", clip8 / "groundtruth_kitti.txt", "--out", out,
+               "--chunks", 2, "--workers", 2)
+    assert r.exit_code == 0, r.output
+    a = (out / "poses.txt").read_text().splitlines()
+    b = (clip8_run / "poses.txt").read_text().splitlines()
+    seam = json.loads((out / "report.json").read_text())["chunks"]["seams"][0]
+    assert len(a) == len(b) == 8 and a[:seam + 1] == b[:seam + 1]
 
 
 def test_bad_videos_are_one_line_errors(videos, clip8, tmp_path):

@@ -8,7 +8,6 @@ summary table on stdout.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -134,14 +133,16 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
                         gt: str | None, out: str | None, selector: str | None, fast: bool,
                         err: Console, overwrite: bool = False, *, chunks: int, cfg=None,
                         client=None, scheduler: str | None = None,
-                        workers: int | None = None) -> dict:
+                        workers: int | None = None, source: dict | None = None) -> dict:
     """``emse3 run --chunks K``: the sequence split into K overlapping frame ranges run as
     parallel Dask tasks and chained (:mod:`emse3_cli.chunks`), written as the folder
     ``emse3 run`` writes (report.json adds ``chunks``: ranges, seams, each chunk's wall time).
 
     ``client``: a Dask client to use (``batch`` passes its worker's); else one is made for
-    ``scheduler`` or a LocalCluster of ``workers`` (default: K, at most the cores). Not
-    resumable: an interrupted chunked run is run again with ``--overwrite``.
+    ``scheduler`` or a LocalCluster of ``workers`` (default: K, at most the cores). ``source``:
+    the bag or video options, as :func:`execute_run` takes them (the chunks reopen the input
+    with them on the workers). Not resumable: an interrupted chunked run is run again with
+    ``--overwrite``.
     """
     from contextlib import nullcontext
 
@@ -155,7 +156,7 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
     from ..io.sequences import open_sequence
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
-    seq = open_sequence(sequence, calib_path=calib, gt_path=gt)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     if len(seq) < 2:
         raise UserError(f"{shown(sequence)}: {len(seq)} frame; --chunks needs at least 2")
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
@@ -164,12 +165,11 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
     k = len(chunk_ranges(len(seq), chunks))
     err.print(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} frames) -> "
               f"{shown(outdir)} in {k} chunks", markup=False, highlight=False)
-    err.print(_calib_line(seq), markup=False)
+    print_sequence_notes(seq, err)
     meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                          "frames": len(seq)}}
     writer = ResultWriter(od, to_dict(cfg), meta=meta)
-    absolute = [None if p is None else str(Path(p).expanduser().resolve())
-                for p in (sequence, calib, gt)]
+    absolute = [_absolute(p) for p in (sequence, calib, gt)]
     try:
         ctx = (nullcontext(client) if client is not None else
                dask_client(scheduler, None if scheduler else n_local_workers(workers, min(k, n_local_workers(0)))))
@@ -178,7 +178,8 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
             task = prog.add_task("chunks", total=k)
             result, chunks_rec = run_chunked(cl, absolute[0], absolute[1], absolute[2], cfg,
                                              len(seq), k, seq.timestamps,
-                                             on_chunk=lambda d: prog.update(task, completed=d))
+                                             on_chunk=lambda d: prog.update(task, completed=d),
+                                             source=dict(seq.source_options))
         for rec in result.frames:
             writer.frame(rec)
         rep = _finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
@@ -213,12 +214,15 @@ def launch_record(command: str, seq, sequence: str, calib: str | None, gt: str |
     input paths, the frame source's options (bag topics, video layout), every resolved config,
     the frame count, the frame times' digest and the calibration values."""
     from ..config import to_dict
-    def absolute(p):
-        return None if p is None else str(Path(p).expanduser().resolve())
-    return {"command": command, "sequence": absolute(sequence), "calib": absolute(calib),
-            "gt": absolute(gt), "source": dict(seq.source_options),
+    return {"command": command, "sequence": _absolute(sequence), "calib": _absolute(calib),
+            "gt": _absolute(gt), "source": dict(seq.source_options),
             "configs": [to_dict(cfg) for cfg in cfgs], "frames": len(seq),
             "times_sha256": _times_digest(seq), "calib_values": _calib_values(seq.calib)}
+
+
+def _absolute(p) -> str | None:
+    """A given path as an absolute string (None stays None)."""
+    return None if p is None else str(Path(p).expanduser().resolve())
 
 
 def _times_digest(seq) -> str:
@@ -619,12 +623,10 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
     elif chunks > 1:
-        if source_dict(**source):
-            raise click.UsageError("--chunks runs sequence folders and bags whose topics are "
-                                   "detected; drop the bag or video options or --chunks")
         local_or_remote(scheduler, workers, "the chunks")
         rep = execute_chunked_run(sequence, calib, config_path, gt, out, selector, fast, err,
-                                  overwrite, chunks=chunks, scheduler=scheduler, workers=workers)
+                                  overwrite, chunks=chunks, scheduler=scheduler, workers=workers,
+                                  source=source_dict(**source))
     elif workers is not None or scheduler is not None:
         raise click.UsageError("--workers and --scheduler run chunks; give --chunks K (K > 1)")
     else:
