@@ -48,6 +48,8 @@ bridge_cov_inflation: 10.0   # 1, a bridged motion's covariance = this x (last e
 bridge_min_sigma_trans_m: 0.5   # m, sigma floor of a bridged motion's translation, per axis
 bridge_min_sigma_rot_rad: 0.05  # rad, sigma floor of a bridged motion's rotation, per axis
 prefetch: true               # load + extract frame k+1 in a thread while frame k is estimated
+predict_tracks: true         # klt: start each temporal track where the previous motion
+                             # (constant velocity) puts the point, on klt_predicted_levels
 max_bridged_share: 0.5       # 1, more bridged frames than this share (frame 0 aside): a loud
                              # warning and exit code 1 (emse3 run/compare --allow-bridged accept it)
 
@@ -88,6 +90,12 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   klt_lk_iterations: 30      # 1, klt: LK iterations per pyramid level at most
   klt_lk_epsilon_px: 0.01    # px, klt: LK stops when an update is smaller than this
   parallel_detect: true      # detect left and right in two threads
+  stereo_search: descriptors  # sift/orb: right point by "descriptors" (detected on both
+                             # images, mutual best) or "lk" (SIFT on the left only, LK along
+                             # the row + ZNCC: 1.3x faster, KITTI 06 as accurate, EuRoC and
+                             # the demo loop less; issue 11)
+  stereo_gain_match: true    # left -> right LK (klt, "lk") tracks into the right image scaled
+                             # to the left's mean and std (cameras with their own exposure)
   min_image_size_px: 16      # px, smaller images yield no features
 
 pnp:                         # the pnp selector (OpenCV solvePnPRansac on the same quads)

@@ -36,14 +36,14 @@ import numpy as np
 
 from .geometry import SE3, convert_cov
 from .hypotheses import draw_minimal_sets, fit_hypotheses, heiv_fit
-from .matcher import FrameFeatures, extract_frame, match_frames
+from .matcher import FrameFeatures, Prediction, extract_frame, match_frames
 from .peers import pnp_estimate
 from .run_config import RunConfig
 from .select import Prior, run_selector
 from .select.scoring import mahalanobis2
 from .stereo import landmarks_from_matches
 from .trajectory import compose_cov
-from .types import Landmarks, Matches, MotionEstimate
+from .types import Landmarks, Matches, MotionEstimate, StereoCalib
 
 __all__ = ["FrameRecord", "RunResult", "Tracker", "PassState", "run_sequence", "run_trackers",
            "results_from_state", "STAGES", "apply_disparity_offset"]
@@ -841,7 +841,8 @@ def run_trackers(seq, configs: list[RunConfig],
                 boundary(k, feat)
                 continue
             t2 = time.perf_counter()
-            raw_matches = match_frames(prev_feat, feat, mc)
+            raw_matches = match_frames(prev_feat, feat, mc, _prediction(configs[0], trackers[0],
+                                                                        calib))
             now = time.perf_counter()
             t["match"] = (now - t2) * 1e3
             t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
@@ -862,6 +863,15 @@ def run_trackers(seq, configs: list[RunConfig],
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+
+
+def _prediction(config: RunConfig, tracker: "Tracker", calib: StereoCalib) -> Prediction | None:
+    """The constant-velocity motion prediction handed to the matcher (``predict_tracks``):
+    the first tracker's last estimated motion T_prev_curr, None before it has one (the track
+    then searches its full pyramid) or when the matcher does not use it."""
+    if not config.predict_tracks or config.matcher.detector != "klt" or tracker.last_cov is None:
+        return None
+    return Prediction(tracker.last_motion, calib)
 
 
 def _results(trackers: list, timestamps, wall_s: float, front_ms: float) -> list[RunResult]:

@@ -98,6 +98,8 @@ class RunConfig:
     bridge_min_sigma_trans_m: float = 0.5  # m, σ floor of a bridged motion per axis
     bridge_min_sigma_rot_rad: float = 0.05  # rad, σ floor of a bridged rotation per axis
     prefetch: bool = True             # load + extract frame k+1 in a thread while k is estimated
+    predict_tracks: bool = True       # klt: start each temporal track where the previous
+                                      # motion (constant velocity) puts the point
     max_bridged_share: float = 0.5    # 1, a run whose share of bridged frames (of all but frame 0)
     #                                   exceeds this warns loudly and exits 1 (emse3 run
     #                                   --allow-bridged accepts it)

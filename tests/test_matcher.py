@@ -20,6 +20,9 @@ from emse3_cli.stereo import triangulate
 from emse3_cli.types import Matches, StereoCalib
 
 DETECTORS = ["sift", "orb"]          # descriptor modes; the tracked-corner mode "klt" below
+# descriptor configs the real-data checks run on: both detectors, and SIFT with the right point
+# found by LK along the row (stereo_search="lk")
+DESCRIPTOR_CONFIGS = {"sift": {}, "orb": {"detector": "orb"}, "sift-lk": {"stereo_search": "lk"}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,9 +41,9 @@ def kitti(shared_data):
     return {"calib": calib, "imgs": imgs, "T_prev_curr": np.linalg.inv(T[0]) @ T[1]}
 
 
-@pytest.fixture(scope="module", params=DETECTORS)
+@pytest.fixture(scope="module", params=sorted(DESCRIPTOR_CONFIGS))
 def kitti_frames(request, kitti):
-    cfg = MatcherConfig(detector=request.param)
+    cfg = MatcherConfig(**DESCRIPTOR_CONFIGS[request.param])
     frames = [extract_frame(left, right, kitti["calib"], cfg) for left, right in kitti["imgs"]]
     return cfg, frames
 
@@ -428,3 +431,41 @@ def test_klt_and_descriptor_frames_do_not_mix(kitti_frames, klt_frames):
 def test_klt_config_validation(bad):
     with pytest.raises(ValueError):
         MatcherConfig(detector="klt", **bad)
+
+
+# ---------------------------------------------------------------------------------------------
+# left -> right LK into a right image of another exposure (stereo_gain_match)
+# ---------------------------------------------------------------------------------------------
+
+def test_match_gain_gives_the_left_moments():
+    """Closed form: r' = a r + b with a = std_l / std_r, b = mean_l - a mean_r, so r' has the
+    left image's mean and standard deviation (no saturation in this range)."""
+    from emse3_cli.features.klt import match_gain
+    rng = np.random.default_rng(3)
+    left = rng.integers(60, 200, size=(120, 160)).astype(np.uint8)
+    right = (0.5 * rng.integers(60, 200, size=(120, 160)) + 20).astype(np.uint8)
+    out = match_gain(right, left)
+    assert out.dtype == np.uint8 and out.shape == right.shape
+    assert abs(out.mean() - left.mean()) < 0.6 and abs(out.std() - left.std()) < 0.6
+    a = left.std() / right.std()
+    assert np.abs(out.astype(float) - (a * right + left.mean() - a * right.mean())).max() <= 1.0
+
+
+@pytest.mark.parametrize("kind", [{"detector": "klt"}, {"stereo_search": "lk"}])
+def test_lk_stereo_survives_another_exposure(kitti, kind):
+    """The right camera at 0.6x gain and -10 levels (EuRoC's cameras differ by ~16 levels):
+    with the gain match LK keeps >= 90 % of the stereo matches, with the same (ZNCC-refined)
+    disparities; without it LK loses most of them."""
+    left, right = kitti["imgs"][0]
+    dark = np.clip(0.6 * right.astype(float) - 10, 0, 255).astype(np.uint8)
+    cfg = MatcherConfig(**kind, klt_row_refine=True)
+    ref = extract_frame(left, right, kitti["calib"], cfg)
+    got = extract_frame(left, dark, kitti["calib"], cfg)
+    off = extract_frame(left, dark, kitti["calib"],
+                        MatcherConfig(**kind, klt_row_refine=True, stereo_gain_match=False))
+    assert len(got) >= 0.9 * len(ref) >= 250, (len(got), len(ref))
+    assert len(off) < 0.5 * len(got), (len(off), len(got))
+    a = {tuple(np.round(o[:2], 6)): o[0] - o[2] for o in ref.obs}
+    diff = np.array([o[0] - o[2] - a[k] for o in got.obs if (k := tuple(np.round(o[:2], 6))) in a])
+    assert len(diff) >= 0.85 * len(ref)
+    assert np.median(np.abs(diff)) < 0.02 and np.mean(np.abs(diff) < 0.1) > 0.95

@@ -328,3 +328,33 @@ def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(kitti06
                  (part.motions.trans, full.motions.trans[:64]), (part.covs, full.covs[:64]),
                  (part.cost, full.cost[:64]), (part.samples, full.samples[:64])):
         assert np.array_equal(a, b)
+
+
+def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch):
+    """predict_tracks: from frame 2 on the matcher gets the previous frame's estimated motion
+    (constant velocity), none before; the run stays on the rendered ground truth, as the run
+    whose tracks start at the t-1 positions does."""
+    from emse3_cli.matcher import MatcherConfig
+    seen = []
+    real = P.match_frames
+
+    def spy(prev, curr, config, prediction=None):
+        seen.append(None if prediction is None else prediction.T_prev_curr.copy())
+        return real(prev, curr, config, prediction)
+
+    monkeypatch.setattr(P, "match_frames", spy)
+    seq = open_sequence(clip8)
+    cfg = RunConfig(matcher=MatcherConfig(detector="klt"))
+    res = P.run_sequence(seq, cfg)
+    motions = [np.linalg.inv(res.poses[k - 1]) @ res.poses[k] for k in range(1, len(seq))]
+    assert seen[0] is None and len(seen) == len(seq) - 1
+    for k in range(2, len(seq)):        # the prediction at k is the motion estimated at k-1
+        assert np.allclose(seen[k - 1], motions[k - 2], atol=1e-12)
+    seen.clear()
+    plain = P.run_sequence(seq, replace(cfg, predict_tracks=False))
+    assert all(p is None for p in seen)
+    gt = seq.gt_poses
+    path = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()
+    for r in (res, plain):
+        err = np.linalg.norm(r.poses[-1][:3, 3] - (np.linalg.inv(gt[0]) @ gt[-1])[:3, 3])
+        assert err < 0.02 * path, (err, path)     # 0.20 m in 8 frames: ~1.2 % both ways

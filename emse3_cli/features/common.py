@@ -78,11 +78,19 @@ class MatcherConfig:
     klt_lk_iterations: int = 30          # 1, klt: LK iterations per pyramid level at most
     klt_lk_epsilon_px: float = 0.01      # px, klt: LK stops when an update is smaller
     parallel_detect: bool = True         # detect left and right in two threads
+    stereo_search: str = "descriptors"   # sift/orb: how the right image point is found:
+                                         # "descriptors" (detect on both, mutual best) |
+                                         # "lk" (detect on the left only, LK along the row)
+    stereo_gain_match: bool = True       # left -> right LK (klt, stereo_search "lk") tracks
+                                         # into the right image scaled to the left's mean
+                                         # and std (cameras with their own exposure)
     min_image_size_px: int = 16          # px, smaller images yield no features
 
     def __post_init__(self) -> None:
         if self.detector not in DETECTORS:
             raise ValueError(f"detector must be one of {sorted(DETECTORS)}, got {self.detector!r}")
+        require(self.stereo_search in ("descriptors", "lk"), "stereo_search",
+                self.stereo_search, '"descriptors" or "lk"')
         if self.n_features < 1:
             raise ValueError(f"n_features must be >= 1, got {self.n_features}")
         if not 0 < self.ratio <= 1:

@@ -169,6 +169,8 @@ def extract_descriptors(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
     L, R : array of uint8, shape (H, W)   checked grey images; t0 : perf_counter at the start.
     """
     det = DETECTORS[config.detector]
+    if config.stereo_search == "lk":
+        return _extract_left_lk(L, R, config, t0)
     if config.parallel_detect:
         with ThreadPoolExecutor(max_workers=2) as ex:
             fl = ex.submit(_detect, det, config, L)
@@ -222,6 +224,46 @@ def extract_descriptors(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
     timings["total"] = (t4 - t0) * 1e3
     return FrameFeatures(obs, cov, dl[il], len(pl), len(pr), timings)
 
+
+
+def _extract_left_lk(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
+                     t0: float) -> FrameFeatures:
+    """``stereo_search="lk"``: descriptors on the left image only; each left keypoint's right
+    point by pyramidal Lucas-Kanade along the rectified row (the fast mode's stereo track,
+    :func:`emse3_cli.features.klt.lk_stereo`: left-right round trip, epipolar band, disparity
+    range), then the ZNCC row refinement of x_r (:mod:`.subpixel`). The right point takes the
+    left keypoint's size for eq. 18. L, R : array of uint8, shape (H, W)."""
+    from .klt import KltTrack, lk_stereo, match_gain
+
+    det = DETECTORS[config.detector]
+    pl, sl, dl = _detect(det, config, L)
+    t1 = time.perf_counter()
+    timings = {"detect": (t1 - t0) * 1e3}
+    sub = bool(config.subpixel)
+    tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
+                  R.astype(np.float32) if sub else None, 1.0, 1.0,
+                  match_gain(R, L) if config.stereo_gain_match else None)
+    obs, ok = lk_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, L.shape[1],
+                        refine=sub)
+    il = np.flatnonzero(ok)
+    obs = obs[il]
+    t2 = time.perf_counter()
+    timings["stereo"] = (t2 - t1) * 1e3
+    timings["subpixel"] = 0.0            # part of "stereo"
+    if len(obs) == 0:
+        timings["covariance"] = 0.0
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return _empty_frame(det, len(pl), 0, timings)
+    r = config.grammian_radius_px
+    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
+    sizes = np.concatenate([sl[il], sl[il]])
+    cov = grammian_covariance(G, sizes, config.feature_sigma_px, config.grammian_min_eig_ratio)
+    k = len(obs)
+    cov = np.stack([cov[:k], cov[k:]], axis=1)
+    t3 = time.perf_counter()
+    timings["covariance"] = (t3 - t2) * 1e3
+    timings["total"] = (t3 - t0) * 1e3
+    return FrameFeatures(obs, cov, dl[il], len(pl), len(pl), timings)
 
 
 def match_descriptors(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,

@@ -29,7 +29,8 @@ from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _empty_
 from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
 
-__all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left"]
+__all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left", "lk_stereo",
+           "match_gain"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +39,8 @@ class KltTrack:
 
     left, right : array of uint8, shape (H, W)   the grey images
     left_f, right_f : array of float32, shape (H, W) or None   for the row refinement of x_r
+    right_lk : array of uint8, shape (H, W) or None   the right image with the left's gain and
+        offset (:func:`match_gain`), which the left -> right LK tracks into; None = ``right``
     size_ref, strength_ref : float   the eq. 18 normalisation of this frame (px, levels^2/px^2)
     """
 
@@ -47,9 +50,25 @@ class KltTrack:
     right_f: np.ndarray | None
     size_ref: float
     strength_ref: float
+    right_lk: np.ndarray | None = None   # uint8 (H, W): the right image LK tracks into
+                                         # (:func:`match_gain`), None = ``right``
 
 
 _GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)
+
+
+def match_gain(right: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """The right image with the left image's mean and standard deviation, uint8 (H, W).
+
+    Lucas-Kanade assumes brightness constancy; two cameras with their own exposure (EuRoC's
+    differ by ~16 grey levels in mean) break it, and LK then fails on most points or converges
+    falsely. One global gain and offset, r' = a r + b with a = std_l / std_r and
+    b = mean_l - a mean_r (saturated to 0..255), restores it to first order. ZNCC (the row
+    refinement) and the eq. 18 Grammians keep the original images."""
+    ml, sl = cv2.meanStdDev(left)
+    mr, sr = cv2.meanStdDev(right)
+    a = float(sl[0, 0]) / max(float(sr[0, 0]), 1e-6)
+    return cv2.addWeighted(right, a, right, 0.0, float(ml[0, 0]) - a * float(mr[0, 0]))
 
 
 def _row_refine(config: MatcherConfig) -> bool:
@@ -105,8 +124,9 @@ def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np
     return b, ok
 
 
-def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
-                width: int, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def lk_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
+              width: int, levels: int | None = None,
+              refine: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
 
     Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
@@ -118,9 +138,10 @@ def _klt_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matc
     if n == 0:
         return np.zeros((0, 4)), np.zeros(0, dtype=bool)
     guess = np.column_stack([guess_xr, pl[:, 1]])
-    pr, ok = _round_trip(tr.left, tr.right, pl, guess, config, levels)
+    right = tr.right if tr.right_lk is None else tr.right_lk
+    pr, ok = _round_trip(tr.left, right, pl, guess, config, levels)
     obs = np.concatenate([pl, pr], axis=1)
-    if _row_refine(config) and ok.any():
+    if (_row_refine(config) if refine is None else refine) and ok.any():
         xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
                                          config.subpixel_patch_radius_px, 1,
                                          config.subpixel_iterations)
@@ -187,11 +208,12 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
     pl = corners()
     sub = _row_refine(config)
     tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
-                  R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0)
+                  R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0,
+                  match_gain(R, L) if config.stereo_gain_match else None)
     t1 = time.perf_counter()
     timings["detect"] = (t1 - t0) * 1e3
     n_left = len(pl)
-    obs, ok = _klt_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w)
+    obs, ok = lk_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w)
     obs = obs[ok]
     t2 = time.perf_counter()
     timings["stereo"] = (t2 - t1) * 1e3
@@ -203,7 +225,8 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
                              n_left, 0, timings, tr)
     G = _grammians(tr, obs, config)
     strength = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
-    tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9))
+    tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9),
+                  tr.right_lk)
     cov = _klt_cov(tr, obs, config, G)     # the same Grammians, computed once
     t3 = time.perf_counter()
     timings["covariance"] = (t3 - t2) * 1e3
@@ -261,7 +284,7 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
     idx = np.flatnonzero(ok)
     disp0 = prev.obs[idx, 0] - prev.obs[idx, 2]
-    obs, sok = _klt_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w,
+    obs, sok = lk_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w,
                            min(int(config.klt_pyramid_levels), _GUIDED_LEVELS))
     idx, obs = idx[sok], obs[sok]
     if len(idx) == 0:
