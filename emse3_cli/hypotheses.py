@@ -116,10 +116,14 @@ def _inv3(a: np.ndarray) -> np.ndarray:
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     det = a00 * c00 + a01 * c01 + a02 * c02
-    inv = np.stack([np.stack([c00, c01, c02], -1),
-                    np.stack([c01, c11, c12], -1),
-                    np.stack([c02, c12, c22], -1)], -2)
-    return inv / det[..., None, None]
+    inv = np.empty(a.shape)                  # one allocation, filled in place (a hot path)
+    inv[..., 0, 0] = c00 / det
+    inv[..., 1, 1] = c11 / det
+    inv[..., 2, 2] = c22 / det
+    inv[..., 0, 1] = inv[..., 1, 0] = c01 / det
+    inv[..., 0, 2] = inv[..., 2, 0] = c02 / det
+    inv[..., 1, 2] = inv[..., 2, 1] = c12 / det
+    return inv
 
 
 def _rot_cov(R: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -22,13 +22,15 @@ _SMALL = 1e-12
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]_x``, shape (..., 3) -> (..., 3, 3): ``[v]_x u = v x u``."""
     v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
+    out = np.zeros(v.shape[:-1] + (3, 3))   # one allocation, filled in place (a hot path)
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([
-        np.stack([z, -w, y], -1),
-        np.stack([w, z, -x], -1),
-        np.stack([-y, x, z], -1),
-    ], -2)
+    out[..., 0, 1] = -w
+    out[..., 0, 2] = y
+    out[..., 1, 0] = w
+    out[..., 1, 2] = -x
+    out[..., 2, 0] = -y
+    out[..., 2, 1] = x
+    return out
 
 
 def qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -76,23 +78,31 @@ def left_matrix(q: np.ndarray) -> np.ndarray:
 
 def right_matrix(q: np.ndarray) -> np.ndarray:
     """4x4 matrix R(q) with ``p ⊗ q = R(q) p``; (..., 4) -> (..., 4, 4)."""
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([
-        np.stack([w, -x, -y, -z], -1),
-        np.stack([x, w, z, -y], -1),
-        np.stack([y, -z, w, x], -1),
-        np.stack([z, y, -x, w], -1),
-    ], -2)
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (4, 4))
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2], out[..., 0, 3] = w, -x, -y, -z
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2], out[..., 1, 3] = x, w, z, -y
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2], out[..., 2, 3] = y, -z, w, x
+    out[..., 3, 0], out[..., 3, 1], out[..., 3, 2], out[..., 3, 3] = z, y, -x, w
+    return out
 
 
 def q_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion, (..., 4) -> (..., 3, 3)."""
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
 
 
 def matrix_to_q(R: np.ndarray) -> np.ndarray:
