@@ -9,6 +9,9 @@ Matching rules
   be the mutual best (left-right consistency). x_r is then refined to sub-pixel
   (:mod:`emse3_cli.features.subpixel`) and eq. 18 covariances attached with the keypoint sizes
   (:mod:`emse3_cli.features.covariance`).
+* ``stereo_search="lk"``: SIFT/ORB on the left image only; the right point by the fast mode's
+  LK along the row and the ZNCC refinement (:func:`_extract_left_lk`). Faster, not as accurate
+  on every clip (README).
 * Temporal (left images of t-1 and t): the same mutual-best + two-sided ratio test on the left
   descriptors of the stereo matches (back-and-forth consistency), optionally gated by the image
   displacement.
@@ -27,6 +30,7 @@ import numpy as np
 from ..types import Matches
 from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _Detector, _empty_frame
 from .covariance import grammian_at, grammian_covariance
+from .klt import KltTrack, lk_stereo, match_gain
 from .subpixel import refine_disparity
 
 __all__ = ["extract_descriptors", "match_descriptors"]
@@ -233,8 +237,6 @@ def _extract_left_lk(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
     :func:`emse3_cli.features.klt.lk_stereo`: left-right round trip, epipolar band, disparity
     range), then the ZNCC row refinement of x_r (:mod:`.subpixel`). The right point takes the
     left keypoint's size for eq. 18. L, R : array of uint8, shape (H, W)."""
-    from .klt import KltTrack, lk_stereo, match_gain
-
     det = DETECTORS[config.detector]
     pl, sl, dl = _detect(det, config, L)
     t1 = time.perf_counter()

@@ -3,7 +3,7 @@
 Each frame detects its own corners on the left image (``cv2.goodFeaturesToTrack`` with a minimum
 distance for spread, then at most ``klt_bucket_max`` of the strongest per ``klt_bucket_px``
 bucket, LIBVISO2's bucketing, refined by ``cv2.cornerSubPix``); stereo matches by pyramidal
-Lucas-Kanade left -> right, kept when the right -> left track returns within
+Lucas-Kanade left -> right (into the right image at the left's gain, :func:`match_gain`), kept when the right -> left track returns within
 ``klt_max_roundtrip_px`` (left-right consistency), inside the epipolar band and the disparity
 range; with ``klt_row_refine`` x_r is then refined on the row y_l
 (:mod:`emse3_cli.features.subpixel`, search +-1 px, minimum ZNCC), else LK's own sub-pixel x_r
