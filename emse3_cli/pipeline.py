@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .geometry import SE3, convert_cov
-from .hypotheses import draw_minimal_sets, fit_hypotheses, heiv_fit
+from .hypotheses import draw_minimal_sets, fit_hypotheses, heiv_batch, heiv_fit
 from .matcher import FrameFeatures, Prediction, extract_frame, match_frames
 from .peers import pnp_estimate
 from .run_config import RunConfig
@@ -320,10 +320,15 @@ class OffsetEstimator:
         xs = np.array([d - h, d, d + h])
         J = np.empty(3)
         J[1] = fit.cost
-        for i in (0, 2):  # the two neighbouring offsets
-            lx = landmarks_from_matches(apply_disparity_offset(m, xs[i], 0.0), calib,
-                                        bias_correction)
-            J[i] = heiv_fit(lx, start=fit.motion, max_iter=3, tol=1e-10).cost
+        # the two neighbouring offsets as one HEIV batch (each problem of a batch is fitted
+        # independently: the same costs as two separate fits)
+        lx = [landmarks_from_matches(apply_disparity_offset(m, xs[i], 0.0), calib,
+                                     bias_correction) for i in (0, 2)]
+        nb = heiv_batch(np.stack([l.curr for l in lx]), np.stack([l.prev for l in lx]),
+                        np.stack([l.cov_curr for l in lx]), np.stack([l.cov_prev for l in lx]),
+                        q0=np.repeat(fit.motion.quat_wxyz[None], 2, axis=0), max_iter=3,
+                        tol=1e-10)
+        J[0], J[2] = nb.cost
         if not np.all(np.isfinite(J)):
             return self.value
         a = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
