@@ -24,7 +24,7 @@ the end-point errors.
 
 Usage::
 
-    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast]
+    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk]]
                                 [--baseline main] [--accuracy] [--render DIR] [--json F]
 """
 from __future__ import annotations
@@ -44,7 +44,11 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select", "total")
-MODES = {"sift": [], "fast": ["--fast"]}
+#: the left-only SIFT of issue 11 (``matcher.stereo_search: lk``, from a1f62f5 on): a config
+#: written once into the temporary folder
+_SIFT_LK = Path(tempfile.mkdtemp(prefix="emse3_bench_cli_")) / "sift_lk.yaml"
+_SIFT_LK.write_text("matcher:\n  stereo_search: lk\n")
+MODES = {"sift": [], "fast": ["--fast"], "sift-lk": ["--config", str(_SIFT_LK)]}
 
 
 def make_clip(data: Path, frames: int, where: Path) -> tuple[Path, Path]:
