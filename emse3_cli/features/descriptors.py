@@ -166,6 +166,18 @@ def _stereo_mask(pl: np.ndarray, pr: np.ndarray, band: float, dmin: float,
 
 
 
+def _stereo_cov(L: np.ndarray, R: np.ndarray, obs: np.ndarray, size_l: np.ndarray,
+                size_r: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """Eq. 18 covariances (K, 2, 2, 2) px^2 of stereo observations obs (K, 4) with the feature
+    sizes (K,) of the left and right points; one normalisation per frame (left and right pooled)."""
+    r = config.grammian_radius_px
+    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
+    cov = grammian_covariance(G, np.concatenate([size_l, size_r]), config.feature_sigma_px,
+                              config.grammian_min_eig_ratio)
+    k = len(obs)
+    return np.stack([cov[:k], cov[k:]], axis=1)
+
+
 def extract_descriptors(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
                         t0: float) -> FrameFeatures:
     """SIFT / ORB features of one grey stereo pair (see :func:`emse3_cli.features.extract_frame`).
@@ -216,13 +228,7 @@ def extract_descriptors(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return _empty_frame(det, len(pl), len(pr), timings)
 
-    # eq. 18 covariances, one normalisation per frame (left and right pooled)
-    r = config.grammian_radius_px
-    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
-    sizes = np.concatenate([sl[il], sr[ir]])
-    cov = grammian_covariance(G, sizes, config.feature_sigma_px, config.grammian_min_eig_ratio)
-    k = len(obs)
-    cov = np.stack([cov[:k], cov[k:]], axis=1)
+    cov = _stereo_cov(L, R, obs, sl[il], sr[ir], config)
     t4 = time.perf_counter()
     timings["covariance"] = (t4 - t3) * 1e3
     timings["total"] = (t4 - t0) * 1e3
@@ -256,12 +262,7 @@ def _extract_left_lk(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
         timings["covariance"] = 0.0
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return _empty_frame(det, len(pl), 0, timings)
-    r = config.grammian_radius_px
-    G = np.concatenate([grammian_at(L, obs[:, 0:2], r), grammian_at(R, obs[:, 2:4], r)])
-    sizes = np.concatenate([sl[il], sl[il]])
-    cov = grammian_covariance(G, sizes, config.feature_sigma_px, config.grammian_min_eig_ratio)
-    k = len(obs)
-    cov = np.stack([cov[:k], cov[k:]], axis=1)
+    cov = _stereo_cov(L, R, obs, sl[il], sl[il], config)   # the right point: the left's size
     t3 = time.perf_counter()
     timings["covariance"] = (t3 - t2) * 1e3
     timings["total"] = (t3 - t0) * 1e3
