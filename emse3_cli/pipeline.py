@@ -873,8 +873,9 @@ def run_trackers(seq, configs: list[RunConfig],
 def _prediction(config: RunConfig, tracker: "Tracker", calib: StereoCalib) -> Prediction | None:
     """The constant-velocity motion prediction handed to the matcher (``predict_tracks``):
     the first tracker's last estimated motion T_prev_curr, None before it has one (the track
-    then searches its full pyramid) or when the matcher does not use it."""
-    if not config.predict_tracks or config.matcher.detector != "klt" or tracker.last_cov is None:
+    then searches its full pyramid). Each feature kind decides whether it uses it (the
+    descriptor kinds ignore it, see :data:`emse3_cli.features.KINDS`)."""
+    if not config.predict_tracks or tracker.last_cov is None:
         return None
     return Prediction(tracker.last_motion, calib)
 

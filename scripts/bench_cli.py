@@ -44,11 +44,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select", "total")
-#: the left-only SIFT of issue 11 (``matcher.stereo_search: lk``, from a1f62f5 on): a config
-#: written once into the temporary folder
-_SIFT_LK = Path(tempfile.mkdtemp(prefix="emse3_bench_cli_")) / "sift_lk.yaml"
-_SIFT_LK.write_text("matcher:\n  stereo_search: lk\n")
-MODES = {"sift": [], "fast": ["--fast"], "sift-lk": ["--config", str(_SIFT_LK)]}
+#: mode -> extra `emse3 run` arguments; "sift-lk" is the left-only SIFT of issue 11
+#: (``matcher.stereo_search: lk``, from a1f62f5 on), its config written into the run's folder
+MODES = {"sift": [], "fast": ["--fast"], "sift-lk": ["--config", "{tmp}/sift_lk.yaml"]}
+SIFT_LK_YAML = "matcher:\n  stereo_search: lk\n"
 
 
 def make_clip(data: Path, frames: int, where: Path) -> tuple[Path, Path]:
@@ -87,7 +86,10 @@ def stage_medians(frames_csv: Path) -> dict[str, float]:
 
 
 def run_clip(version: Path, clip: Path, gt: Path | None, mode: str, out: Path) -> dict:
-    args = ["run", str(clip), "--out", str(out), *MODES[mode]]
+    args = ["run", str(clip), "--out", str(out),
+            *(m.format(tmp=out.parent) for m in MODES[mode])]
+    if mode == "sift-lk":
+        (out.parent / "sift_lk.yaml").write_text(SIFT_LK_YAML)
     if gt is not None:
         args += ["--gt", str(gt)]
     load = os.getloadavg()[0]

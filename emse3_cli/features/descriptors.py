@@ -30,7 +30,7 @@ import numpy as np
 from ..types import Matches
 from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _Detector, _empty_frame
 from .covariance import grammian_at, grammian_covariance
-from .klt import KltTrack, lk_stereo, match_gain
+from .klt import lk_stereo, track_images
 from .subpixel import refine_disparity
 
 __all__ = ["extract_descriptors", "match_descriptors"]
@@ -248,11 +248,8 @@ def _extract_left_lk(L: np.ndarray, R: np.ndarray, config: MatcherConfig,
     t1 = time.perf_counter()
     timings = {"detect": (t1 - t0) * 1e3}
     sub = bool(config.subpixel)
-    tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
-                  R.astype(np.float32) if sub else None, 1.0, 1.0,
-                  match_gain(R, L) if config.stereo_gain_match else None)
-    obs, ok = lk_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, L.shape[1],
-                        refine=sub)
+    obs, ok = lk_stereo(track_images(L, R, config, sub), pl, pl[:, 0] - config.min_disparity_px,
+                        config, L.shape[1], sub)
     il = np.flatnonzero(ok)
     obs = obs[il]
     t2 = time.perf_counter()

@@ -19,7 +19,7 @@ use frame t's).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -30,7 +30,7 @@ from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
 
 __all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left", "lk_stereo",
-           "match_gain"]
+           "match_gain", "track_images"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +69,16 @@ def match_gain(right: np.ndarray, left: np.ndarray) -> np.ndarray:
     mr, sr = cv2.meanStdDev(right)
     a = float(sl[0, 0]) / max(float(sr[0, 0]), 1e-6)
     return cv2.addWeighted(right, a, right, 0.0, float(ml[0, 0]) - a * float(mr[0, 0]))
+
+
+def track_images(L: np.ndarray, R: np.ndarray, config: MatcherConfig, refine: bool,
+                 size_ref: float = 1.0) -> KltTrack:
+    """The images a left -> right LK needs (:class:`KltTrack`, strength_ref 1 until the frame's
+    own is known): float32 copies only when x_r gets the ZNCC refinement, the gain-matched right
+    image with ``stereo_gain_match``."""
+    return KltTrack(L, R, L.astype(np.float32) if refine else None,
+                    R.astype(np.float32) if refine else None, float(size_ref), 1.0,
+                    match_gain(R, L) if config.stereo_gain_match else None)
 
 
 def _row_refine(config: MatcherConfig) -> bool:
@@ -125,8 +135,7 @@ def _round_trip(img_a: np.ndarray, img_b: np.ndarray, pts: np.ndarray, guess: np
 
 
 def lk_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: MatcherConfig,
-              width: int, levels: int | None = None,
-              refine: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+              width: int, refine: bool, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stereo observations of left points (N, 2): LK left -> right along the rectified row.
 
     Returns obs (N, 4) (x_l, y_l, x_r, y_r) and ok (N,): round trip, |y_l - y_r| <= band,
@@ -141,7 +150,7 @@ def lk_stereo(tr: KltTrack, pl: np.ndarray, guess_xr: np.ndarray, config: Matche
     right = tr.right if tr.right_lk is None else tr.right_lk
     pr, ok = _round_trip(tr.left, right, pl, guess, config, levels)
     obs = np.concatenate([pl, pr], axis=1)
-    if (_row_refine(config) if refine is None else refine) and ok.any():
+    if refine and ok.any():
         xr, z, sub_ok = refine_disparity(tr.left_f, tr.right_f, obs[ok],
                                          config.subpixel_patch_radius_px, 1,
                                          config.subpixel_iterations)
@@ -207,13 +216,11 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
 
     pl = corners()
     sub = _row_refine(config)
-    tr = KltTrack(L, R, L.astype(np.float32) if sub else None,
-                  R.astype(np.float32) if sub else None, float(config.klt_block_size_px), 1.0,
-                  match_gain(R, L) if config.stereo_gain_match else None)
+    tr = track_images(L, R, config, sub, config.klt_block_size_px)
     t1 = time.perf_counter()
     timings["detect"] = (t1 - t0) * 1e3
     n_left = len(pl)
-    obs, ok = lk_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w)
+    obs, ok = lk_stereo(tr, pl, pl[:, 0] - config.min_disparity_px, config, w, sub)
     obs = obs[ok]
     t2 = time.perf_counter()
     timings["stereo"] = (t2 - t1) * 1e3
@@ -225,8 +232,7 @@ def extract_klt(L: np.ndarray, R: np.ndarray, config: MatcherConfig, t0: float) 
                              n_left, 0, timings, tr)
     G = _grammians(tr, obs, config)
     strength = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
-    tr = KltTrack(tr.left, tr.right, tr.left_f, tr.right_f, tr.size_ref, max(strength, 1e-9),
-                  tr.right_lk)
+    tr = replace(tr, strength_ref=max(strength, 1e-9))
     cov = _klt_cov(tr, obs, config, G)     # the same Grammians, computed once
     t3 = time.perf_counter()
     timings["covariance"] = (t3 - t2) * 1e3
@@ -284,8 +290,8 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         ok &= np.linalg.norm(p1 - p0, axis=1) <= config.max_temporal_motion_px
     idx = np.flatnonzero(ok)
     disp0 = prev.obs[idx, 0] - prev.obs[idx, 2]
-    obs, sok = lk_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w,
-                           min(int(config.klt_pyramid_levels), _GUIDED_LEVELS))
+    obs, sok = lk_stereo(b, p1[idx], p1[idx, 0] - disp0, config, w, _row_refine(config),
+                         min(int(config.klt_pyramid_levels), _GUIDED_LEVELS))
     idx, obs = idx[sok], obs[sok]
     if len(idx) == 0:
         return empty
