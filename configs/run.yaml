@@ -71,6 +71,8 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   grammian_min_eig_ratio: 0.05  # 1, eigenvalue floor of G relative to the median strength
   max_temporal_motion_px: 300.0  # px, max image displacement of a temporal match; null = no gate
   sift_contrast_threshold: 0.04  # 1, OpenCV SIFT contrastThreshold
+  sift_detect_scale: 1.0     # 1, sift: image resized by this before OpenCV's SIFT (which doubles
+                             # it): 1 = OpenCV's own, 0.5 = no octave finer than the image
   orb_subpixel_radius_px: 2  # px, cornerSubPix half-window refining ORB keypoints (0: off)
   orb_fast_threshold: 20     # intensity levels, OpenCV ORB fastThreshold
   parallel_detect: true      # detect left and right in two threads

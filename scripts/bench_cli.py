@@ -24,7 +24,7 @@ the end-point errors.
 
 Usage::
 
-    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk]]
+    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk,sift-half]]
                                 [--baseline main] [--accuracy] [--render DIR] [--json F]
 """
 from __future__ import annotations
@@ -44,10 +44,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select", "total")
-#: mode -> extra `emse3 run` arguments; "sift-lk" is the left-only SIFT of issue 11
-#: (``matcher.stereo_search: lk``, from a1f62f5 on), its config written into the run's folder
-MODES = {"sift": [], "fast": ["--fast"], "sift-lk": ["--config", "{tmp}/sift_lk.yaml"]}
-SIFT_LK_YAML = "matcher:\n  stereo_search: lk\n"
+#: mode -> the config of `emse3 run` ("--fast" or a YAML written into the run's folder):
+#: "sift-lk" is the left-only SIFT of issue 11 (``matcher.stereo_search: lk``, from a1f62f5 on),
+#: "sift-half" SIFT with no octave finer than the image (``matcher.sift_detect_scale``)
+MODE_YAML = {"sift-lk": "matcher:\n  stereo_search: lk\n",
+             "sift-half": "matcher:\n  sift_detect_scale: 0.5\n  sift_contrast_threshold: 0.02\n"}
+MODES = {"sift": [], "fast": ["--fast"],
+         **{m: ["--config", f"{{tmp}}/{m}.yaml"] for m in MODE_YAML}}
 
 
 def make_clip(data: Path, frames: int, where: Path) -> tuple[Path, Path]:
@@ -88,8 +91,8 @@ def stage_medians(frames_csv: Path) -> dict[str, float]:
 def run_clip(version: Path, clip: Path, gt: Path | None, mode: str, out: Path) -> dict:
     args = ["run", str(clip), "--out", str(out),
             *(m.format(tmp=out.parent) for m in MODES[mode])]
-    if mode == "sift-lk":
-        (out.parent / "sift_lk.yaml").write_text(SIFT_LK_YAML)
+    if mode in MODE_YAML:
+        (out.parent / f"{mode}.yaml").write_text(MODE_YAML[mode])
     if gt is not None:
         args += ["--gt", str(gt)]
     load = os.getloadavg()[0]

@@ -20,9 +20,10 @@ from emse3_cli.stereo import triangulate
 from emse3_cli.types import Matches, StereoCalib
 
 DETECTORS = ["sift", "orb"]          # descriptor modes; the tracked-corner mode "klt" below
-# descriptor configs the real-data checks run on: both detectors, and SIFT with the right point
-# found by LK along the row (stereo_search="lk")
-DESCRIPTOR_CONFIGS = {"sift": {}, "orb": {"detector": "orb"}, "sift-lk": {"stereo_search": "lk"}}
+# descriptor configs the real-data checks run on: both detectors, SIFT with the right point
+# found by LK along the row (stereo_search="lk"), and SIFT with no octave finer than the image
+DESCRIPTOR_CONFIGS = {"sift": {}, "orb": {"detector": "orb"}, "sift-lk": {"stereo_search": "lk"},
+                      "sift-half": {"sift_detect_scale": 0.5, "sift_contrast_threshold": 0.02}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,6 +216,34 @@ def test_subpixel_refinement_reduces_the_disparity_error_end_to_end():
     assert np.mean(errs[True] < 0.1) > 0.95, np.percentile(errs[True], [50, 90, 99])
 
 
+@pytest.mark.parametrize("scale", [1.0, 0.7, 0.5])
+def test_sift_detect_scale_keeps_feature_positions_and_sizes(scale):
+    """Gaussian blobs at known sub-pixel centres: SIFT finds each at its centre + 0.25 px (OpenCV's
+    convention: its doubled first octave's pixel u sits at u / 2 - 0.25, reported at u / 2) and
+    the same size at every ``sift_detect_scale`` (the image resized before SIFT, points mapped
+    back)."""
+    from emse3_cli.features.descriptors import _detect        # the per-image detector itself
+    from emse3_cli.matcher import DETECTORS as DET
+    h, w, sigma = 240, 320, 4.0
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    rng = np.random.default_rng(1)
+    centres = np.array([(cx + rng.uniform(-0.5, 0.5), cy + rng.uniform(-0.5, 0.5))
+                        for cx in np.arange(30, w - 20, 40) for cy in np.arange(30, h - 20, 40)])
+    img = np.full((h, w), 128.0)
+    for x, y in centres:
+        img += 100 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma ** 2))
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    pts, sizes, _ = _detect(DET["sift"], MatcherConfig(sift_detect_scale=scale), img)
+    d = np.linalg.norm(pts[:, None] - centres[None], axis=2)
+    near = d.min(1) < 1.5
+    assert near.sum() >= len(centres)             # every blob found (some twice, two orientations)
+    err = pts[near] - centres[d.argmin(1)[near]]
+    assert np.allclose(np.median(err, axis=0), 0.25, atol=0.03), np.median(err, axis=0)
+    assert np.percentile(np.abs(err - 0.25), 90) < 0.1
+    # sizes in image px whatever the scale (7.1 px for these blobs with OpenCV's own scale 1)
+    assert 6.6 < np.median(sizes[near]) < 7.6, np.median(sizes[near])
+
+
 # ---------------------------------------------------------------------------------------------
 # eq. 18 covariances
 # ---------------------------------------------------------------------------------------------
@@ -323,7 +352,8 @@ def test_image_size_must_match_the_calibration(kitti):
 
 @pytest.mark.parametrize("bad", [{"detector": "akaze"}, {"ratio": 0.0},
                                  {"min_disparity_px": 0.0}, {"feature_sigma_px": -1.0},
-                                 {"max_temporal_motion_px": 0.0}])
+                                 {"max_temporal_motion_px": 0.0}, {"sift_detect_scale": 0.0},
+                                 {"sift_detect_scale": 1.5}])
 def test_config_validation(bad):
     with pytest.raises(ValueError):
         MatcherConfig(**bad)

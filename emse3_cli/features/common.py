@@ -52,6 +52,10 @@ class MatcherConfig:
     max_temporal_motion_px: float | None = 300.0  # px, max |p_t - p_{t-1}| of a temporal
                                          # match on the left image; None = no gate
     sift_contrast_threshold: float = 0.04  # 1, OpenCV SIFT contrastThreshold
+    sift_detect_scale: float = 1.0       # 1, sift: the image is resized by this factor before
+                                         # OpenCV's SIFT (which doubles it for its first octave):
+                                         # 1 = OpenCV's own, 0.5 = no octave finer than the image
+                                         # (~3x faster, fewer fine-scale features)
     orb_subpixel_radius_px: int = 2      # px, cornerSubPix half-window for ORB keypoints (0: off)
     orb_fast_threshold: int = 20         # intensity levels, OpenCV ORB fastThreshold
     klt_quality_level: float = 0.001     # 1, goodFeaturesToTrack qualityLevel (fraction of the
@@ -131,6 +135,8 @@ class MatcherConfig:
         positive(self, "klt_lk_epsilon_px")
         optional_positive(self, "max_descriptor_distance")
         positive(self, "sift_contrast_threshold")
+        require(0.25 <= self.sift_detect_scale <= 1.0, "sift_detect_scale",
+                self.sift_detect_scale, "a factor between 0.25 and 1")
         require(-1.0 <= self.subpixel_min_zncc <= 1.0, "subpixel_min_zncc", self.subpixel_min_zncc,
                 "a correlation between -1 and 1")
         at_least(self, 0, "orb_subpixel_radius_px")

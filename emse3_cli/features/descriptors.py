@@ -121,10 +121,22 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
     """Keypoints of one image -> (pts (N, 2) float64, sizes (N,), desc (N, D))."""
     if min(img.shape) < config.min_image_size_px or int(img.max()) == int(img.min()):
         return (np.zeros((0, 2)), np.zeros(0), np.zeros((0, det.desc_dim), det.desc_dtype))
-    kps, desc = det.create(config).detectAndCompute(img, None)
+    scale = config.sift_detect_scale if config.detector == "sift" else 1.0
+    src = img if scale == 1.0 else cv2.resize(
+        img, (max(1, round(img.shape[1] * scale)), max(1, round(img.shape[0] * scale))),
+        interpolation=cv2.INTER_AREA)
+    kps, desc = det.create(config).detectAndCompute(src, None)
     if desc is None or len(kps) == 0:
         return (np.zeros((0, 2)), np.zeros(0), np.zeros((0, det.desc_dim), det.desc_dtype))
     pts = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
+    if scale != 1.0:
+        # OpenCV's SIFT reports every point 0.25 px right of and below its true position in the
+        # image it is given (pt = u / 2 on the doubled first octave, whose pixel u sits at
+        # u / 2 - 0.25), and cv2.resize maps pixel centres (x = (x' + 0.5) * W / W' - 0.5):
+        # true position in the small image pt - 0.25, in the image (pt + 0.25) * W / W' - 0.5;
+        # + 0.25 keeps OpenCV's convention, so the scale moves no feature
+        sx, sy = img.shape[1] / src.shape[1], img.shape[0] / src.shape[0]
+        pts = (pts + 0.25) * (sx, sy) - 0.25
     if config.detector == "orb" and config.orb_subpixel_radius_px > 0:
         # ORB keypoints sit on the pixel grid of their pyramid level: refine them to sub-pixel
         # corner positions (the temporal and stereo geometry need it; SIFT is sub-pixel already)
@@ -136,6 +148,8 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
         pts = np.where(moved[:, None], ref, pts)
     # cv2 exposes KeyPoint.size only per object: one attribute read each (no array accessor).
     sizes = np.fromiter((kp.size for kp in kps), dtype=np.float64, count=len(kps))
+    if scale != 1.0:
+        sizes *= img.shape[1] / src.shape[1]
     return pts, sizes, np.ascontiguousarray(desc, dtype=det.desc_dtype)
 
 
