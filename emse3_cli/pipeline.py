@@ -751,7 +751,9 @@ def run_trackers(seq, configs: list[RunConfig],
     Each frame is loaded, its features extracted and matched to frame k-1 once (with the
     matcher of ``configs[0]``; all configs must have the same ``matcher``), then every tracker
     (:class:`Tracker`) estimates its own motion from the same raw quad matches. A tracker's
-    records equal those of ``run_sequence`` with its config alone.
+    records equal those of ``run_sequence`` with its config alone, but for one thing: a matcher
+    that starts its temporal tracks from a prediction (KLT, ``predict_tracks``) takes it from the
+    first tracker's motion, so the others' records can differ slightly from their runs alone.
 
     Parameters
     ----------

@@ -3,11 +3,12 @@
 
 Every variant is a set of RunConfig overrides applied to the default (``configs/run.yaml``); all
 variants of a clip share one pass of the front end (:func:`emse3_cli.pipeline.run_trackers`), so
-they see the same features and matches. Prints, per clip and variant: end-point error (% of the
-ground-truth distance), RPE rotation RMSE (deg per frame), KITTI t_err (%) and r_err
-(deg/100 m, when the clip is long enough for the devkit's segments), the loop-closure error (%),
-rotation drift (end-point rotation error, deg per 100 m of ground truth) and the final disparity
-offset (px). Nothing is tuned here: the same variants run on every clip.
+they see the same features and matches (in the KLT mode the temporal tracks start from the first
+variant's prediction, so only the first variant's row is exactly that config's own run). Prints,
+per clip and variant: end-point error (% of the ground-truth distance), RPE rotation RMSE (deg
+per frame), KITTI t_err (%) and r_err (deg/100 m, when the clip is long enough for the devkit's
+segments), the loop-closure error (%), rotation drift (end-point rotation error, deg per 100 m of
+ground truth) and the final disparity offset (px). Nothing is tuned here: the same variants run on every clip.
 
 Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
 rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and
