@@ -8,7 +8,8 @@ variant's prediction, so only the first variant's row is exactly that config's o
 per clip and variant: end-point error (% of the ground-truth distance), RPE rotation RMSE (deg
 per frame), KITTI t_err (%) and r_err (deg/100 m, when the clip is long enough for the devkit's
 segments), the loop-closure error (%), rotation drift (end-point rotation error, deg per 100 m of
-ground truth) and the final disparity offset (px). Nothing is tuned here: the same variants run on every clip.
+ground truth) and the final disparity offset (px). Nothing is tuned here: the same variants run
+on every clip.
 
 Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
 rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and

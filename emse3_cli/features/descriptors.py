@@ -129,6 +129,8 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
     if desc is None or len(kps) == 0:
         return (np.zeros((0, 2)), np.zeros(0), np.zeros((0, det.desc_dim), det.desc_dtype))
     pts = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
+    # cv2 exposes KeyPoint.size only per object: one attribute read each (no array accessor).
+    sizes = np.fromiter((kp.size for kp in kps), dtype=np.float64, count=len(kps))
     if scale != 1.0:
         # OpenCV's SIFT reports every point 0.25 px right of and below its true position in the
         # image it is given (pt = u / 2 on the doubled first octave, whose pixel u sits at
@@ -137,6 +139,7 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
         # + 0.25 keeps OpenCV's convention, so the scale moves no feature
         sx, sy = img.shape[1] / src.shape[1], img.shape[0] / src.shape[0]
         pts = (pts + 0.25) * (sx, sy) - 0.25
+        sizes *= sx                      # in image px (KeyPoint.size is in the small image's)
     if config.detector == "orb" and config.orb_subpixel_radius_px > 0:
         # ORB keypoints sit on the pixel grid of their pyramid level: refine them to sub-pixel
         # corner positions (the temporal and stereo geometry need it; SIFT is sub-pixel already)
@@ -146,10 +149,6 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
                                crit).reshape(-1, 2).astype(np.float64)
         moved = np.linalg.norm(ref - pts, axis=1) <= r  # keep the refinement only within the window
         pts = np.where(moved[:, None], ref, pts)
-    # cv2 exposes KeyPoint.size only per object: one attribute read each (no array accessor).
-    sizes = np.fromiter((kp.size for kp in kps), dtype=np.float64, count=len(kps))
-    if scale != 1.0:
-        sizes *= img.shape[1] / src.shape[1]
     return pts, sizes, np.ascontiguousarray(desc, dtype=det.desc_dtype)
 
 
