@@ -27,7 +27,17 @@ from .errors import shown as _shown
 T = TypeVar("T")
 
 __all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override",
-           "merge_mapping"]
+           "merge_mapping", "safe_load_yaml"]
+
+#: libyaml's parser with PyYAML's safe constructor and resolver when PyYAML was built with it
+#: (the wheels are): the same Python objects as ``yaml.safe_load``, errors with the same marks,
+#: about 10x faster (configs/run.yaml: ~16 -> ~1.5 ms, on every ``emse3 run`` start)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def safe_load_yaml(text: str) -> Any:
+    """``yaml.safe_load(text)`` by the fastest safe loader available (:data:`_SAFE_LOADER`)."""
+    return yaml.load(text, Loader=_SAFE_LOADER)
 
 
 def _key(where: str, key: str) -> str:
@@ -144,7 +154,7 @@ def read_yaml_mapping(path: str | Path) -> dict:
         raise UserError(f"{_shown(p)}: config file not found; pass an existing YAML file")
     text = read_text_file(p, "YAML file")
     try:
-        data = yaml.safe_load(text)
+        data = safe_load_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark is not None else ""

@@ -139,3 +139,35 @@ def test_rectifier_rejects_vertical_rig_and_swapped_cameras():
     T_s[:3, 3] = [-0.12, 0.0, 0.0]
     with pytest.raises(UserError, match="swap"):
         stereo_rectify(K0, D0, K1, D1, T_s, (640, 480), "rig.yaml")
+
+
+def _yaml_files() -> list[Path]:
+    root = Path(__file__).resolve().parents[1]
+    return sorted((root / "configs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", _yaml_files(), ids=lambda p: p.name)
+def test_fast_yaml_loader_reads_what_pyyaml_reads(path):
+    """The libyaml-backed loader returns exactly the objects of PyYAML's pure-Python safe loader
+    (an independent implementation of the same spec) for every shipped config and calibration."""
+    import yaml
+
+    from emse3_cli.config import safe_load_yaml
+    text = path.read_text(encoding="utf-8")
+    assert safe_load_yaml(text) == yaml.load(text, Loader=yaml.SafeLoader)
+
+
+@pytest.mark.parametrize("text", ["a: 1\nb: [1, 2\nc: 3\n", "a: 1\nb:\n  c: 1\n d: 2\n",
+                                  "a: 1\n\tb: 2\n"])
+def test_fast_yaml_loader_reports_the_line_pyyaml_reports(tmp_path, text):
+    """Malformed YAML: the error names the file and the same line as the pure-Python loader."""
+    import yaml
+
+    from emse3_cli.config import read_yaml_mapping
+    with pytest.raises(yaml.YAMLError) as pure:
+        yaml.load(text, Loader=yaml.SafeLoader)
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(UserError) as e:
+        read_yaml_mapping(p)
+    assert str(p) in str(e.value) and f"(line {pure.value.problem_mark.line + 1})" in str(e.value)

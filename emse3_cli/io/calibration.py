@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 import yaml
 
-from ..config import from_dict, read_text_file, read_yaml_mapping
+from ..config import from_dict, read_text_file, read_yaml_mapping, safe_load_yaml
 from ..errors import UserError
 from ..errors import shown as _shown
 from ..types import StereoCalib, frozen_array
@@ -454,7 +454,7 @@ def read_euroc_sensor(path: str | Path) -> EurocCamera:
     text = "\n".join(ln for ln in read_text_file(p, "EuRoC sensor.yaml").splitlines()
                      if not ln.startswith("%YAML"))
     try:
-        d = yaml.safe_load(text)
+        d = safe_load_yaml(text)
         K_vals = [float(v) for v in d["intrinsics"]]
         D_vals = [float(v) for v in d["distortion_coefficients"]]
         T = np.array(d["T_BS"]["data"], float).reshape(4, 4)
