@@ -6,8 +6,11 @@ What a user's command achieves, not a per-frame median: each run is a subprocess
 seconds of the child (user + system, ``resource.getrusage(RUSAGE_CHILDREN)``). The clip is a
 generic-layout folder of symlinks to the first ``--frames`` frames of
 ``../shared/data/kitti_odometry/sequences/06`` with ``configs/calib_kitti_04-12.yaml`` and the
-first lines of ``poses/06.txt`` as ground truth. Rounds alternate the modes and versions (and
-flip the version order every round), so a load that changes during the script hits all alike.
+first lines of ``poses/06.txt`` as ground truth. Each version's package is byte-compiled first and
+the children may cache bytecode, as an installed emse3 does (``--no-bytecode-cache`` keeps a
+``PYTHONDONTWRITEBYTECODE`` of the environment, which this workplace sets). Rounds alternate the
+modes and versions (and flip the version order every round), so a load that changes during the
+script hits all alike.
 
 Printed per version and mode (medians over the rounds): whole-command frames per wall second,
 CPU seconds per frame, the frame loop's own rate (report.json ``fps``), the fixed cost outside
@@ -26,6 +29,7 @@ Usage::
 
     python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk,sift-half]]
                                 [--baseline main] [--accuracy] [--render DIR] [--json F]
+                                [--no-bytecode-cache]
 """
 from __future__ import annotations
 
@@ -69,9 +73,23 @@ def make_clip(data: Path, frames: int, where: Path) -> tuple[Path, Path]:
     return root, gt
 
 
+#: the children's environment without PYTHONDONTWRITEBYTECODE unless --no-bytecode-cache: an
+#: installed emse3 runs from cached bytecode (pip compiles it at install, an editable install on
+#: its first import), so compiling the package's sources on every start (~0.1 s here) is not a
+#: cost a user's command pays
+BYTECODE_CACHE = True
+
+
+def child_env(version: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(version))
+    if BYTECODE_CACHE:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def run_once(version: Path, args: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
     """(wall s, child CPU s, process) of ``python -m emse3_cli ARGS`` in checkout ``version``."""
-    env = dict(os.environ, PYTHONPATH=str(version))
+    env = child_env(version)
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "emse3_cli", *args], cwd=version, env=env,
@@ -143,7 +161,11 @@ def main() -> None:
     ap.add_argument("--render", default=None, metavar="DIR",
                     help="a folder `emse3 render` wrote, added to --accuracy")
     ap.add_argument("--json", default=None, help="write every measurement to this JSON file")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="keep PYTHONDONTWRITEBYTECODE if set: every start compiles the sources")
     a = ap.parse_args()
+    global BYTECODE_CACHE
+    BYTECODE_CACHE = not a.no_bytecode_cache
     data = Path(a.data)
     modes = [m.strip() for m in a.modes.split(",") if m.strip()]
     tmp = Path(tempfile.mkdtemp(prefix="emse3_bench_cli_"))
@@ -161,15 +183,20 @@ def main() -> None:
             versions[f"base {rev}"] = worktree
         for name, v in versions.items():      # each version imports its own package
             got = subprocess.run([sys.executable, "-c", "import emse3_cli; print(emse3_cli.__file__)"],
-                                 cwd=v, env=dict(os.environ, PYTHONPATH=str(v)),
+                                 cwd=v, env=child_env(v),
                                  capture_output=True, text=True, check=True).stdout.strip()
             if not got.startswith(str(v)):
                 raise SystemExit(f"{name}: imports emse3_cli from {got}, not from {v}")
+            if BYTECODE_CACHE:          # as pip does at install, before the first timed start
+                subprocess.run([sys.executable, "-m", "compileall", "-q", str(v / "emse3_cli")],
+                               env=child_env(v), check=True, capture_output=True)
         clip, gt = make_clip(data, a.frames, tmp)
         res: dict = {name: {m: [] for m in modes} for name in versions}
         helps: dict = {name: [] for name in versions}
         print(f"KITTI 06, {a.frames} frames, {a.rounds} rounds, {os.cpu_count()} cores; "
-              f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
+              f"load average at start {os.getloadavg()[0]:.2f}; bytecode "
+              f"{'cached (as installed)' if BYTECODE_CACHE else 'compiled on every start'}",
+              flush=True)
         names = list(versions)
         for k in range(a.rounds):
             order = names if k % 2 == 0 else names[::-1]
