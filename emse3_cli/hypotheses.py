@@ -19,6 +19,7 @@ import numpy as np
 
 from .geometry import SE3
 from .geometry import quaternion as Q
+from .geometry.covariance import inv3
 from .types import Hypotheses, Landmarks
 
 __all__ = ["hypothesis_count", "sample_minimal_sets", "weighted_kabsch", "heiv_batch",
@@ -105,27 +106,6 @@ def weighted_kabsch(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.nda
     return R, t
 
 
-def _inv3(a: np.ndarray) -> np.ndarray:
-    """Inverse of symmetric positive-definite 3x3 matrices (..., 3, 3), closed form (adjugate)."""
-    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
-    a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    inv = np.empty(a.shape)                  # one allocation, filled in place (a hot path)
-    inv[..., 0, 0] = c00 / det
-    inv[..., 1, 1] = c11 / det
-    inv[..., 2, 2] = c22 / det
-    inv[..., 0, 1] = inv[..., 1, 0] = c01 / det
-    inv[..., 0, 2] = inv[..., 2, 0] = c02 / det
-    inv[..., 1, 2] = inv[..., 2, 1] = c12 / det
-    return inv
-
-
 def _rot_cov(R: np.ndarray, c: np.ndarray) -> np.ndarray:
     """``R c_i R^T`` for R (M, 3, 3) and c (M, k, 3, 3), as two flat matrix products."""
     M, k = c.shape[:2]
@@ -137,7 +117,7 @@ def _rot_cov(R: np.ndarray, c: np.ndarray) -> np.ndarray:
 def _residual_info(R: np.ndarray, x, y, cx, cy):
     """Σ_i = Σy_i + R Σx_i R^T and its inverse, (M, k, 3, 3)."""
     S = cy + _rot_cov(R, cx)
-    return S, _inv3(S)
+    return S, inv3(S)
 
 
 def _translation_given_R(R, x, y, Winv):
@@ -145,7 +125,7 @@ def _translation_given_R(R, x, y, Winv):
     r = y - np.einsum("mij,mkj->mki", R, x)
     Wsum = Winv.sum(axis=1)
     b = np.einsum("mkij,mkj->mi", Winv, r)
-    return np.linalg.solve(Wsum, b[..., None])[..., 0]
+    return np.einsum("mij,mj->mi", inv3(Wsum), b)
 
 
 def ml_cost(R: np.ndarray, t: np.ndarray, x, y, cx, cy) -> np.ndarray:
@@ -223,11 +203,11 @@ def _heiv_step(q, x, y, cx, cy, A):
     and the ML cost J (M,) at the current q."""
     M, k = x.shape[:2]
     R = Q.q_to_matrix(q)
-    Sinv = _inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3)
+    Sinv = inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3)
     B = Q.right_matrix(q)[..., :, 1:]  # (M, 4, 3): pure vector -> (v ⊗ q)
     Bt = np.swapaxes(B, -1, -2)[:, None]  # (M, 1, 3, 4)
     F = Bt @ A  # B^T A_i  (M, k, 3, 4)
-    Ssum_inv = _inv3(Sinv.sum(axis=1))  # (Σ Σ_i^-1)^-1
+    Ssum_inv = inv3(Sinv.sum(axis=1))  # (Σ Σ_i^-1)^-1
     Fbar = Ssum_inv @ (Sinv @ F).sum(axis=1)  # B^T Ā  (M, 3, 4)
     G = F - Fbar[:, None]  # B^T Ã_i
     SG = Sinv @ G
@@ -262,7 +242,7 @@ def _heiv_step(q, x, y, cx, cy, A):
 
 def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                q0: np.ndarray | None = None, max_iter: int = 30, tol: float = 1e-9,
-               gn_steps: int = 2, abandon_cost: float | None = None,
+               gn_steps: int | None = None, abandon_cost: float | None = None,
                abandon_after: int = 2) -> HeivBatch:
     """HEIV rigid-motion estimates for a batch of landmark sets (METHOD.md section 4).
 
@@ -273,7 +253,10 @@ def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
     cx, cy : array, shape (M, k, 3, 3)   their covariances, m^2
     q0 : array, shape (M, 4), optional   start rotation; default a weighted Kabsch fit
     gn_steps : full-covariance Gauss-Newton steps applied to the start (see
-        :func:`gauss_newton_steps`)
+        :func:`gauss_newton_steps`); default 2 from the Kabsch start, 0 from a given ``q0`` (a
+        refit's start, already inside HEIV's basin: there a GN step costs 0.75 of an HEIV step
+        and saves less than one, so on KITTI 06 the refits ran 922 HEIV steps without them
+        against 863 HEIV + 450 GN steps with them; its `--fast` poses moved by 1e-8)
     max_iter, tol : iteration cap and stop tolerance on the quaternion update (per problem:
         converged problems leave the active set, so the cost follows the slow ones only)
     abandon_cost, abandon_after : after ``abandon_after`` iterations, stop iterating problems
@@ -298,8 +281,10 @@ def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
     if q0 is None:
         w = 1.0 / (np.trace(cx, axis1=-2, axis2=-1) + np.trace(cy, axis1=-2, axis2=-1))
         R0, _ = weighted_kabsch(x, y, w)
+        gn_steps = 2 if gn_steps is None else gn_steps
     else:
         R0 = Q.q_to_matrix(np.asarray(q0, dtype=float))
+        gn_steps = 0 if gn_steps is None else gn_steps
     q = Q.matrix_to_q(gauss_newton_steps(R0, x, y, cx, cy, steps=gn_steps))
     # A_i = [[0, (x-y)^T], [y-x, [y+x]_x]]  (M, k, 4, 4)
     A = np.zeros((M, k, 4, 4))

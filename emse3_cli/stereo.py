@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import SE3
+from .geometry.covariance import inv3
 from .types import ImageNoise, Landmarks, Matches, StereoCalib
 
 __all__ = ["triangulate", "triangulation_jacobian", "triangulation_bias", "project",
@@ -142,10 +143,10 @@ def covariances_at_fused_points(lms: Landmarks, motion: SE3) -> Landmarks:
     if lms.noise is None or len(lms) == 0:
         return lms
     R, t = motion.rotation, motion.trans
-    A = np.linalg.inv(lms.cov_prev)
-    B = np.linalg.inv(R @ lms.cov_curr @ R.T)
-    rhs = (A @ lms.prev[..., None] + B @ (lms.curr @ R.T + t)[..., None])[..., 0]
-    fused = np.linalg.solve(A + B, rhs[..., None])[..., 0]
+    A = inv3(lms.cov_prev)              # closed-form 3x3 inverses: LAPACK's per-matrix call
+    B = inv3(R @ lms.cov_curr @ R.T)     # costs ~8x more on these stacks
+    rhs = np.einsum("nij,nj->ni", A, lms.prev) + np.einsum("nij,nj->ni", B, lms.curr @ R.T + t)
+    fused = np.einsum("nij,nj->ni", inv3(A + B), rhs)
     calib = lms.noise.calib
     ok = fused[:, 2] > 1e-3
     cov_prev = lms.cov_prev.copy()

@@ -141,3 +141,25 @@ def test_covariance_conversion_monte_carlo():
     np.testing.assert_allclose(back, cov, atol=1e-15)
     with pytest.raises(ValueError):
         convert_cov(cov, M.quat_wxyz, "euler", "rotvec_left")
+
+
+def test_inv3_matches_lapack_on_stereo_like_covariances():
+    """The closed-form 3x3 SPD inverse against the exact inverse ``Q diag(1/σ²) Q^T`` and LAPACK's
+    (np.linalg.inv), on covariances shaped like stereo landmarks': thin across the ray, up to 1e4x
+    longer along it (condition ~1e8), where the adjugate formula erred by 6e-3."""
+    from emse3_cli.geometry.covariance import inv3
+    rng = np.random.default_rng(7)
+    n = 500
+    ray = rng.normal(size=(n, 3))
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    Qm, _ = np.linalg.qr(np.concatenate([ray[..., None], rng.normal(size=(n, 3, 2))], -1))
+    sig = np.stack([10.0 ** rng.uniform(-3, 1, n), np.full(n, 1e-3), np.full(n, 2e-3)], -1)
+    C = Qm @ (sig[..., None] ** 2 * np.swapaxes(Qm, -1, -2))
+    C = 0.5 * (C + np.swapaxes(C, -1, -2))
+    exact = Qm @ (sig[..., None] ** -2 * np.swapaxes(Qm, -1, -2))
+    got, ref = inv3(C), np.linalg.inv(C)
+    for m in (got, ref):
+        rel = np.abs(m - exact).max(axis=(1, 2)) / np.abs(exact).max(axis=(1, 2))
+        assert rel.max() < 1e-7
+    np.testing.assert_allclose(got @ C, np.broadcast_to(np.eye(3), C.shape), atol=1e-6)
+    assert np.array_equal(got, np.swapaxes(got, -1, -2))

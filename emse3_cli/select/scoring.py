@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import SE3
-from ..hypotheses import _inv3, _rot_cov
+from ..geometry.covariance import inv3
+from ..hypotheses import _rot_cov
 from ..types import Landmarks
 
 __all__ = ["bhattacharyya", "bhattacharyya_reference", "mahalanobis2"]
@@ -35,7 +36,7 @@ def bhattacharyya(motions: SE3, lms: Landmarks) -> np.ndarray:
     mu, c1 = _moved(motions, lms)
     S = c1 + lms.cov_prev
     d = mu - lms.prev
-    quad = np.einsum("mni,mnij,mnj->mn", d, _inv3(S), d)
+    quad = np.einsum("mni,mnij,mnj->mn", d, inv3(S), d)
     log_norm = np.log(_det3(S)) - np.log(8.0) - 0.5 * (np.log(_det3(lms.cov_curr))
                                                        + np.log(_det3(lms.cov_prev)))
     return 0.25 * quad + 0.5 * log_norm
@@ -54,4 +55,4 @@ def mahalanobis2(motion: SE3, lms: Landmarks) -> np.ndarray:
     mu, c1 = _moved(motion, lms)
     S = c1[0] + lms.cov_prev
     r = lms.prev - mu[0]
-    return np.einsum("ni,nij,nj->n", r, _inv3(S), r)
+    return np.einsum("ni,nij,nj->n", r, inv3(S), r)
