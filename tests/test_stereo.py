@@ -86,3 +86,20 @@ def test_systematic_disparity_term_lies_along_the_ray_with_the_closed_form_size(
             across = np.linalg.svd(ray[i][None])[2][1:]
             np.testing.assert_allclose(across @ extra[i] @ across.T, 0.0, atol=1e-15)
     assert add_disparity_variance(m, 0.0) is m
+
+
+def test_closed_form_covariance_equals_the_jacobian_product():
+    """triangulate's closed-form Σ_v against eq. 17 written out with the eq. 16 Jacobian
+    (``J diag(Σ_l, Σ_r) J^T`` by matrix products), at near and far points."""
+    rng = np.random.default_rng(3)
+    n = 400
+    P = np.stack([rng.uniform(-20, 20, n), rng.uniform(-3, 3, n), 10 ** rng.uniform(0, 2.7, n)], -1)
+    obs = project(P, KITTI)
+    X = rng.normal(size=(n, 2, 2, 2))
+    c = X @ np.swapaxes(X, -1, -2) * 0.05 + 0.01 * np.eye(2)
+    J = triangulation_jacobian(obs, KITTI)
+    ref = (J[:, :, :2] @ c[:, 0] @ np.swapaxes(J[:, :, :2], -1, -2)
+           + J[:, :, 2:] @ c[:, 1] @ np.swapaxes(J[:, :, 2:], -1, -2))
+    _, got = triangulate(obs, c, KITTI)
+    scale = np.abs(ref).max(axis=(1, 2), keepdims=True)
+    np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-12)
