@@ -122,9 +122,12 @@ def _residual_info(R: np.ndarray, x, y, cx, cy):
 
 def _translation_given_R(R, x, y, Winv):
     """ML translation for fixed R: (Σ W_i)^-1 Σ W_i (y_i - R x_i), (M, 3)."""
-    r = y - np.einsum("mij,mkj->mki", R, x)
+    M, k = x.shape[:2]
+    r = y - x @ np.swapaxes(R, -1, -2)
     Wsum = Winv.sum(axis=1)
-    b = np.einsum("mkij,mkj->mi", Winv, r)
+    # Σ_i W_i r_i as one (3 x 3k) @ (3k,) product (W_i symmetric, so [W_1 | W_2 ...] is the
+    # transpose of W stacked by rows)
+    b = (np.swapaxes(Winv.reshape(M, 3 * k, 3), -1, -2) @ r.reshape(M, 3 * k, 1))[..., 0]
     return np.einsum("mij,mj->mi", inv3(Wsum), b)
 
 
@@ -141,12 +144,14 @@ def _information(Sk: np.ndarray, Winv: np.ndarray) -> np.ndarray:
     With Sk_i = [R x_i]_x this is the information of (t, R) under ``R <- Exp(δφ) R``,
     ``t <- t + δt``: ``[[Σ W, -Σ W S], [-Σ S^T W, Σ S^T W S]]``.
     """
+    M, k = Sk.shape[:2]
     WS = Winv @ Sk
     info = np.empty(Sk.shape[:1] + (6, 6))
     info[:, :3, :3] = Winv.sum(axis=1)
     info[:, :3, 3:] = -WS.sum(axis=1)
     info[:, 3:, :3] = np.swapaxes(info[:, :3, 3:], -1, -2)
-    info[:, 3:, 3:] = (np.swapaxes(Sk, -1, -2) @ WS).sum(axis=1)
+    # Σ_i S_i^T (W_i S_i) as one (3 x 3k) @ (3k x 3) product per problem
+    info[:, 3:, 3:] = np.swapaxes(Sk.reshape(M, 3 * k, 3), -1, -2) @ WS.reshape(M, 3 * k, 3)
     return info
 
 
@@ -186,37 +191,47 @@ def gauss_newton_steps(R: np.ndarray, x, y, cx, cy, steps: int = 1) -> np.ndarra
     for _ in range(steps):
         _, Sinv = _residual_info(R, x, y, cx, cy)
         t = _translation_given_R(R, x, y, Sinv)
-        Rx = np.einsum("mij,mkj->mki", R, x)
+        M, k = x.shape[:2]
+        Rx = x @ np.swapaxes(R, -1, -2)
         r = y - Rx - t[:, None]
         Sk = Q.skew(Rx)
         info = _information(Sk, Sinv)
-        Wr = (Sinv @ r[..., None])[..., 0]
-        g = np.concatenate([-Wr.sum(axis=1), np.einsum("mkji,mkj->mi", Sk, Wr)], -1)
+        Wr = np.einsum("mkij,mkj->mki", Sinv, r)
+        SkWr = (np.swapaxes(Sk.reshape(M, 3 * k, 3), -1, -2) @ Wr.reshape(M, 3 * k, 1))[..., 0]
+        g = np.concatenate([-Wr.sum(axis=1), SkWr], -1)
         # J^T W r with J = [-I, [Rx]_x]; step δ = -(J^T W J)^-1 J^T W r
         delta = -np.linalg.solve(info, g[..., None])[..., 0]
         R = Q.q_to_matrix(Q.rotvec_to_q(delta[:, 3:])) @ R
     return R
 
 
-def _heiv_step(q, x, y, cx, cy, A):
+def _heiv_step(q, x, y, cx, cy, A_row):
     """One HEIV/FNS update of the rotation for a batch; returns the new q (M, 4), sign-aligned,
-    and the ML cost J (M,) at the current q."""
+    and the ML cost J (M,) at the current q. ``A_row`` (M, 4, 4k) holds the A_i side by side
+    (``A_row[:, :, 4i:4i+4] = A_i``), so that B^T A_i for all i is one (3 x 4) @ (4 x 4k) product.
+
+    Products over the k landmarks are written as one flat matrix product per problem wherever
+    the factor is shared (B, q, or Σ Σ_i^-1 F_i through Σ_i^-1's symmetry): numpy's stacked
+    3x3 products cost 2-5x more per landmark than one (3 x 3k) product.
+    """
     M, k = x.shape[:2]
     R = Q.q_to_matrix(q)
-    Sinv = inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3)
+    Sinv = inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3), exactly symmetric
     B = Q.right_matrix(q)[..., :, 1:]  # (M, 4, 3): pure vector -> (v ⊗ q)
-    Bt = np.swapaxes(B, -1, -2)[:, None]  # (M, 1, 3, 4)
-    F = Bt @ A  # B^T A_i  (M, k, 3, 4)
+    Bt = np.swapaxes(B, -1, -2)  # (M, 3, 4)
+    F = np.ascontiguousarray((Bt @ A_row).reshape(M, 3, k, 4).transpose(0, 2, 1, 3))  # B^T A_i
     Ssum_inv = inv3(Sinv.sum(axis=1))  # (Σ Σ_i^-1)^-1
-    Fbar = Ssum_inv @ (Sinv @ F).sum(axis=1)  # B^T Ā  (M, 3, 4)
-    G = F - Fbar[:, None]  # B^T Ã_i
+    SinvT = np.swapaxes(Sinv.reshape(M, 3 * k, 3), -1, -2)  # (M, 3, 3k): [Σ_1^-1 | Σ_2^-1 ...]
+    Fbar = Ssum_inv @ (SinvT @ F.reshape(M, 3 * k, 4))  # B^T Ā = (Σ Σ_i^-1)^-1 Σ Σ_i^-1 F_i
+    G = F - Fbar[:, None]  # B^T Ã_i  (M, k, 3, 4)
     SG = Sinv @ G
     # Σ_i G_i^T (Σ_i^-1 G_i) as one (4 x 3k) @ (3k x 4) product per problem
     S = np.swapaxes(G.reshape(M, 3 * k, 4), -1, -2) @ SG.reshape(M, 3 * k, 4)  # Σ Ã^T W Ã
-    r = (G @ q[:, None, :, None])[..., 0]  # B^T Ã_i q = r_i, the residual at the ML t  (M, k, 3)
-    zeta = (Sinv @ r[..., None])[..., 0]  # Σ_i^-1 r_i  (M, k, 3)
+    r = (G.reshape(M, 3 * k, 4) @ q[:, :, None]).reshape(M, k, 3)  # B^T Ã_i q = r_i, the
+    #                                                                 residual at the ML t
+    zeta = np.einsum("mkij,mkj->mki", Sinv, r)  # Σ_i^-1 r_i  (M, k, 3)
     cost = np.einsum("mki,mki->m", r, zeta)  # J at the current q
-    eta = (B[:, None] @ zeta[..., None])[..., 0]  # η_i = W_i Ã_i q = B ζ_i  (M, k, 4)
+    eta = zeta @ Bt  # η_i = W_i Ã_i q = B ζ_i  (M, k, 4)
     ew = eta[..., 0]
     ev = eta[..., 1:]
     sk = Q.skew(ev)
@@ -291,12 +306,14 @@ def heiv_batch(x: np.ndarray, y: np.ndarray, cx: np.ndarray, cy: np.ndarray,
     A[..., 0, 1:] = x - y
     A[..., 1:, 0] = y - x
     A[..., 1:, 1:] = Q.skew(x + y)
+    A_row = np.ascontiguousarray(A.transpose(0, 2, 1, 3)).reshape(M, 4, 4 * k)  # [A_1 | A_2 ...]
     active = np.arange(M)
     converged = np.zeros(M, dtype=bool)
     it = 0
     for it in range(1, max_iter + 1):
         qa = q[active]
-        qn, cost = _heiv_step(qa, x[active], y[active], cx[active], cy[active], A[active])
+        qn, cost = _heiv_step(qa, x[active], y[active], cx[active], cy[active],
+                                A_row[active])
         q[active] = qn
         done = np.linalg.norm(qn - qa, axis=1) < tol
         converged[active[done]] = True
