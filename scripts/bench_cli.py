@@ -20,7 +20,9 @@ ground truth, and the load average seen. Also the wall time of ``emse3 --help``.
 
 ``--baseline REV`` adds a second checkout (the tree of REV, ``git archive`` into a temporary
 folder, removed at the end) run by the same interpreter in the same loop, so the previous version
-is measured in the same run. ``--accuracy`` runs each version and mode once on the other shared
+is measured in the same run, and prints the per-round ratios this / REV (median, min-max): the
+two run back to back in every round, so the ratio cancels a machine whose speed drifts over
+minutes, which the medians do not. ``--accuracy`` runs each version and mode once on the other shared
 clips (KITTI raw drive 0001: no ground truth, the end point is compared with this version's SIFT
 run; EuRoC V1_01 first 95 frames; a rendered sequence given by ``--render DIR``) and prints
 the end-point errors.
@@ -222,6 +224,17 @@ def main() -> None:
                         *[f"{st[s]:.1f}" for s in STAGES], f"{med(rows, 'epe_pct'):.3f}",
                         f"{rows[-1]['offset_px']:+.3f}", f"{med(rows, 'load'):.2f}"]
                 print("  ".join(f"{v:>10s}" for v in vals))
+        if len(names) > 1:
+            # the two versions run back to back in every round, so their per-round ratio cancels
+            # a machine whose speed drifts over minutes (this one's moves by 1.5x), which the
+            # medians above do not
+            print(f"\npaired ratios {names[0]} / {names[1]} (median over rounds, min-max):")
+            for m in modes:
+                for key, what in (("fps_cmd", "fps(cmd)"), ("cpu_s_per_frame", "CPU s/fr"),
+                                  ("fixed_s", "fixed s")):
+                    q = [x[key] / y[key] for x, y in zip(res[names[0]][m], res[names[1]][m])]
+                    print(f"  {m:>9s} {what:>9s}: {statistics.median(q):.3f} "
+                          f"({min(q):.3f}-{max(q):.3f})")
         for name in names:
             print(f"emse3 --help ({name}): {statistics.median(helps[name]):.3f} s wall (median "
                   f"of {3 * a.rounds})")
