@@ -171,3 +171,16 @@ def test_fast_yaml_loader_reports_the_line_pyyaml_reports(tmp_path, text):
     with pytest.raises(UserError) as e:
         read_yaml_mapping(p)
     assert str(p) in str(e.value) and f"(line {pure.value.problem_mark.line + 1})" in str(e.value)
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_fast_yaml_dumper_writes_what_pyyaml_writes(fast):
+    """config_resolved.yaml's text by the libyaml emitter equals yaml.safe_dump's, byte for byte,
+    for the resolved default configuration of both modes."""
+    import yaml
+
+    from emse3_cli import __version__
+    from emse3_cli.config import safe_dump_yaml, to_dict
+    from emse3_cli.run_config import load_run_config
+    d = {"emse3_version": __version__, **to_dict(load_run_config(None, None, fast))}
+    assert safe_dump_yaml(d, sort_keys=False) == yaml.safe_dump(d, sort_keys=False)

@@ -26,9 +26,9 @@ import math
 from typing import Any
 
 import numpy as np
-import yaml
 
 from .. import __version__
+from ..config import safe_dump_yaml
 from ..errors import shown
 from ..geometry import FILE_CONVENTION_TEXT
 from .output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text
@@ -156,7 +156,7 @@ class ResultWriter:
         self.write_report({}, "partial")
         atomic_write_text(out.file("config_resolved.yaml"),
                           "# emse3 run: resolved configuration (units in configs/run.yaml)\n"
-                          + yaml.safe_dump({"emse3_version": __version__, **config_dict},
+                          + safe_dump_yaml({"emse3_version": __version__, **config_dict},
                                            sort_keys=False))
         atomic_write_text(out.file("README.md"), README_TEXT)
         if records:       # --resume: the per-frame files rebuilt from the checkpoint's records
