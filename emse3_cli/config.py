@@ -29,15 +29,27 @@ T = TypeVar("T")
 __all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override",
            "merge_mapping", "safe_load_yaml", "safe_dump_yaml"]
 
-#: libyaml's parser with PyYAML's safe constructor and resolver when PyYAML was built with it
-#: (the wheels are): the same Python objects as ``yaml.safe_load``, errors with the same marks,
-#: about 10x faster (configs/run.yaml: ~16 -> ~1.5 ms, on every ``emse3 run`` start)
-_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+class _SafeLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """libyaml's parser with PyYAML's safe constructor and resolver when PyYAML was built with it
+    (the wheels are): the same Python objects as ``yaml.safe_load``, errors with the same marks,
+    about 10x faster (configs/run.yaml: ~16 -> ~1.5 ms, on every ``emse3 run`` start).
+
+    One addition: YAML 1.2's floats with an exponent and no dot or no exponent sign (``1e-7``,
+    ``5E3``, ``2.5e3``), which PyYAML's YAML 1.1 resolver reads as strings, so that
+    ``tol: 1e-7`` is the number a user wrote instead of "expected a number, got '1e-7'".
+    """
+
+
+_SafeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
 
 
 def safe_load_yaml(text: str) -> Any:
-    """``yaml.safe_load(text)`` by the fastest safe loader available (:data:`_SAFE_LOADER`)."""
-    return yaml.load(text, Loader=_SAFE_LOADER)
+    """``yaml.safe_load(text)`` by the fastest safe loader available (:class:`_SafeLoader`),
+    with YAML 1.2's exponent floats."""
+    return yaml.load(text, Loader=_SafeLoader)
 
 
 #: libyaml's emitter with PyYAML's safe representer: the same text as ``yaml.safe_dump`` for

@@ -184,3 +184,21 @@ def test_fast_yaml_dumper_writes_what_pyyaml_writes(fast):
     from emse3_cli.run_config import load_run_config
     d = {"emse3_version": __version__, **to_dict(load_run_config(None, None, fast))}
     assert safe_dump_yaml(d, sort_keys=False) == yaml.safe_dump(d, sort_keys=False)
+
+
+def test_exponent_floats_without_a_dot_are_numbers(tmp_path):
+    """``1e-7`` is a float in YAML 1.2 but a string to PyYAML's YAML 1.1 resolver; emse3 reads
+    it as the number: in a run config and in a calibration file."""
+    from emse3_cli.config import load_yaml
+    from emse3_cli.run_config import RunConfig
+    p = tmp_path / "run.yaml"
+    p.write_text("select:\n  em:\n    tol: 1e-7\nmax_trans_m: 5E0\n")
+    cfg = load_yaml(RunConfig, p)
+    assert cfg.select.em.tol == 1e-7 and cfg.max_trans_m == 5.0
+    cal = _write(tmp_path, "f: 7.070912e2\ncx: 601.8873\ncy: 183.1104\nbaseline: 5.37151e-1\n"
+                 "width: 1226\nheight: 370\n")
+    c, _ = load_calibration(cal)
+    assert c.f == 707.0912 and c.baseline == 0.537151
+    p.write_text("select:\n  em:\n    tol: 1e-7x\n")       # not a number: still refused
+    with pytest.raises(UserError, match="tol"):
+        load_yaml(RunConfig, p)
