@@ -59,12 +59,17 @@ def _read_csv(p: Path) -> list[dict]:
 def read_synth_folder(path: Path) -> dict:
     """``summary`` rows (numbers as floats), ``timing`` rows or None, ``config`` (dict)."""
     import yaml
+
+    from .config import safe_load_yaml
+    cfg_path = path / "config_resolved.yaml"
     try:
         summary = _read_csv(path / "summary.csv")
-        config = yaml.safe_load((path / "config_resolved.yaml").read_text(encoding="utf-8")) or {}
+        config = safe_load_yaml(cfg_path.read_text(encoding="utf-8")) or {}
     except FileNotFoundError as e:
         raise UserError(f"{shown(e.filename)}: missing from the synth folder (run emse3 synth "
                         "again)") from None
+    except yaml.YAMLError:
+        raise UserError(f"{shown(cfg_path)}: not valid YAML (run emse3 synth again)") from None
     for r in summary:
         for k in _NUM:
             r[k] = _float(r.get(k))

@@ -29,6 +29,7 @@ T = TypeVar("T")
 __all__ = ["from_dict", "to_dict", "load_yaml", "read_yaml_mapping", "read_text_file", "override",
            "merge_mapping", "safe_load_yaml", "safe_dump_yaml"]
 
+
 class _SafeLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
     """libyaml's parser with PyYAML's safe constructor and resolver when PyYAML was built with it
     (the wheels are): the same Python objects as ``yaml.safe_load``, errors with the same marks,

@@ -188,10 +188,10 @@ def gauss_newton_steps(R: np.ndarray, x, y, cx, cy, steps: int = 1) -> np.ndarra
     anisotropic stereo depth noise, and from the Kabsch rotation alone about one clean 6-point set
     in ten drifts to a wrong fixed point.
     """
+    M, k = x.shape[:2]
     for _ in range(steps):
         _, Sinv = _residual_info(R, x, y, cx, cy)
         t = _translation_given_R(R, x, y, Sinv)
-        M, k = x.shape[:2]
         Rx = x @ np.swapaxes(R, -1, -2)
         r = y - Rx - t[:, None]
         Sk = Q.skew(Rx)

@@ -162,7 +162,7 @@ def covariances_at_fused_points(lms: Landmarks, motion: SE3) -> Landmarks:
         return lms
     R, t = motion.rotation, motion.trans
     A = inv3(lms.cov_prev)              # closed-form 3x3 inverses: LAPACK's per-matrix call
-    B = inv3(R @ lms.cov_curr @ R.T)     # costs ~8x more on these stacks
+    B = inv3(R @ lms.cov_curr @ R.T)     # costs ~6x more on these stacks
     rhs = np.einsum("nij,nj->ni", A, lms.prev) + np.einsum("nij,nj->ni", B, lms.curr @ R.T + t)
     fused = np.einsum("nij,nj->ni", inv3(A + B), rhs)
     calib = lms.noise.calib

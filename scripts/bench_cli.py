@@ -22,10 +22,10 @@ ground truth, and the load average seen. Also the wall time of ``emse3 --help``.
 folder, removed at the end) run by the same interpreter in the same loop, so the previous version
 is measured in the same run, and prints the per-round ratios this / REV (median, min-max): the
 two run back to back in every round, so the ratio cancels a machine whose speed drifts over
-minutes, which the medians do not. ``--accuracy`` runs each version and mode once on the other shared
-clips (KITTI raw drive 0001: no ground truth, the end point is compared with this version's SIFT
-run; EuRoC V1_01 first 95 frames; a rendered sequence given by ``--render DIR``) and prints
-the end-point errors.
+minutes, which the medians do not. ``--accuracy`` runs each version and mode once on the other
+shared clips (KITTI raw drive 0001: no ground truth, the end point is compared with this
+version's SIFT run; EuRoC V1_01 first 95 frames; a rendered sequence given by ``--render DIR``)
+and prints the end-point errors.
 
 Usage::
 
@@ -75,18 +75,9 @@ def make_clip(data: Path, frames: int, where: Path) -> tuple[Path, Path]:
     return root, gt
 
 
-#: the children's environment without PYTHONDONTWRITEBYTECODE unless --no-bytecode-cache: an
-#: installed emse3 runs from cached bytecode (pip compiles it at install, an editable install on
-#: its first import), so compiling the package's sources on every start (~0.1 s here) is not a
-#: cost a user's command pays
-BYTECODE_CACHE = True
-
-
 def child_env(version: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(version))
-    if BYTECODE_CACHE:
-        env.pop("PYTHONDONTWRITEBYTECODE", None)
-    return env
+    """This process's environment with ``version`` first on the import path."""
+    return dict(os.environ, PYTHONPATH=str(version))
 
 
 def run_once(version: Path, args: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
@@ -166,8 +157,12 @@ def main() -> None:
     ap.add_argument("--no-bytecode-cache", action="store_true",
                     help="keep PYTHONDONTWRITEBYTECODE if set: every start compiles the sources")
     a = ap.parse_args()
-    global BYTECODE_CACHE
-    BYTECODE_CACHE = not a.no_bytecode_cache
+    # an installed emse3 runs from cached bytecode (pip compiles it at install, an editable
+    # install on its first import): compiling the sources on every start (~0.1 s here, where
+    # PYTHONDONTWRITEBYTECODE is set) is not a cost a user's command pays
+    bytecode_cache = not a.no_bytecode_cache
+    if bytecode_cache:
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     data = Path(a.data)
     modes = [m.strip() for m in a.modes.split(",") if m.strip()]
     tmp = Path(tempfile.mkdtemp(prefix="emse3_bench_cli_"))
@@ -189,7 +184,7 @@ def main() -> None:
                                  capture_output=True, text=True, check=True).stdout.strip()
             if not got.startswith(str(v)):
                 raise SystemExit(f"{name}: imports emse3_cli from {got}, not from {v}")
-            if BYTECODE_CACHE:          # as pip does at install, before the first timed start
+            if bytecode_cache:          # as pip does at install, before the first timed start
                 subprocess.run([sys.executable, "-m", "compileall", "-q", str(v / "emse3_cli")],
                                env=child_env(v), check=True, capture_output=True)
         clip, gt = make_clip(data, a.frames, tmp)
@@ -197,7 +192,7 @@ def main() -> None:
         helps: dict = {name: [] for name in versions}
         print(f"KITTI 06, {a.frames} frames, {a.rounds} rounds, {os.cpu_count()} cores; "
               f"load average at start {os.getloadavg()[0]:.2f}; bytecode "
-              f"{'cached (as installed)' if BYTECODE_CACHE else 'compiled on every start'}",
+              f"{'cached (as installed)' if bytecode_cache else 'compiled on every start'}",
               flush=True)
         names = list(versions)
         for k in range(a.rounds):

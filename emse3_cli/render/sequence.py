@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import yaml
 
-from ..config import from_dict, to_dict
+from ..config import from_dict, safe_load_yaml, to_dict
 from ..io.output import atomic_write_bytes
 from ..interrupts import children_ignore_sigint
 from .config import RenderConfig
@@ -218,7 +218,7 @@ def rendered_frames(out: Path, cfg: RenderConfig) -> int:
     if not (p.is_file() and gt.is_file()):
         return 0
     try:
-        if yaml.safe_load(p.read_text()) != to_dict(cfg):
+        if safe_load_yaml(p.read_text()) != to_dict(cfg):
             return 0
         n_gt = sum(1 for line in gt.read_text().splitlines() if line.strip())
     except (OSError, yaml.YAMLError, UnicodeDecodeError):
