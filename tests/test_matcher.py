@@ -272,6 +272,25 @@ def test_covariance_normalisation_scale_and_anisotropy():
     np.testing.assert_allclose(c[0, 1, 1], 0.09 / 0.05)           # clamped at 5 % of g_ref
 
 
+def test_clamped_inverse_matches_the_eigendecomposition():
+    """The closed-form eq. 18 inverse against V diag(1 / max(λ, floor)) V^T from np.linalg.eigh,
+    on random SPD matrices and on the cases that branch: equal eigenvalues above, across and
+    below the floor, rank one, zero, one eigenvalue below the floor."""
+    from emse3_cli.features.covariance import clamped_inv2
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3000, 2, 2)) * rng.uniform(0.1, 30.0, (3000, 1, 1))
+    special = np.array([[[5.0, 0.0], [0.0, 5.0]], [[2.0, 0.0], [0.0, 2.0]], [[0.5, 0.0], [0.0, 0.5]],
+                        [[1.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]],
+                        [[3.0, 0.0], [0.0, 0.1]], [[2.0, 1.9], [1.9, 2.0]]])
+    G = np.concatenate([A @ np.swapaxes(A, 1, 2), special])
+    for floor in (0.05, 2.0, 40.0):
+        lam, vec = np.linalg.eigh(G)
+        ref = (vec / np.maximum(lam, floor)[:, None, :]) @ np.swapaxes(vec, 1, 2)
+        got = clamped_inv2(G, floor)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12 / floor)
+        np.testing.assert_array_equal(got, np.swapaxes(got, 1, 2))
+
+
 def test_covariance_is_long_along_an_edge():
     """A vertical step edge: x is well located, y (along the edge) is not."""
     img = np.zeros((60, 60), np.float32)

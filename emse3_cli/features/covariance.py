@@ -14,7 +14,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance"]
+__all__ = ["structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance",
+           "clamped_inv2"]
 
 
 def structure_tensor(image: np.ndarray, radius: int) -> np.ndarray:
@@ -49,6 +50,15 @@ def sample_grammian(tensor: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([gxx, gxy], -1), np.stack([gxy, gyy], -1)], -2)
 
 
+def _reflect(i: np.ndarray, n: int, symmetric: bool) -> np.ndarray:
+    """Indices ``i`` (any shape, less than n outside 0..n-1) mapped into 0..n-1 by symmetric
+    reflection (-1 -> 0, n -> n-1, as ``np.pad(mode="symmetric")``), or clipped (as
+    ``mode="edge"``)."""
+    if not symmetric:
+        return np.clip(i, 0, n - 1)
+    return np.where(i < 0, -i - 1, np.where(i >= n, 2 * n - 1 - i, i))
+
+
 def grammian_at(image: np.ndarray, pts: np.ndarray, radius: int) -> np.ndarray:
     """The gradient Grammian (eq. 18) at the nearest pixel of each point, from gathered patches.
 
@@ -56,7 +66,7 @@ def grammian_at(image: np.ndarray, pts: np.ndarray, radius: int) -> np.ndarray:
     reference) for points at least r + 1 px inside the image (at the border this reflects the
     image, the reference reflects the gradient products), but only (2r+3)^2 pixels per point are
     touched: the patches are gathered with
-    one fancy index from the reflect-padded image and differentiated with the 3x3 Sobel kernel.
+    one fancy index (the border's indices reflected) and differentiated with the 3x3 Sobel kernel.
 
     Parameters
     ----------
@@ -68,17 +78,21 @@ def grammian_at(image: np.ndarray, pts: np.ndarray, radius: int) -> np.ndarray:
     -------
     array, shape (N, 2, 2)   (levels / px)^2
     """
-    img = np.asarray(image, dtype=np.float32)
+    img = np.asarray(image)
     h, w = img.shape
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
     if len(p) == 0:
         return np.zeros((0, 2, 2))
     m = radius + 1
-    pad = np.pad(img, m, mode="symmetric") if min(h, w) > m else np.pad(img, m, mode="edge")
     c = np.clip(np.rint(p[:, 0]).astype(np.int64), 0, w - 1)
     r = np.clip(np.rint(p[:, 1]).astype(np.int64), 0, h - 1)
     o = np.arange(-m, m + 1)
-    P = pad[(r + m)[:, None, None] + o[None, :, None], (c + m)[:, None, None] + o[None, None, :]]
+    # the patches' pixel indices, reflected at the border as np.pad(mode="symmetric") would
+    # (edge-replicated when a side is not longer than the margin), so the image is neither
+    # padded nor converted as a whole: only the N (2r+3)^2 gathered pixels become float32
+    sym = min(h, w) > m
+    P = img[_reflect(r[:, None] + o, h, sym)[:, :, None],
+            _reflect(c[:, None] + o, w, sym)[:, None, :]].astype(np.float32)
     # 3x3 Sobel / 8 on the interior (2r+1)^2 of each (2r+3)^2 patch
     sy = P[:, :-2, :] + 2.0 * P[:, 1:-1, :] + P[:, 2:, :]       # smooth along y
     ix = (sy[:, :, 2:] - sy[:, :, :-2]) * 0.125
@@ -118,9 +132,35 @@ def grammian_covariance(G: np.ndarray, sizes: np.ndarray, sigma_px: float, min_e
         strength_ref = float(np.median(0.5 * (G[:, 0, 0] + G[:, 1, 1])))
     size_ref = max(size_ref, 1e-6)
     strength_ref = max(strength_ref, 1e-9)
-    lam, vec = np.linalg.eigh(G)
-    lam = np.maximum(lam, min_eig_ratio * strength_ref)
     c = sigma_px ** 2 * strength_ref / size_ref
-    inv = (vec / lam[:, None, :]) @ np.swapaxes(vec, -1, -2)
-    return (c * s)[:, None, None] * inv
+    return (c * s)[:, None, None] * clamped_inv2(G, min_eig_ratio * strength_ref)
+
+
+def clamped_inv2(G: np.ndarray, floor: float) -> np.ndarray:
+    """``V diag(1 / max(λ, floor)) V^T`` for symmetric 2x2 matrices ``G = V diag(λ) V^T``
+    (N, 2, 2), in closed form (``np.linalg.eigh`` pays a LAPACK call per matrix).
+
+    λ1,2 = m ± sqrt(((a - d)/2)^2 + b^2), m = (a + d)/2, for G = [[a, b], [b, d]]; with both
+    eigenvalues above the floor it is G's inverse (adjugate / det), with both at or below it
+    I / floor, and with only λ2 below it ``P / λ1 + (I - P) / floor``, P = (G - λ2 I) / (λ1 - λ2)
+    the projector on λ1's eigenvector (λ1 > λ2 there: λ2 < floor <= λ1).
+    """
+    a, b, d = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
+    m = 0.5 * (a + d)
+    r = np.hypot(0.5 * (a - d), b)
+    l1, l2 = m + r, m - r
+    f = float(floor)
+    out = np.empty(G.shape)
+    both = l2 > f
+    one = ~both & (l1 > f)
+    det = np.where(both, a * d - b * b, 1.0)
+    i1 = 1.0 / np.maximum(l1, f)
+    inv_f = 1.0 / f
+    gap = np.where(one, l1 - l2, 1.0)
+    # P / λ1 + (I - P) / f = I / f + P (1/λ1 - 1/f), P = (G - λ2 I) / gap
+    k = np.where(one, (i1 - inv_f) / gap, 0.0)
+    out[:, 0, 0] = np.where(both, d / det, inv_f + k * (a - l2))
+    out[:, 1, 1] = np.where(both, a / det, inv_f + k * (d - l2))
+    out[:, 0, 1] = out[:, 1, 0] = np.where(both, -b / det, k * b)
+    return out
 
