@@ -17,7 +17,7 @@ bias_correction: false       # subtract the second-order triangulation bias (ste
 disparity_offset_px: 0.0     # px, added to every measured disparity before triangulation;
                              # with estimate_disparity_offset: the start value and prior centre
 estimate_disparity_offset: true  # self-calibrate the offset online from the HEIV cost of the
-                             # inlier landmarks (pipeline.OffsetEstimator); no ground truth used
+                             # inlier landmarks (offset.OffsetEstimator); no ground truth used
 disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 5.0       # px, sanity bound of the estimate (+- this; not a clamp in use)
@@ -29,7 +29,7 @@ disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degr
 disparity_sigma_px: 0.5      # px, sigma of a systematic disparity error beyond the per-feature
                              # noise (calibration, rectification), added to eq. 16 as x_r variance:
                              # a far point's covariance grows along its ray by z^2 sigma / (f b), so
-                             # it informs rotation by its bearing (pipeline.add_disparity_variance)
+                             # it informs rotation by its bearing (offset.add_disparity_variance)
 disparity_sigma_from_offset: true  # also add the self-calibrated offset's own variance to that term
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 max_depth_baselines: null    # baselines, drop landmarks farther than this many baselines (e.g. 40:

@@ -29,7 +29,7 @@ disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degr
 disparity_sigma_px: 0.5      # px, sigma of a systematic disparity error beyond the per-feature
                              # noise (calibration, rectification), added to eq. 16 as x_r variance:
                              # a far point's covariance grows along its ray by z^2 sigma / (f b), so
-                             # it informs rotation by its bearing (pipeline.add_disparity_variance)
+                             # it informs rotation by its bearing (offset.add_disparity_variance)
 disparity_sigma_from_offset: true  # also add the self-calibrated offset's own variance to that term
 max_depth_m: null            # m, drop landmarks farther than this at t-1 or t; null keeps all
 max_depth_baselines: null    # baselines, drop landmarks farther than this many baselines (e.g. 40:

@@ -35,20 +35,18 @@ from typing import Callable
 import numpy as np
 
 from .geometry import SE3, convert_cov
-from .hypotheses import draw_minimal_sets, fit_hypotheses, heiv_batch, heiv_fit
+from .hypotheses import draw_minimal_sets, fit_hypotheses
 from .matcher import FrameFeatures, Prediction, extract_frame, match_frames
+from .offset import OffsetEstimator, add_disparity_variance, apply_disparity_offset
 from .peers import pnp_estimate
 from .run_config import RunConfig
 from .select import Prior, run_selector
-from .select.scoring import mahalanobis2
 from .stereo import landmarks_from_matches
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate, StereoCalib
 
 __all__ = ["FrameRecord", "RunResult", "Tracker", "PassState", "run_sequence", "run_trackers",
            "results_from_state", "STAGES", "apply_disparity_offset"]
-
-_CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
 
 #: Stages timed per frame, in order (milliseconds in ``FrameRecord.timings_ms``), plus ``total``.
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select")
@@ -136,212 +134,6 @@ class RunResult:
         return sum(f.status == "bridged" for f in self.frames)
 
 
-def apply_disparity_offset(m: Matches, offset_px: float, min_disparity_px: float) -> Matches:
-    """Add ``offset_px`` to every disparity (x_r -> x_r - offset) of both halves of the quads.
-
-    Quads whose corrected disparity at t-1 or t falls below ``min_disparity_px`` are dropped.
-    """
-    if offset_px == 0.0 or len(m) == 0:
-        return m
-    prev = np.array(m.prev)
-    curr = np.array(m.curr)
-    prev[:, 2] -= offset_px
-    curr[:, 2] -= offset_px
-    keep = ((prev[:, 0] - prev[:, 2]) >= min_disparity_px) & \
-           ((curr[:, 0] - curr[:, 2]) >= min_disparity_px)
-    return Matches(prev[keep], curr[keep], m.cov_prev[keep], m.cov_curr[keep])
-
-
-class OffsetEstimator:
-    """Online self-calibration of a constant disparity offset δ (px) [ours].
-
-    A disparity bias δ between calibration and images scales each landmark's depth differently
-    (z ≈ f b / (d + δ)), so a wrong δ makes the two landmark sets of a frame non-rigid: the HEIV
-    cost J (METHOD.md section 4, the first-order image-space χ² after eliminating the points)
-    of the inlier landmarks, minimised over the motion, is a profile likelihood of δ.
-
-    Per frame, the selector's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the
-    estimate), so the set does not depend on the selector, and refitted with HEIV; J_k is
-    evaluated at δ̂ - h, δ̂, δ̂ + h (a few HEIV steps from the refit each) and the parabola
-    ``J_k(δ) ≈ a_k (δ - δ_k)^2 + c_k`` through the three values is kept: frame k's own minimum
-    δ_k with variance ``1 / a_k`` (J is a χ², -2 log-likelihood).
-
-    The estimate combines them robustly (Huber, c = 2, on the standardised residuals
-    ``(δ_k - δ̂) sqrt(a_k)``, a few reweighting steps over all frames so far) with a Gaussian
-    prior at the configured offset δ0: ``δ̂ = (δ0/σ0^2 + Σ w_k a_k δ_k) / (1/σ0^2 + Σ w_k a_k)``,
-    so a frame with moving objects or a bad refit cannot drag it. ``max_px`` only bounds it as a
-    sanity limit (the default, 5 px, is far beyond any calibration this fits).
-
-    Its uncertainty (:attr:`sigma`): consecutive frames share most of their landmarks, so the
-    summed curvature counts the same evidence several times and ``1 / sqrt(Σ a_k)`` is far too
-    small. :attr:`sigma` is the larger of that and the spread of the frames' minima about δ̂
-    divided by their effective number, ``n_eff = n_w (1 - ρ) / (1 + ρ)`` with ρ their lag-1
-    correlation and n_w the Kish count of the weights (AR(1) variance of a mean), times
-    :attr:`SMALL_SAMPLE`; before 3 frames, the curvature variance times ``block``, a guess on
-    the safe side. :attr:`converged` is set once sigma is below ``converged_sigma_px`` (and at
-    least ``3 block`` frames informed it).
-
-    Frames add nothing when their parabola is not convex (δ unobservable, e.g. a still camera)
-    or when the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds
-    ``max_chi2_dof``: with residuals larger than the modelled noise the first-order profile
-    prefers pushing landmarks away (larger covariances, smaller J) and is biased towards
-    negative δ. Seen with ORB keypoints (J/dof ≈ 1.2; estimates -0.2 to -0.7 px that worsen the
-    end point), against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06.
-
-    Parameters
-    ----------
-    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, sanity bound; px
-    min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t are used
-    max_chi2_dof : float   the noise-model check above
-    block : int   frames: before 3 frames the variance is the curvature bound times this, and
-        at least 3 x this many frames must inform the estimate before it counts as converged
-    converged_sigma_px : float   sigma below which the estimate counts as converged, px
-    """
-
-    HUBER_C = 2.0
-    #: variance factor of the correlation-corrected spread: the lag-1 correlation estimated
-    #: from ~100 frames is biased low (a Monte-Carlo of AR(1) minima, rho up to 0.9, needs 1.5
-    #: for 2-sigma coverage of ~92-98 %)
-    SMALL_SAMPLE = 1.5
-
-    def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
-                 min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0, block: int = 10,
-                 converged_sigma_px: float = 0.02):
-        self.d0, self.h, self.w0, self.max = start_px, step_px, 1.0 / prior_sigma_px ** 2, max_px
-        self.dmin = min_disparity_px
-        self.max_chi2_dof = max_chi2_dof
-        self.block = int(block)
-        self.converged_sigma = float(converged_sigma_px)
-        self.skipped = 0
-        self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
-        self.d_k: list[float] = []   # per-frame minimum δ_k, px
-        self.n_updates = 0           # update calls (estimated frames) so far
-        self.value = start_px
-        self.converged_at: int | None = None   # update count at which sigma fell below the bound
-        self._variance = self._variance_of(np.ones(0))   # changes only with the evidence
-
-    @property
-    def frames(self) -> int:
-        """Frames that informed the estimate."""
-        return len(self.a_k)
-
-    def _combine(self, a: np.ndarray, d: np.ndarray, start: float) -> tuple[float, np.ndarray]:
-        """Huber-weighted combination of per-frame minima with the prior; (δ̂, weights)."""
-        est = start
-        w = np.ones_like(a)
-        for _ in range(4):
-            r = np.abs(d - est) * np.sqrt(a)
-            w = np.minimum(1.0, self.HUBER_C / np.maximum(r, 1e-12))
-            est = float((self.w0 * self.d0 + np.sum(w * a * d)) / (self.w0 + np.sum(w * a)))
-        return est, w
-
-    def _variance_of(self, w: np.ndarray) -> float:
-        """The estimate's variance, px^2, for the Huber weights ``w`` of the frames at δ̂: the
-        larger of the curvature bound and the spread of the frames' minima corrected for their
-        correlation (class docstring)."""
-        a = np.asarray(self.a_k)
-        if len(a) < 3:
-            return self.block / (self.w0 + float(np.sum(a)))
-        d = np.asarray(self.d_k)
-        v_curv = 1.0 / (self.w0 + float(np.sum(w * a)))
-        W = w * a / np.sum(w * a)
-        r = d - float(np.sum(W * d))
-        rho = float(np.clip(np.sum(r[1:] * r[:-1]) / max(np.sum(r * r), 1e-300), 0.0, 0.99))
-        n_kish = 1.0 / float(np.sum(W ** 2))        # effective count of the weighted frames
-        n_eff = max(n_kish * (1.0 - rho) / (1.0 + rho), 1.0)
-        spread = float(np.sum(W * r * r)) * n_kish / max(n_kish - 1.0, 1.0)
-        v_ar = self.SMALL_SAMPLE * spread / n_eff
-        v_ar = 1.0 / (1.0 / max(v_ar, 1e-300) + self.w0)    # the prior's information counts
-        return max(v_curv, v_ar)
-
-    @property
-    def variance(self) -> float:
-        """The estimate's variance, px^2 (:meth:`_variance_of` at the current estimate)."""
-        return self._variance
-
-    def add(self, d_k: float, a_k: float) -> float:
-        """Add one frame's parabola (minimum ``d_k`` px, curvature ``a_k`` 1/px^2) and update
-        δ̂, its variance and the convergence; returns δ̂."""
-        self.a_k.append(float(a_k))
-        self.d_k.append(float(d_k))
-        est, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
-        self.value = float(np.clip(est, -self.max, self.max))
-        self._variance = self._variance_of(w)
-        if self.converged_at is None and len(self.a_k) >= 3 * self.block \
-                and self.sigma < self.converged_sigma:
-            self.converged_at = self.n_updates
-        return self.value
-
-    @property
-    def sigma(self) -> float:
-        """sqrt(:attr:`variance`), px."""
-        return float(np.sqrt(self.variance))
-
-    @property
-    def converged(self) -> bool:
-        return self.converged_at is not None
-
-    #: what changes as frames are added (:meth:`state`, :meth:`restore`)
-    _STATE = ("skipped", "a_k", "d_k", "n_updates", "value", "converged_at")
-
-    def state(self) -> dict:
-        """The accumulated evidence (plain floats, ints and lists), for a checkpoint."""
-        return {k: (list(getattr(self, k)) if isinstance(getattr(self, k), list)
-                    else getattr(self, k)) for k in self._STATE}
-
-    def restore(self, state: dict) -> None:
-        """Continue from :meth:`state` of an estimator with the same parameters."""
-        for k in self._STATE:
-            v = state[k]
-            setattr(self, k, list(v) if isinstance(v, list) else v)
-        _, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
-        self._variance = self._variance_of(w)
-
-    def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
-               bias_correction: bool, min_disparity_px: float) -> float:
-        """Add one frame: quads at offset 0, inlier mask (N,), estimate T_prev_curr. Returns δ̂."""
-        self.n_updates += 1
-        d = self.value
-        h = self.h
-        disp = np.minimum(matches.prev[:, 0] - matches.prev[:, 2],
-                          matches.curr[:, 0] - matches.curr[:, 2])
-        use = np.asarray(inliers, bool) & (disp + d - h > max(min_disparity_px, self.dmin))
-        if use.sum() < 12:
-            return self.value
-        m = Matches(matches.prev[use], matches.curr[use], matches.cov_prev[use],
-                    matches.cov_curr[use])
-        # a selector-independent inlier set and motion: gate at δ̂ (χ²_3 99 %), HEIV refit
-        lms = landmarks_from_matches(apply_disparity_offset(m, d, 0.0), calib, bias_correction)
-        gate = mahalanobis2(motion, lms) < _CHI2_3_99
-        if gate.sum() < 12:
-            return self.value
-        m = Matches(m.prev[gate], m.curr[gate], m.cov_prev[gate], m.cov_curr[gate])
-        fit = heiv_fit(lms.subset(gate), start=motion, max_iter=6, tol=1e-10)  # starts near J min
-        xs = np.array([d - h, d, d + h])
-        J = np.empty(3)
-        J[1] = fit.cost
-        # the two neighbouring offsets as one HEIV batch (each problem of a batch is fitted
-        # independently: the same costs as two separate fits)
-        lx = [landmarks_from_matches(apply_disparity_offset(m, xs[i], 0.0), calib,
-                                     bias_correction) for i in (0, 2)]
-        nb = heiv_batch(np.stack([l.curr for l in lx]), np.stack([l.prev for l in lx]),
-                        np.stack([l.cov_curr for l in lx]), np.stack([l.cov_prev for l in lx]),
-                        q0=np.repeat(fit.motion.quat_wxyz[None], 2, axis=0), max_iter=3,
-                        tol=1e-10)
-        J[0], J[2] = nb.cost
-        if not np.all(np.isfinite(J)):
-            return self.value
-        a = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
-        if a <= 0:
-            return self.value
-        b = (J[2] - J[0]) / (2 * h) - 2 * a * d
-        j_min = J[1] - ((J[2] - J[0]) / (2 * h)) ** 2 / (4 * a)   # the parabola's minimum
-        if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
-            self.skipped += 1   # residuals beyond the noise model: the profile is biased
-            return self.value
-        return self.add(-b / (2 * a), a)
-
-
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
@@ -354,26 +146,6 @@ def _psd_or_none(c: np.ndarray) -> np.ndarray | None:
     if np.linalg.eigvalsh(c).min() < -1e-12 * max(1.0, np.abs(c).max()):
         return None
     return c
-
-
-def add_disparity_variance(m: Matches, var_px2: float) -> Matches:
-    """Quads whose right-image x variance (both halves) holds ``var_px2`` more (px^2): an
-    independent per-point stand-in for a systematic disparity error of that variance [ours].
-
-    Through eq. 16 the extra term is ``var · J_r e_x e_x^T J_r^T`` with the x_r column of the
-    triangulation Jacobian ``∂v/∂x_r = (b / d^2) (x_l - c_x, y_l - c_y, f) = (z / d) · v / z``:
-    it lies along the point's ray v and has the standard deviation ``z^2 σ / (f b)``. A far point
-    keeps its bearing (the covariance across the ray is the image noise's) and loses its depth,
-    so HEIV, EM-SE(3), the RANSAC score and the refits, which all read the landmark or image
-    covariances, weigh it as rotation evidence without a hard depth cut.
-    """
-    if var_px2 <= 0.0 or len(m) == 0:
-        return m
-    cp = np.array(m.cov_prev)
-    cc = np.array(m.cov_curr)
-    cp[:, 1, 0, 0] += var_px2
-    cc[:, 1, 0, 0] += var_px2
-    return Matches(m.prev, m.curr, cp, cc)
 
 
 def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:

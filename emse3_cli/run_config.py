@@ -58,7 +58,7 @@ class RunConfig:
     #                                   ground truth.
     estimate_disparity_offset: bool = True  # self-calibrate the offset online: minimise the summed
     #                                   HEIV cost of the inlier landmarks over the frames so far
-    #                                   (pipeline.OffsetEstimator); used from the next frame on
+    #                                   (offset.OffsetEstimator); used from the next frame on
     disparity_offset_step_px: float = 0.2   # px, half-width of the 3-point parabola per frame
     disparity_offset_prior_sigma_px: float = 0.5  # px, σ of the Gaussian prior on the offset
     disparity_offset_max_px: float = 5.0    # px, sanity bound of the estimate (± this)
@@ -74,7 +74,7 @@ class RunConfig:
     #                                   gets it as extra x_r variance): a far point's covariance
     #                                   grows along its ray by z^2 σ / (f b), so it informs
     #                                   rotation by its bearing and hardly the translation
-    #                                   (pipeline.add_disparity_variance); 0: image noise only
+    #                                   (offset.add_disparity_variance); 0: image noise only
     disparity_sigma_from_offset: bool = True  # also add the self-calibrated offset's own
     #                                   variance (OffsetEstimator.sigma) to that term
     max_depth_m: float | None = None  # m, drop landmarks farther than this (None: keep all)

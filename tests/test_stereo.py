@@ -61,10 +61,10 @@ def test_covariance_and_bias_match_monte_carlo():
 
 
 def test_systematic_disparity_term_lies_along_the_ray_with_the_closed_form_size():
-    """pipeline.add_disparity_variance: the extra x_r variance σ² adds σ² v v^T / d² to eq. 16
+    """offset.add_disparity_variance: the extra x_r variance σ² adds σ² v v^T / d² to eq. 16
     (∂v/∂x_r = v / d): rank one along the point's ray, with the depth standard deviation
     z² σ / (f b); across the ray the covariance is the image noise's (the bearing is kept)."""
-    from emse3_cli.pipeline import add_disparity_variance
+    from emse3_cli.offset import add_disparity_variance
     from emse3_cli.stereo import landmarks_from_matches
     from emse3_cli.types import Matches
     P = _points()
