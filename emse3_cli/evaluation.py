@@ -26,7 +26,8 @@ __all__ = [
     "KITTI_LENGTHS_M", "KITTI_STEP_FRAMES",
     "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
     "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
-    "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees", "CHI2_6_95",
+    "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees", "motion_errors", "error_split",
+    "CHI2_6_95",
 ]
 
 #: chi2(6) 95 % quantile: an honest 6-dof covariance has 95 % of its NEES values below it
@@ -437,6 +438,18 @@ def evaluate(gt, est, delta: int = 1) -> dict:
 
 
 # covariance honesty ----------------------------------------------------------------------------
+def motion_errors(ref, est) -> np.ndarray:
+    """Frame-to-frame motion errors of ``est`` against ``ref``, in the ``rotvec_left`` convention.
+
+    ref, est : array, shape (N, 4, 4)   T_world_cam, frame by frame. Returns (N - 1, 6):
+    ``(t_est - t_ref, rotvec(R_est R_ref^T))`` of each ``T_prev_curr`` (metres, radians).
+    """
+    Mr = relative_poses(ref)
+    Me = relative_poses(est)
+    dR = Me[:, :3, :3] @ np.transpose(Mr[:, :3, :3], (0, 2, 1))
+    return np.concatenate([Me[:, :3, 3] - Mr[:, :3, 3], Q.q_to_rotvec(Q.matrix_to_q(dR))], axis=1)
+
+
 def motion_nees(gt, est, motion_covs) -> np.ndarray:
     """NEES of every frame-to-frame motion against the ground truth's, 6 dof.
 
@@ -453,16 +466,66 @@ def motion_nees(gt, est, motion_covs) -> np.ndarray:
     """
     G, E = _pair(gt, est)
     C = np.asarray(motion_covs, float)[1:]
-    Mg = relative_poses(G)
-    Me = relative_poses(E)
-    dR = Me[:, :3, :3] @ np.transpose(Mg[:, :3, :3], (0, 2, 1))
-    e = np.concatenate([Me[:, :3, 3] - Mg[:, :3, 3], Q.q_to_rotvec(Q.matrix_to_q(dR))], axis=1)
+    e = motion_errors(G, E)
     out = np.full(len(e), np.nan)
     for_solve = np.linalg.matrix_rank(C) == 6
     if np.any(for_solve):
         x = np.linalg.solve(C[for_solve], e[for_solve][..., None])[..., 0]
         out[for_solve] = np.einsum("ij,ij->i", e[for_solve], x)
     return out
+
+
+def error_split(gt, est_a, est_b, covs_a, covs_b, from_frame: int = 0) -> dict:
+    """How much of two estimators' frame-to-frame error against a ground truth is the ground
+    truth's own [ours].
+
+    Two estimates of the same motions from independent evidence (two front ends on the same
+    images), with errors ``e_a = u_a - g`` and ``e_b = u_b - g`` against a ground truth whose
+    own frame-to-frame error is ``g``: if u_a, u_b and g are independent and zero-mean,
+    ``E[e_a e_b] = var(g)`` per axis, and the difference ``e_a - e_b = u_a - u_b`` does not
+    contain g at all. So the covariances can be checked without trusting the ground truth:
+    ``d^T (C_a + C_b)^-1 d`` of the difference has mean 6 for honest covariances of independent
+    estimates (less when their errors correlate, as shared images and calibration make them).
+
+    Parameters
+    ----------
+    gt, est_a, est_b : array, shape (N, 4, 4)   T_world_cam
+    covs_a, covs_b : array, shape (N, 6, 6)   motion covariances, ``rotvec_left`` (row 0 unused)
+    from_frame : int   only the motions between frames >= this one (12: frames 12 -> 13 on)
+
+    Returns
+    -------
+    dict with, per axis (tx, ty, tz in metres; rx, ry, rz in radians; arrays of shape (6,)):
+    ``rms_a``, ``rms_b`` the errors against the ground truth, ``rms_diff`` of a - b,
+    ``sigma_diff`` the rms that C_a + C_b predict for it, ``common`` = sqrt(max(0, mean(e_a e_b)))
+    (the ground truth's own error, plus whatever error the two estimates share), ``corr``
+    their correlation; and ``nees_diff_mean`` / ``nees_diff_median`` (6 dof), ``nees_a_mean``,
+    ``nees_b_mean`` against the ground truth, ``motions`` the count used.
+    """
+    G, A = _pair(gt, est_a)
+    _, B = _pair(gt, est_b)
+    k0 = max(int(from_frame), 0)
+    ea, eb = motion_errors(G, A)[k0:], motion_errors(G, B)[k0:]
+    d = motion_errors(B, A)[k0:]
+    Ca = np.asarray(covs_a, float)[1 + k0:]
+    Cb = np.asarray(covs_b, float)[1 + k0:]
+    if len(d) < 2:
+        raise ValueError(f"error_split needs at least 2 motions from frame {from_frame}, "
+                         f"got {len(d)}")
+    Cd = Ca + Cb
+    nd = np.einsum("ni,ni->n", d, np.linalg.solve(Cd, d[..., None])[..., 0])
+    na = np.einsum("ni,ni->n", ea, np.linalg.solve(Ca, ea[..., None])[..., 0])
+    nb = np.einsum("ni,ni->n", eb, np.linalg.solve(Cb, eb[..., None])[..., 0])
+    rms = lambda x: np.sqrt(np.mean(x * x, axis=0))
+    prod = np.mean(ea * eb, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = prod / (rms(ea) * rms(eb))
+    return {"rms_a": rms(ea), "rms_b": rms(eb), "rms_diff": rms(d),
+            "sigma_diff": np.sqrt(np.mean(np.einsum("nii->ni", Cd), axis=0)),
+            "common": np.sqrt(np.maximum(prod, 0.0)), "corr": corr,
+            "nees_diff_mean": float(nd.mean()), "nees_diff_median": float(np.median(nd)),
+            "nees_a_mean": float(na.mean()), "nees_b_mean": float(nb.mean()),
+            "motions": int(len(d))}
 
 
 # timestamp association --------------------------------------------------------------------------

@@ -300,3 +300,53 @@ def test_motion_nees_is_chi2_6_for_errors_drawn_from_the_covariance():
     ne = motion_nees(gt, est, covs)
     assert abs(ne.mean() - 6) < 0.3 and abs(np.mean(ne < CHI2_6_95) - 0.95) < 0.015
     assert abs(motion_nees(gt, est, covs / 4).mean() / ne.mean() - 4) < 1e-6
+
+
+def test_error_split_separates_the_ground_truths_own_error():
+    """Monte-Carlo with a noisy ground truth: true motions, a ground truth perturbed by its own
+    error g ~ N(0, C_g) and two estimates perturbed by independent u_a ~ N(0, C_a), u_b ~ N(0, C_b)
+    (rotvec_left). Closed forms: the common part is sqrt(diag C_g), the difference's NEES has
+    mean 6 and its rms is sqrt(diag(C_a + C_b)), and the NEES of an estimate against the ground
+    truth has mean 6 + tr(C_a^-1 C_g): the ground truth's noise inflates it, not the estimate's
+    covariance."""
+    from scipy.spatial.transform import Rotation
+    from emse3_cli.evaluation import error_split
+    rng = np.random.default_rng(5)
+    n = 3000
+
+    def cov(scale):
+        L = np.diag(scale)
+        A = rng.normal(size=(6, 6)) * 0.2 + np.eye(6)
+        return (L @ A) @ (L @ A).T
+
+    Cg, Ca, Cb = (cov([4e-3, 3e-3, 2e-3, 2e-4, 1e-4, 2e-4]),
+                  cov([1e-3, 1e-3, 2e-3, 5e-5, 6e-5, 7e-5]), cov([1.5e-3, 1e-3, 3e-3, 4e-5, 5e-5, 9e-5]))
+
+    def perturbed(M, C):
+        e = np.linalg.cholesky(C) @ rng.normal(size=6)
+        out = np.eye(4)
+        out[:3, :3] = Rotation.from_rotvec(e[3:]).as_matrix() @ M[:3, :3]
+        out[:3, 3] = M[:3, 3] + e[:3]
+        return out
+
+    poses = {k: np.tile(np.eye(4), (n + 1, 1, 1)) for k in ("gt", "a", "b")}
+    for k in range(1, n + 1):
+        M = np.eye(4)
+        M[:3, :3] = Rotation.from_rotvec(rng.normal(size=3) * 0.01).as_matrix()
+        M[:3, 3] = [0.0, 0.0, 1.0] + rng.normal(size=3) * 0.05
+        for name, C in (("gt", Cg), ("a", Ca), ("b", Cb)):
+            poses[name][k] = poses[name][k - 1] @ perturbed(M, C)
+    ca, cb = np.tile(Ca, (n + 1, 1, 1)), np.tile(Cb, (n + 1, 1, 1))
+    r = error_split(poses["gt"], poses["a"], poses["b"], ca, cb)
+    assert r["motions"] == n
+    np.testing.assert_allclose(r["common"], np.sqrt(np.diag(Cg)), rtol=0.06)
+    np.testing.assert_allclose(r["rms_diff"], np.sqrt(np.diag(Ca + Cb)), rtol=0.05)
+    np.testing.assert_allclose(r["sigma_diff"], np.sqrt(np.diag(Ca + Cb)), rtol=1e-9)
+    assert abs(r["nees_diff_mean"] - 6) < 0.3
+    expect_a = 6 + np.trace(np.linalg.solve(Ca, Cg))
+    assert abs(r["nees_a_mean"] / expect_a - 1) < 0.06 and expect_a > 50
+    # a clean ground truth: nothing is common, the NEES against it is the difference's
+    r0 = error_split(poses["a"], poses["a"], poses["b"], ca, cb, from_frame=10)
+    assert r0["motions"] == n - 10 and np.all(r0["common"] == 0) and r0["nees_a_mean"] == 0
+    with pytest.raises(ValueError, match="at least 2 motions"):
+        error_split(poses["gt"], poses["a"], poses["b"], ca, cb, from_frame=n - 1)
