@@ -29,7 +29,7 @@ and prints the end-point errors.
 
 Usage::
 
-    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk,sift-half]]
+    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk,sift-half,sift-lk-half]]
                                 [--baseline main] [--accuracy] [--render DIR] [--json F]
                                 [--no-bytecode-cache]
 """
@@ -52,9 +52,12 @@ REPO = Path(__file__).resolve().parents[1]
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select", "total")
 #: mode -> the config of `emse3 run` ("--fast" or a YAML written into the run's folder):
 #: "sift-lk" is the left-only SIFT of issue 11 (``matcher.stereo_search: lk``, from a1f62f5 on),
-#: "sift-half" SIFT with no octave finer than the image (``matcher.sift_detect_scale``)
+#: "sift-half" SIFT with no octave finer than the image (``matcher.sift_detect_scale``),
+#: "sift-lk-half" both
 MODE_YAML = {"sift-lk": "matcher:\n  stereo_search: lk\n",
-             "sift-half": "matcher:\n  sift_detect_scale: 0.5\n  sift_contrast_threshold: 0.02\n"}
+             "sift-half": "matcher:\n  sift_detect_scale: 0.5\n  sift_contrast_threshold: 0.02\n",
+             "sift-lk-half": "matcher:\n  stereo_search: lk\n  sift_detect_scale: 0.5\n"
+                             "  sift_contrast_threshold: 0.02\n"}
 MODES = {"sift": [], "fast": ["--fast"],
          **{m: ["--config", f"{{tmp}}/{m}.yaml"] for m in MODE_YAML}}
 
