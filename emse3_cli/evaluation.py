@@ -26,8 +26,8 @@ __all__ = [
     "KITTI_LENGTHS_M", "KITTI_STEP_FRAMES",
     "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
     "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
-    "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees", "motion_errors", "error_split",
-    "CHI2_6_95",
+    "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees",
+    "motion_errors", "error_split", "CHI2_6_95",
 ]
 
 #: chi2(6) 95 % quantile: an honest 6-dof covariance has 95 % of its NEES values below it

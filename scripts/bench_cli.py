@@ -29,7 +29,8 @@ and prints the end-point errors.
 
 Usage::
 
-    python scripts/bench_cli.py [--rounds 5] [--frames 51] [--modes sift,fast[,sift-lk,sift-half,sift-lk-half]]
+    python scripts/bench_cli.py [--rounds 5] [--frames 51]
+        [--modes sift,fast[,sift-lk,sift-half,sift-lk-half]]
                                 [--baseline main] [--accuracy] [--render DIR] [--json F]
                                 [--no-bytecode-cache]
 """

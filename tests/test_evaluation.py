@@ -319,8 +319,9 @@ def test_error_split_separates_the_ground_truths_own_error():
         A = rng.normal(size=(6, 6)) * 0.2 + np.eye(6)
         return (L @ A) @ (L @ A).T
 
-    Cg, Ca, Cb = (cov([4e-3, 3e-3, 2e-3, 2e-4, 1e-4, 2e-4]),
-                  cov([1e-3, 1e-3, 2e-3, 5e-5, 6e-5, 7e-5]), cov([1.5e-3, 1e-3, 3e-3, 4e-5, 5e-5, 9e-5]))
+    Cg = cov([4e-3, 3e-3, 2e-3, 2e-4, 1e-4, 2e-4])
+    Ca = cov([1e-3, 1e-3, 2e-3, 5e-5, 6e-5, 7e-5])
+    Cb = cov([1.5e-3, 1e-3, 3e-3, 4e-5, 5e-5, 9e-5])
 
     def perturbed(M, C):
         e = np.linalg.cholesky(C) @ rng.normal(size=6)
