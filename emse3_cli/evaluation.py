@@ -470,9 +470,13 @@ def motion_nees(gt, est, motion_covs) -> np.ndarray:
     out = np.full(len(e), np.nan)
     for_solve = np.linalg.matrix_rank(C) == 6
     if np.any(for_solve):
-        x = np.linalg.solve(C[for_solve], e[for_solve][..., None])[..., 0]
-        out[for_solve] = np.einsum("ij,ij->i", e[for_solve], x)
+        out[for_solve] = _nees(e[for_solve], C[for_solve])
     return out
+
+
+def _nees(e: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """``e_i^T C_i^-1 e_i`` for errors (n, 6) and covariances (n, 6, 6), (n,)."""
+    return np.einsum("ni,ni->n", e, np.linalg.solve(C, e[..., None])[..., 0])
 
 
 def error_split(gt, est_a, est_b, covs_a, covs_b, from_frame: int = 0) -> dict:
@@ -513,19 +517,17 @@ def error_split(gt, est_a, est_b, covs_a, covs_b, from_frame: int = 0) -> dict:
         raise ValueError(f"error_split needs at least 2 motions from frame {from_frame}, "
                          f"got {len(d)}")
     Cd = Ca + Cb
-    nd = np.einsum("ni,ni->n", d, np.linalg.solve(Cd, d[..., None])[..., 0])
-    na = np.einsum("ni,ni->n", ea, np.linalg.solve(Ca, ea[..., None])[..., 0])
-    nb = np.einsum("ni,ni->n", eb, np.linalg.solve(Cb, eb[..., None])[..., 0])
-    rms = lambda x: np.sqrt(np.mean(x * x, axis=0))
+    nd = _nees(d, Cd)
+    rms_a, rms_b = (np.sqrt(np.mean(e * e, axis=0)) for e in (ea, eb))
     prod = np.mean(ea * eb, axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = prod / (rms(ea) * rms(eb))
-    return {"rms_a": rms(ea), "rms_b": rms(eb), "rms_diff": rms(d),
+        corr = prod / (rms_a * rms_b)
+    return {"rms_a": rms_a, "rms_b": rms_b, "rms_diff": np.sqrt(np.mean(d * d, axis=0)),
             "sigma_diff": np.sqrt(np.mean(np.einsum("nii->ni", Cd), axis=0)),
             "common": np.sqrt(np.maximum(prod, 0.0)), "corr": corr,
             "nees_diff_mean": float(nd.mean()), "nees_diff_median": float(np.median(nd)),
-            "nees_a_mean": float(na.mean()), "nees_b_mean": float(nb.mean()),
-            "motions": int(len(d))}
+            "nees_a_mean": float(_nees(ea, Ca).mean()),
+            "nees_b_mean": float(_nees(eb, Cb).mean()), "motions": int(len(d))}
 
 
 # timestamp association --------------------------------------------------------------------------

@@ -216,7 +216,7 @@ def _heiv_step(q, x, y, cx, cy, A_row):
     """
     M, k = x.shape[:2]
     R = Q.q_to_matrix(q)
-    Sinv = inv3(cy + _rot_cov(R, cx))  # Σ_i^-1 (M, k, 3, 3), exactly symmetric
+    _, Sinv = _residual_info(R, x, y, cx, cy)  # Σ_i^-1 (M, k, 3, 3), exactly symmetric
     B = Q.right_matrix(q)[..., :, 1:]  # (M, 4, 3): pure vector -> (v ⊗ q)
     Bt = np.swapaxes(B, -1, -2)  # (M, 3, 4)
     F = np.ascontiguousarray((Bt @ A_row).reshape(M, 3, k, 4).transpose(0, 2, 1, 3))  # B^T A_i

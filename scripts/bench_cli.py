@@ -31,8 +31,7 @@ Usage::
 
     python scripts/bench_cli.py [--rounds 5] [--frames 51]
         [--modes sift,fast[,sift-lk,sift-half,sift-lk-half]]
-                                [--baseline main] [--accuracy] [--render DIR] [--json F]
-                                [--no-bytecode-cache]
+        [--baseline main] [--accuracy] [--render DIR] [--json F] [--no-bytecode-cache]
 """
 from __future__ import annotations
 
@@ -55,10 +54,10 @@ STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select", "tota
 #: "sift-lk" is the left-only SIFT of issue 11 (``matcher.stereo_search: lk``, from a1f62f5 on),
 #: "sift-half" SIFT with no octave finer than the image (``matcher.sift_detect_scale``),
 #: "sift-lk-half" both
-MODE_YAML = {"sift-lk": "matcher:\n  stereo_search: lk\n",
-             "sift-half": "matcher:\n  sift_detect_scale: 0.5\n  sift_contrast_threshold: 0.02\n",
-             "sift-lk-half": "matcher:\n  stereo_search: lk\n  sift_detect_scale: 0.5\n"
-                             "  sift_contrast_threshold: 0.02\n"}
+_LK = "  stereo_search: lk\n"
+_HALF = "  sift_detect_scale: 0.5\n  sift_contrast_threshold: 0.02\n"
+MODE_YAML = {"sift-lk": "matcher:\n" + _LK, "sift-half": "matcher:\n" + _HALF,
+             "sift-lk-half": "matcher:\n" + _LK + _HALF}
 MODES = {"sift": [], "fast": ["--fast"],
          **{m: ["--config", f"{{tmp}}/{m}.yaml"] for m in MODE_YAML}}
 
