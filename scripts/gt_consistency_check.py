@@ -21,6 +21,7 @@ import argparse
 
 import numpy as np
 
+from emse3_cli.errors import UserError
 from emse3_cli.evaluation import error_split
 from emse3_cli.io.run_folder import read_run_folder
 from emse3_cli.io.sequences import open_sequence
@@ -37,13 +38,22 @@ def main() -> None:
                     help="only motions between frames >= this one (KITTI 06: 12, where its "
                          "ground truth stops being interpolated)")
     args = ap.parse_args()
-    seq = open_sequence(args.sequence)
+    try:
+        seq = open_sequence(args.sequence)
+        a, b = read_run_folder(args.run_a), read_run_folder(args.run_b)
+    except UserError as e:                       # a wrong path: one line, no traceback
+        raise SystemExit(f"gt_consistency_check: error: {e}") from None
     if seq.gt_poses is None:
-        raise SystemExit(f"{args.sequence}: no ground truth")
-    a, b = read_run_folder(args.run_a), read_run_folder(args.run_b)
-    n = min(len(a.poses), len(b.poses), len(seq.gt_poses))
-    r = error_split(seq.gt_poses[:n], a.poses[:n], b.poses[:n], a.motion_covs[:n],
-                    b.motion_covs[:n], args.from_frame)
+        raise SystemExit(f"{args.sequence}: no ground truth (give a sequence with one)")
+    if not len(a.poses) == len(b.poses) == len(seq.gt_poses):
+        raise SystemExit(f"{args.run_a}, {args.run_b} and {args.sequence}: {len(a.poses)}, "
+                         f"{len(b.poses)} and {len(seq.gt_poses)} frames (run both on the whole "
+                         "sequence)")
+    try:
+        r = error_split(seq.gt_poses, a.poses, b.poses, a.motion_covs, b.motion_covs,
+                        args.from_frame)
+    except ValueError as e:
+        raise SystemExit(f"gt_consistency_check: error: {e} (lower --from-frame)") from None
     print(f"# {seq.name}: {r['motions']} motions from frame {args.from_frame}; "
           f"A = {args.run_a}, B = {args.run_b}")
     print(f"# {'axis':4s} {'A-GT rms':>10s} {'B-GT rms':>10s} {'A-B rms':>10s} "
