@@ -41,7 +41,7 @@ from .offset import OffsetEstimator, add_disparity_variance, apply_disparity_off
 from .peers import pnp_estimate
 from .run_config import RunConfig
 from .select import Prior, run_selector
-from .stereo import landmarks_from_matches
+from .stereo import band_loss, landmarks_from_matches, vertical_disparity
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate, StereoCalib
 
@@ -79,6 +79,8 @@ class FrameRecord:
     disparity_offset_px : float   the disparity offset applied to this frame's quads, px
     disparity_offset_sigma_px : float   its standard deviation (OffsetEstimator.sigma), px
     disparity_offset_converged : bool   the offset estimate had converged (OffsetEstimator)
+    stereo_dy_px, stereo_dy_spread_px : float   median and robust spread of y_l - y_r over this
+        frame's stereo matches, px (:func:`emse3_cli.stereo.vertical_disparity`; nan: too few)
     """
 
     index: int
@@ -103,6 +105,8 @@ class FrameRecord:
     disparity_offset_px: float = 0.0
     disparity_offset_sigma_px: float = 0.0
     disparity_offset_converged: bool = False
+    stereo_dy_px: float = float("nan")
+    stereo_dy_spread_px: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -605,7 +609,9 @@ def run_trackers(seq, configs: list[RunConfig],
                     nxt = pool.submit(front, k + 1)
             else:
                 feat, t["load"], t["extract"] = front(k)
-            counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat))
+            dy, dy_spread = vertical_disparity(feat.obs)
+            counts = dict(n_left=feat.n_left, n_right=feat.n_right, n_stereo=len(feat),
+                          stereo_dy_px=dy, stereo_dy_spread_px=dy_spread)
             ts = float(seq.timestamps[k])
             if k == 0:
                 now = time.perf_counter()
@@ -696,6 +702,21 @@ def results_from_state(seq, configs: list[RunConfig], state: PassState) -> list[
     return _results(trackers, seq.timestamps, state.wall_s, state.front_ms)
 
 
+def rectification_summary(frames, band_px: float) -> dict:
+    """report.json's ``rectification``: the vertical disparity y_l - y_r of the stereo matches
+    (:func:`emse3_cli.stereo.vertical_disparity`), the median over frames of each frame's median
+    and spread (px), and the share of true matches the epipolar band ``band_px`` loses at those
+    (:func:`emse3_cli.stereo.band_loss`). None figures when no frame had enough matches."""
+    dy = np.array([f.stereo_dy_px for f in frames], dtype=float)
+    sp = np.array([f.stereo_dy_spread_px for f in frames], dtype=float)
+    ok = np.isfinite(dy) & np.isfinite(sp)
+    med = float(np.median(dy[ok])) if ok.any() else None
+    spread = float(np.median(sp[ok])) if ok.any() else None
+    return {"vertical_disparity_px": med, "vertical_disparity_spread_px": spread,
+            "epipolar_band_px": float(band_px), "frames": int(ok.sum()),
+            "band_loss_share": band_loss(med, spread, band_px) if ok.any() else None}
+
+
 def build_report(result: RunResult, seq=None) -> dict:
     """The figures of ``report.json`` (JSON-serialisable; undefined figures are None).
 
@@ -740,6 +761,7 @@ def build_report(result: RunResult, seq=None) -> dict:
         "disparity_offset_estimated": result.config.estimate_disparity_offset,
         "median_inliers": float(np.median([f.n_inliers for f in frames[1:]])) if len(frames) > 1
         else 0.0,
+        "rectification": rectification_summary(frames, result.config.matcher.epipolar_band_px),
         "gt": None,
     }
     if seq is not None:

@@ -5,6 +5,8 @@ in metres in the left camera frame (x right, y down, z forward). Everything is b
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .geometry import SE3
@@ -12,6 +14,7 @@ from .geometry.covariance import inv3
 from .types import ImageNoise, Landmarks, Matches, StereoCalib
 
 __all__ = ["triangulate", "triangulation_jacobian", "triangulation_bias", "project",
+           "vertical_disparity", "band_loss",
            "landmarks_from_matches", "landmarks_from_observations", "covariances_at_fused_points"]
 
 
@@ -126,6 +129,40 @@ def project(points: np.ndarray, calib: StereoCalib) -> np.ndarray:
     yl = calib.f * y / z + calib.cy
     xr = calib.f * (x - calib.baseline) / z + calib.cx
     return np.stack([xl, yl, xr, yl], -1)
+
+
+def vertical_disparity(obs: np.ndarray, min_matches: int = 8) -> tuple[float, float]:
+    """The rectification residual of one frame's stereo matches [ours]: median and robust
+    spread of ``y_l - y_r``, px.
+
+    In a rectified pair a point lies on the same row in both images, so eq. 15 reads y from the
+    left image only and the matcher accepts ``|y_l - y_r|`` up to ``epipolar_band_px``. What the
+    matches show beyond the features' own noise is the calibration's: a constant (a vertical
+    offset of the right camera) or a pattern over the image (KITTI 06: up to ~1 px in the image
+    corners, README). The detectors measure y_r independently of y_l (SIFT and ORB detect on
+    both images, LK tracks in 2-D), so the figure is the images' own.
+
+    obs : array, shape (N, 4)   (x_l, y_l, x_r, y_r), px
+    Returns (median, 1.4826 * median absolute deviation) px; (nan, nan) with fewer than
+    ``min_matches`` matches.
+    """
+    o = np.asarray(obs, dtype=float)
+    if len(o) < min_matches:
+        return float("nan"), float("nan")
+    dy = o[:, 1] - o[:, 3]
+    med = float(np.median(dy))
+    return med, float(1.4826 * np.median(np.abs(dy - med)))
+
+
+def band_loss(median_px: float, spread_px: float, band_px: float) -> float:
+    """Share of true stereo matches outside the epipolar band ``|y_l - y_r| <= band_px`` when
+    ``y_l - y_r`` is Gaussian with this median and spread (:func:`vertical_disparity`), in [0, 1];
+    nan when either is undefined. The matches that are seen are the ones inside the band, so a
+    large loss is understated, never invented."""
+    if not (np.isfinite(median_px) and np.isfinite(spread_px)):
+        return float("nan")
+    s = max(float(spread_px), 1e-9) * math.sqrt(2.0)
+    return 0.5 * (math.erfc((band_px - median_px) / s) + math.erfc((band_px + median_px) / s))
 
 
 def landmarks_from_observations(obs_prev: np.ndarray, cov_prev: np.ndarray, obs_curr: np.ndarray,

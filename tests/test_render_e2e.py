@@ -38,6 +38,9 @@ def test_run_on_a_rendered_folder_follows_the_exact_ground_truth(clip, tmp_path)
     assert g is not None and g["source"].endswith("groundtruth_kitti.txt")
     assert g["gt_distance_m"] > 3.0
     assert g["end_point_error_pct"] < 1.0           # exact ground truth, no calibration error
+    r = rep["rectification"]                        # rendered exactly rectified
+    assert abs(r["vertical_disparity_px"]) < 0.03 and r["vertical_disparity_spread_px"] < 0.25
+    assert r["band_loss_share"] < 1e-3 and r["frames"] == rep["frames"]
     assert g["rpe_rot_rmse_deg"] < 0.05
     assert abs(rep["disparity_offset_px"]) < 0.1    # no bias was injected
 
@@ -105,6 +108,29 @@ def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     assert abs(err) < 0.05, rep["disparity_offset_px"]
     assert 0 < rep["disparity_offset_sigma_px"] < 0.15
     assert abs(err / rep["disparity_offset_sigma_px"]) < 2.0
+
+
+@pytest.mark.parametrize("vbias", [0.8, 2.5])
+def test_a_vertical_rectification_error_is_measured_and_warned_about(tmp_path, vbias):
+    """The right image shifted down by vbias px (a rectification error the calibration does not
+    hold): report.json's rectification gives y_l - y_r = -vbias at 0.8 px, without a warning;
+    at 2.5 px, beyond the 2 px epipolar band, the few matches left sit at its edge and `emse3
+    run` says why in one line, naming the calibration file."""
+    out = tmp_path / "vbias"
+    cfg = replace(preset("demo"), frames=4)
+    render_sequence(replace(cfg, camera=replace(cfg.camera, vertical_bias_px=vbias)), out,
+                    workers=2)
+    res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run")])
+    # at 2.5 px too few stereo matches are left to estimate (bridged frames: exit code 1)
+    assert res.exit_code in ((0,) if vbias < 1.0 else (0, 1)), res.output
+    r = json.loads((tmp_path / "run" / "report.json").read_text())["rectification"]
+    warned = [ln for ln in res.output.splitlines() if "off the rectified row" in ln]
+    if vbias < 1.0:
+        assert abs(r["vertical_disparity_px"] + vbias) < 0.05, r
+        assert r["band_loss_share"] < 0.01 and not warned
+    else:               # the matches seen are those inside the band: the median is truncated
+        assert -2.0 <= r["vertical_disparity_px"] < -1.5, r
+        assert len(warned) == 1 and "calib.yaml" in warned[0] and "epipolar_band_px" in warned[0]
 
 
 def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:

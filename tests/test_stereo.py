@@ -103,3 +103,32 @@ def test_closed_form_covariance_equals_the_jacobian_product():
     _, got = triangulate(obs, c, KITTI)
     scale = np.abs(ref).max(axis=(1, 2), keepdims=True)
     np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-12)
+
+
+def test_vertical_disparity_recovers_a_row_offset_and_its_spread_against_outliers():
+    """Median and 1.4826 MAD of y_l - y_r: a known offset and Gaussian spread are recovered
+    with 10 % of the matches replaced by gross outliers; too few matches give nan."""
+    from emse3_cli.stereo import vertical_disparity
+    rng = np.random.default_rng(3)
+    n = 4000
+    obs = np.column_stack([rng.uniform(0, 600, n), rng.uniform(0, 400, n),
+                           rng.uniform(0, 600, n), np.zeros(n)])
+    obs[:, 3] = obs[:, 1] + 0.7 + rng.normal(0.0, 0.25, n)     # y_l - y_r = -0.7 +- 0.25
+    bad = rng.random(n) < 0.1
+    obs[bad, 3] = obs[bad, 1] + rng.uniform(-2, 2, bad.sum())
+    med, spread = vertical_disparity(obs)
+    assert abs(med - (-0.7)) < 0.02
+    assert abs(spread - 0.25) < 0.03
+    assert all(np.isnan(vertical_disparity(obs[:7])))
+
+
+def test_band_loss_is_the_gaussian_tail_outside_the_band():
+    """band_loss against scipy's normal distribution (an independent implementation)."""
+    from scipy.stats import norm
+
+    from emse3_cli.stereo import band_loss
+    for m, s, band in [(0.0, 0.5, 2.0), (0.16, 0.5, 2.0), (-1.9, 0.1, 2.0), (1.2, 0.8, 2.0),
+                       (0.0, 1e-4, 2.0)]:
+        ref = norm.cdf(-band, m, s) + norm.sf(band, m, s)
+        assert abs(band_loss(m, s, band) - ref) < 1e-12, (m, s, band)
+    assert np.isnan(band_loss(float("nan"), 0.3, 2.0))

@@ -70,6 +70,10 @@ def _summary_table(rep: dict) -> Table:
     t.add_row("loop closure error", f"{rep['loop_closure_error_m']:.3f} m "
                                     f"({f(rep['loop_closure_error_pct'], '.2f')} %)")
     t.add_row("speed", f"{rep['fps']:.2f} frames/s")
+    r = rep.get("rectification") or {}
+    if r.get("vertical_disparity_px") is not None:
+        t.add_row("vertical disparity y_l - y_r", f"{r['vertical_disparity_px']:+.2f} px "
+                  f"(spread {r['vertical_disparity_spread_px']:.2f} px)")
     g = rep.get("gt")
     if g:
         t.add_section()
@@ -81,6 +85,29 @@ def _summary_table(rep: dict) -> Table:
         t.add_row("KITTI t_err / r_err", f"{f(g['kitti_t_err_pct'], '.3f')} % / "
                                          f"{f(g['kitti_r_err_deg_per_100m'], '.4f')} deg/100m")
     return t
+
+
+#: report.json's rectification band_loss_share above which ``emse3 run`` warns
+RECTIFICATION_WARN_SHARE = 0.05
+
+
+def rectification_warning(rect: dict | None, calib_source) -> str | None:
+    """The one-line warning for a stereo pair whose matches sit off the rectified row
+    (report.json's ``rectification``), else None: when the epipolar band loses more than
+    :data:`RECTIFICATION_WARN_SHARE` of the true matches at the measured median and spread, or
+    when the median is beyond half the band. The second catches offsets near or beyond the
+    band, where only the matches inside it are seen and the loss they imply is understated."""
+    if not rect or rect.get("vertical_disparity_px") is None:
+        return None
+    med, band = rect["vertical_disparity_px"], rect["epipolar_band_px"]
+    loss = rect["band_loss_share"]
+    if loss <= RECTIFICATION_WARN_SHARE and abs(med) <= band / 2:
+        return None
+    return (f"the stereo matches lie {med:+.2f} px off the rectified row (y_l - y_r; spread "
+            f"{rect['vertical_disparity_spread_px']:.2f} px) in a {band:g} px epipolar band, "
+            f"which then loses at least {100 * loss:.0f} % of the true matches: check the "
+            f"rectification of the calibration ({shown(calib_source)}) or widen "
+            "matcher.epipolar_band_px")
 
 
 def effective_config_path(config_path: str | None, fast: bool) -> str | None:
@@ -428,6 +455,10 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                       f"max_bridged_share {cfg.max_bridged_share:g}: this trajectory is mostly "
                       "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
             err.rule(style="red")
+    w = rectification_warning(reps[0].get("rectification") if reps else None, seq.calib_source)
+    if w is not None:     # the same stereo matches for every config of the pass: warn once
+        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
+                  soft_wrap=True)
     return reps
 
 

@@ -38,6 +38,9 @@ class CameraConfig:
     disparity_bias_px: float = 0.0  # px, the right image is shifted right by this: every
     #                                 measured disparity is this much smaller than the true one
     #                                 (a calibration error; ``emse3 run`` should estimate +this)
+    vertical_bias_px: float = 0.0   # px, the right image is shifted down by this: every stereo
+    #                                 match has y_l - y_r = -this (a rectification error;
+    #                                 ``emse3 run`` reports it in report.json's ``rectification``)
 
     def __post_init__(self) -> None:
         if self.width < 32 or self.height < 32:

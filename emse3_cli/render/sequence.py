@@ -60,7 +60,9 @@ class Renderer:
         cy = (cam.height - 1) / 2 if cam.cy is None else cam.cy
         self.K = Intrinsics(cam.f, cx, cy, cam.width, cam.height)
         # the right camera: same intrinsics, principal point shifted by the disparity bias
-        self.K_right = Intrinsics(cam.f, cx + cam.disparity_bias_px, cy, cam.width, cam.height)
+        # (x) and the vertical bias (y)
+        self.K_right = Intrinsics(cam.f, cx + cam.disparity_bias_px, cy + cam.vertical_bias_px,
+                                  cam.width, cam.height)
         n_all = len(self.scene.drive.t)
         self.n = n_all if cfg.frames is None else min(cfg.frames, n_all)
         self.noise = NoiseBank(cfg.seed)
@@ -289,7 +291,9 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
              "width": cam.width, "height": cam.height, "rate_hz": cfg.drive.rate_hz}
     head = ("# emse3 render: rectified stereo calibration (px, m, Hz). The nominal calibration:\n"
             f"# the images carry a disparity bias of {cam.disparity_bias_px} px "
-            "(right image shifted right) that this file does not.\n")
+            "(right image shifted right) that this file does not.\n"
+            + (f"# The right image is also shifted down by {cam.vertical_bias_px} px "
+               "(a rectification error).\n" if cam.vertical_bias_px else ""))
     atomic_write_bytes(out / "calib.yaml", (head + yaml.safe_dump(calib, sort_keys=False)).encode())
     poses = r.poses
     write_ground_truth(out, poses, cfg.drive.rate_hz)
