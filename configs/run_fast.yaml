@@ -91,6 +91,9 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   klt_temporal_levels: null  # 1, klt: LK pyramid levels of the t-1 -> t track; null = as stereo
   klt_lk_iterations: 30      # 1, klt: LK iterations per pyramid level at most
   klt_lk_epsilon_px: 0.01    # px, klt: LK stops when an update is smaller than this
+  klt_continue_tracks: false  # klt: frame t's points for the next match are its tracked points
+                             # plus fresh corners away from them (tracks go on over frames: less
+                             # drift, a little more per-frame error; README); false: fresh only
   parallel_detect: true      # detect left and right in two threads
   stereo_search: descriptors  # sift/orb: right point by "descriptors" (detected on both
                              # images, mutual best) or "lk" (SIFT on the left only, LK along

@@ -36,7 +36,7 @@ import numpy as np
 
 from .geometry import SE3, convert_cov
 from .hypotheses import draw_minimal_sets, fit_hypotheses
-from .matcher import FrameFeatures, Prediction, extract_frame, match_frames
+from .matcher import FrameFeatures, Prediction, carry_forward, extract_frame, match_frames
 from .offset import OffsetEstimator, add_disparity_variance, apply_disparity_offset
 from .peers import pnp_estimate
 from .run_config import RunConfig
@@ -642,8 +642,8 @@ def run_trackers(seq, configs: list[RunConfig],
                 if on_frame is not None:
                     on_frame(i, rec)
             tk = time.perf_counter()
-            prev_feat = feat
-            boundary(k, feat)
+            prev_feat = carry_forward(feat, raw_matches, mc)   # feat, or tracks going on
+            boundary(k, prev_feat)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)

@@ -113,3 +113,47 @@ def test_predicted_tracks_agree_with_the_ground_truth(kitti012):
     # and the tracks found from the prediction are the ones found from the t-1 positions
     common = {tuple(np.round(r, 6)) for r in plain.prev} & {tuple(np.round(r, 6)) for r in pred.prev}
     assert len(common) >= 0.9 * len(plain)
+
+
+@pytest.fixture(scope="module")
+def demo3(tmp_path_factory):
+    """Three rendered frames of the demo loop and their KLT features."""
+    from conftest import render_demo_clip
+    seq = open_sequence(render_demo_clip(tmp_path_factory, 3))
+    cfg = MatcherConfig(detector="klt")
+    return cfg, [extract_frame(*seq.load(i), seq.calib, cfg) for i in range(3)]
+
+
+def test_continued_tracks_come_first_with_fresh_corners_only_away_from_them(demo3):
+    """continue_tracks: the tracked points of t (their observations and covariances at t) lead,
+    bucketed with the cap; a fresh corner is kept only away from every tracked point; the next
+    match then follows the same points on, and carry_forward without the option is the
+    identity."""
+    from dataclasses import replace
+
+    from emse3_cli.features import carry_forward
+    from emse3_cli.features.klt import continue_tracks
+    cfg, (f0, f1, f2) = demo3
+    m = match_frames(f0, f1, cfg)
+    c = continue_tracks(f1, m, cfg)
+    assert carry_forward(f1, m, cfg) is f1
+    assert carry_forward(f1, m, replace(cfg, klt_continue_tracks=True)).obs.tobytes() \
+        == c.obs.tobytes()
+    tr = {tuple(r): i for i, r in enumerate(np.asarray(m.curr))}
+    is_track = np.array([tuple(r) in tr for r in c.obs])
+    n_t = int(is_track.sum())
+    assert n_t >= 0.9 * len(m) and len(m) >= 100, (n_t, len(m))   # the cap drops a few at most
+    assert is_track[:n_t].all()                                      # tracks lead
+    for i in np.flatnonzero(is_track):                               # covariances carried along
+        assert np.array_equal(c.cov[i], m.cov_curr[tr[tuple(c.obs[i])]])
+    fresh = c.obs[~is_track]
+    assert len(fresh) > 0
+    d = np.linalg.norm(fresh[:, None, :2] - np.asarray(m.curr)[None, :, :2], axis=2).min(axis=1)
+    assert d.min() > cfg.klt_min_distance_px - 1.5, d.min()          # integer-pixel mask
+    cell = np.floor(c.obs[:, :2] / cfg.klt_bucket_px).astype(int)
+    _, counts = np.unique(cell, axis=0, return_counts=True)
+    assert counts.max() <= cfg.klt_bucket_max
+    nxt = match_frames(c, f2, cfg)
+    went_on = np.mean([tuple(r) in tr for r in nxt.prev])
+    assert went_on > 0.6, went_on                                    # the same points, on
+    assert not any(tuple(r) in tr for r in match_frames(f1, f2, cfg).prev)   # fresh ones only

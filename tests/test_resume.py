@@ -304,3 +304,20 @@ def test_compare_interrupted_then_resumed_equals_an_uninterrupted_compare(
     assert (out / "so3_ellipsoid.png").exists() and not (out / "resume.pkl").exists()
     res = invoke("compare", "--resume", out)
     assert res.exit_code == 0 and "nothing to resume" in res.output
+
+
+def test_resume_with_continued_klt_tracks_equals_the_uninterrupted_run(clip, tmp_path,
+                                                                       monkeypatch):
+    """With klt_continue_tracks the next frame matches from the carried points, which the
+    checkpoint must hold: an interrupt at frame 5 and --resume end with the same poses."""
+    cfg = tmp_path / "ct.yaml"
+    cfg.write_text("matcher:\n  detector: klt\n  klt_continue_tracks: true\n")
+    ref = tmp_path / "ref"
+    assert invoke("run", clip, "--config", cfg, "--out", ref).exit_code == 0
+    out = tmp_path / "run"
+    _signal_in_process_at(monkeypatch, 5, signal.SIGINT)
+    assert invoke("run", clip, "--config", cfg, "--out", out).exit_code == 130
+    monkeypatch.undo()
+    res = invoke("run", "--resume", out)
+    assert res.exit_code == 0, res.output
+    assert_same_as_reference(out, ref)

@@ -31,10 +31,10 @@ from ..types import Matches, StereoCalib
 from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _grey
 from .covariance import grammian_at, grammian_covariance, sample_grammian, structure_tensor
 from .descriptors import extract_descriptors, match_descriptors
-from .klt import KltTrack, extract_klt, match_klt
+from .klt import KltTrack, continue_tracks, extract_klt, match_klt
 from .subpixel import refine_disparity
 
-__all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames",
+__all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames", "carry_forward",
            "structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance", "refine_disparity",
            "DETECTORS", "KINDS", "FeatureKind", "KltTrack", "Prediction"]
 
@@ -126,3 +126,13 @@ def match_frames(prev: FrameFeatures, curr: FrameFeatures,
     empty = Matches(np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
                     np.zeros((0, 2, 2, 2)))
     return KINDS[config.detector].match(prev, curr, config, empty, prediction)
+
+
+def carry_forward(curr: FrameFeatures, matches: Matches,
+                  config: MatcherConfig = MatcherConfig()) -> FrameFeatures:
+    """What frame t hands on as ``prev`` to the match t -> t+1, given its quads with t-1
+    (``matches``, from :func:`match_frames`): ``curr`` itself, or with ``klt_continue_tracks``
+    the tracked points plus fresh corners (:func:`.klt.continue_tracks`)."""
+    if config.detector == "klt" and config.klt_continue_tracks:
+        return continue_tracks(curr, matches, config)
+    return curr

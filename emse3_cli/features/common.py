@@ -81,6 +81,10 @@ class MatcherConfig:
                                          # it starts from a motion prediction (match_frames)
     klt_lk_iterations: int = 30          # 1, klt: LK iterations per pyramid level at most
     klt_lk_epsilon_px: float = 0.01      # px, klt: LK stops when an update is smaller
+    klt_continue_tracks: bool = False    # klt: frame t's points for the next match are its
+                                         # tracked points plus fresh corners away from them
+                                         # (tracks go on over frames: less drift, a little
+                                         # more per-frame error); False: fresh corners only
     parallel_detect: bool = True         # detect left and right in two threads
     stereo_search: str = "descriptors"   # sift/orb: how the right image point is found:
                                          # "descriptors" (detect on both, mutual best) |

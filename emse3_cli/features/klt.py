@@ -30,7 +30,7 @@ from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
 
 __all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left", "lk_stereo",
-           "match_gain", "track_images"]
+           "match_gain", "track_images", "continue_tracks"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,3 +304,39 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
         return empty
     return Matches(prev.obs[idx], obs, prev.cov[idx], _klt_cov(b, obs, config))
 
+
+
+def continue_tracks(curr: FrameFeatures, m: Matches, config: MatcherConfig) -> FrameFeatures:
+    """Frame t's points for the match t -> t+1 when tracks go on (``klt_continue_tracks``) [ours].
+
+    The points of t-1 tracked into t (``m.curr``, (T, 4) px, with their stereo observations and
+    eq. 18 covariances at t) come first, then frame t's own fresh corners (``curr``) that lie
+    farther than ``klt_min_distance_px`` from every tracked point (a dilated mask, no pairwise
+    distances); LIBVISO2's bucketing then keeps at most ``klt_bucket_max`` per bucket, tracks
+    first. A point seen at t-1, t and t+1 so enters both motions with the same observation at
+    t: its error there moves the two motions in opposite directions and cancels in the chained
+    pose (less drift), while each frame-to-frame motion keeps its own error. The eq. 18
+    normalisation and images of ``curr.tracking`` are kept (the tracked covariances were
+    computed with them). Returns ``curr`` itself when nothing was tracked.
+    """
+    t = np.asarray(m.curr, dtype=np.float64)
+    if len(t) == 0 or curr.tracking is None:
+        return curr
+    h, w = curr.tracking.left.shape
+    r = int(np.ceil(config.klt_min_distance_px))
+    taken = np.zeros((h, w), np.uint8)
+    taken[np.clip(np.round(t[:, 1]).astype(int), 0, h - 1),
+          np.clip(np.round(t[:, 0]).astype(int), 0, w - 1)] = 1
+    if r > 0:
+        taken = cv2.dilate(taken, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                            (2 * r + 1, 2 * r + 1)))
+    f = curr.obs
+    fresh = taken[np.clip(np.round(f[:, 1]).astype(int), 0, h - 1),
+                  np.clip(np.round(f[:, 0]).astype(int), 0, w - 1)] == 0
+    obs = np.concatenate([t, f[fresh]])
+    cov = np.concatenate([np.asarray(m.cov_curr), curr.cov[fresh]])
+    if config.klt_bucket_px is not None:
+        keep = bucket(obs[:, :2], config.klt_bucket_px, config.klt_bucket_max)
+        obs, cov = obs[keep], cov[keep]
+    return FrameFeatures(obs, cov, np.zeros((len(obs), 0), np.float32), curr.n_left,
+                         curr.n_right, curr.timings_ms, curr.tracking)
