@@ -60,8 +60,8 @@ README_TEXT = f"""# emse3 run results
   disparity_offset_sigma_px (its standard deviation: batch means over blocks of frames, 0 when
   fixed), disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
   when `estimate_disparity_offset`), stereo_dy_px and stereo_dy_spread_px (median and robust
-  spread of y_l - y_r over the frame's stereo matches: the rectification residual; nan with
-  fewer than 8 matches), time per stage in ms (load, extract, match, landmarks,
+  spread of y_l - y_r over the frame's stereo matches: the rectification residual; empty
+  with fewer than 8 matches), time per stage in ms (load, extract, match, landmarks,
   hypotheses, select incl. the offset update, total).
 - `report.json`: status (`partial` while the run goes or after an interrupt, `complete`, or
   `failed` with `error`), frames_written (rows of frames.csv the other files agree with),
@@ -112,7 +112,8 @@ def _row(rec) -> list:
             rec.n_stereo, rec.n_matches, rec.n_landmarks, rec.n_hypotheses, rec.n_inliers,
             rec.iterations, _fmt(float(rec.p_inlier)), rec.method,
             _fmt(float(rec.disparity_offset_px)), _fmt(float(rec.disparity_offset_sigma_px)),
-            _fmt(float(rec.stereo_dy_px)), _fmt(float(rec.stereo_dy_spread_px)),
+            *[_fmt(float(v)) if math.isfinite(v) else ""          # empty: too few matches
+              for v in (rec.stereo_dy_px, rec.stereo_dy_spread_px)],
             *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
                                                       "hypotheses", "select", "total")]]
 
