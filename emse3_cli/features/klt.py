@@ -305,7 +305,6 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
     return Matches(prev.obs[idx], obs, prev.cov[idx], _klt_cov(b, obs, config))
 
 
-
 def continue_tracks(curr: FrameFeatures, m: Matches, config: MatcherConfig) -> FrameFeatures:
     """Frame t's points for the match t -> t+1 when tracks go on (``klt_continue_tracks``) [ours].
 
