@@ -710,11 +710,13 @@ def rectification_summary(frames, band_px: float) -> dict:
     dy = np.array([f.stereo_dy_px for f in frames], dtype=float)
     sp = np.array([f.stereo_dy_spread_px for f in frames], dtype=float)
     ok = np.isfinite(dy) & np.isfinite(sp)
-    med = float(np.median(dy[ok])) if ok.any() else None
-    spread = float(np.median(sp[ok])) if ok.any() else None
-    return {"vertical_disparity_px": med, "vertical_disparity_spread_px": spread,
-            "epipolar_band_px": float(band_px), "frames": int(ok.sum()),
-            "band_loss_share": band_loss(med, spread, band_px) if ok.any() else None}
+    out = {"vertical_disparity_px": None, "vertical_disparity_spread_px": None,
+           "epipolar_band_px": float(band_px), "frames": int(ok.sum()), "band_loss_share": None}
+    if ok.any():
+        med, spread = float(np.median(dy[ok])), float(np.median(sp[ok]))
+        out.update(vertical_disparity_px=med, vertical_disparity_spread_px=spread,
+                   band_loss_share=band_loss(med, spread, band_px))
+    return out
 
 
 def build_report(result: RunResult, seq=None) -> dict:

@@ -110,6 +110,14 @@ def rectification_warning(rect: dict | None, calib_source) -> str | None:
             "matcher.epipolar_band_px")
 
 
+def print_rectification_warning(rep: dict, seq, err: Console) -> None:
+    """Print :func:`rectification_warning` of a run's report, if any, as one line."""
+    w = rectification_warning(rep.get("rectification"), seq.calib_source)
+    if w is not None:
+        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
+                  soft_wrap=True)
+
+
 def effective_config_path(config_path: str | None, fast: bool) -> str | None:
     """The YAML a run reads (:func:`emse3_cli.run_config.effective_config_path`)."""
     from ..run_config import effective_config_path as _effective
@@ -210,6 +218,7 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
         for rec in result.frames:
             writer.frame(rec)
         rep = _finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+        print_rectification_warning(rep, seq, err)
     except BaseException as e:
         writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
         raise
@@ -455,10 +464,8 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
                       f"max_bridged_share {cfg.max_bridged_share:g}: this trajectory is mostly "
                       "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
             err.rule(style="red")
-    w = rectification_warning(reps[0].get("rectification") if reps else None, seq.calib_source)
-    if w is not None:     # the same stereo matches for every config of the pass: warn once
-        err.print(f"emse3: warning: {w}", style="bold yellow", markup=False, highlight=False,
-                  soft_wrap=True)
+    if reps:              # the same stereo matches for every config of the pass: warn once
+        print_rectification_warning(reps[0], seq, err)
     return reps
 
 

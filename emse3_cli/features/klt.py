@@ -305,6 +305,14 @@ def match_klt(prev: FrameFeatures, curr: FrameFeatures, config: MatcherConfig,
     return Matches(prev.obs[idx], obs, prev.cov[idx], _klt_cov(b, obs, config))
 
 
+def _pixel(obs: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(row, column) index arrays of the nearest pixel of each left point (N, 4+) px, clipped to
+    the (H, W) image."""
+    h, w = shape
+    return (np.clip(np.round(obs[:, 1]).astype(int), 0, h - 1),
+            np.clip(np.round(obs[:, 0]).astype(int), 0, w - 1))
+
+
 def continue_tracks(curr: FrameFeatures, m: Matches, config: MatcherConfig) -> FrameFeatures:
     """Frame t's points for the match t -> t+1 when tracks go on (``klt_continue_tracks``) [ours].
 
@@ -321,17 +329,15 @@ def continue_tracks(curr: FrameFeatures, m: Matches, config: MatcherConfig) -> F
     t = np.asarray(m.curr, dtype=np.float64)
     if len(t) == 0 or curr.tracking is None:
         return curr
-    h, w = curr.tracking.left.shape
+    shape = curr.tracking.left.shape
     r = int(np.ceil(config.klt_min_distance_px))
-    taken = np.zeros((h, w), np.uint8)
-    taken[np.clip(np.round(t[:, 1]).astype(int), 0, h - 1),
-          np.clip(np.round(t[:, 0]).astype(int), 0, w - 1)] = 1
+    taken = np.zeros(shape, np.uint8)
+    taken[_pixel(t, shape)] = 1
     if r > 0:
         taken = cv2.dilate(taken, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                             (2 * r + 1, 2 * r + 1)))
     f = curr.obs
-    fresh = taken[np.clip(np.round(f[:, 1]).astype(int), 0, h - 1),
-                  np.clip(np.round(f[:, 0]).astype(int), 0, w - 1)] == 0
+    fresh = taken[_pixel(f, shape)] == 0
     obs = np.concatenate([t, f[fresh]])
     cov = np.concatenate([np.asarray(m.cov_curr), curr.cov[fresh]])
     if config.klt_bucket_px is not None:
