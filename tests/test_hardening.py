@@ -629,3 +629,12 @@ def test_compare_writes_everything_then_exits_1_on_a_bridged_run(tiny_seq, tmp_p
                  "--allow-bridged")
     assert res.exit_code == 0, res.output
     assert_no_nan(out)
+
+
+def test_chunked_run_warns_of_a_mostly_bridged_run_as_a_single_pass_does(tiny_seq, tmp_path):
+    """``--chunks`` (a real Dask LocalCluster) prints the same loud warning and exit code."""
+    out = tmp_path / "o"
+    res = invoke("run", tiny_seq, "--out", out, "--chunks", "2", "--workers", "1")
+    assert_refused(res, 1, str(out), "were bridged", "--allow-bridged")
+    assert "WARNING" in res.output and "mostly a guess" in res.output
+    assert json.loads((out / "report.json").read_text())["bridged_share_exceeded"] is True

@@ -110,6 +110,19 @@ def rectification_warning(rect: dict | None, calib_source) -> str | None:
             "matcher.epipolar_band_px")
 
 
+def print_bridged_warning(cfg, rep: dict, err: Console) -> None:
+    """The loud warning of a run that bridged more frames than ``cfg.max_bridged_share``."""
+    if not rep["bridged_share_exceeded"]:
+        return
+    err.rule("[bold red]WARNING[/]", style="red")
+    err.print(f"emse3: warning: {cfg.selector}: {rep['bridged_frames']} of the "
+              f"{rep['frames'] - 1} frames after the first ({100 * rep['bridged_share']:.0f} %) "
+              "were bridged with the constant-velocity prediction, more than "
+              f"max_bridged_share {cfg.max_bridged_share:g}: this trajectory is mostly "
+              "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
+    err.rule(style="red")
+
+
 def print_rectification_warning(rep: dict, seq, err: Console) -> None:
     """Print :func:`rectification_warning` of a run's report, if any, as one line."""
     w = rectification_warning(rep.get("rectification"), seq.calib_source)
@@ -218,6 +231,7 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
         for rec in result.frames:
             writer.frame(rec)
         rep = _finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+        print_bridged_warning(cfg, rep, err)
         print_rectification_warning(rep, seq, err)
     except BaseException as e:
         writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
@@ -455,15 +469,7 @@ def execute_runs(seq, cfgs: list, ods: list, err: Console, *, checkpoint_dir=Non
         raise Interrupted(stop.signum, f"{signal_name(stop.signum)} after the last frame: "
                           f"{'; '.join(shown(od.path) for od in ods)} complete")
     for cfg, rep in zip(cfgs, reps):
-        if rep["bridged_share_exceeded"]:
-            share = rep["bridged_share"]
-            err.rule("[bold red]WARNING[/]", style="red")
-            err.print(f"emse3: warning: {cfg.selector}: {rep['bridged_frames']} of the "
-                      f"{rep['frames'] - 1} frames after the first ({100 * share:.0f} %) were "
-                      "bridged with the constant-velocity prediction, more than "
-                      f"max_bridged_share {cfg.max_bridged_share:g}: this trajectory is mostly "
-                      "a guess", style="bold red", markup=False, highlight=False, soft_wrap=True)
-            err.rule(style="red")
+        print_bridged_warning(cfg, rep, err)
     if reps:              # the same stereo matches for every config of the pass: warn once
         print_rectification_warning(reps[0], seq, err)
     return reps
