@@ -59,6 +59,8 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
   ratio: 0.8                 # 1, Lowe ratio test (both directions)
   max_descriptor_distance: null  # descriptor units (SIFT L2 / ORB Hamming bits); null = detector default
   epipolar_band_px: 2.0      # px, max |y_l - y_r| of a stereo match
+  epipolar_mad_k: null       # 1, drop quads whose y_l - y_r is > k robust sigmas off the frame's median (3.5: opt-in, README); null = band only
+  epipolar_floor_px: 0.25    # px, the gate never cuts closer than this
   min_disparity_px: 0.5      # px, smallest accepted disparity
   max_disparity_px: 300.0    # px, largest accepted disparity
   subpixel: true             # ZNCC + parabola + Gauss-Newton refinement of x_r (SIFT, ORB;

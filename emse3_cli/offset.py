@@ -200,14 +200,13 @@ class OffsetEstimator:
         use = np.asarray(inliers, bool) & (disp + d - h > max(min_disparity_px, self.dmin))
         if use.sum() < 12:
             return self.value
-        m = Matches(matches.prev[use], matches.curr[use], matches.cov_prev[use],
-                    matches.cov_curr[use])
+        m = matches.subset(use)
         # a selector-independent inlier set and motion: gate at δ̂ (χ²_3 99 %), HEIV refit
         lms = landmarks_from_matches(apply_disparity_offset(m, d, 0.0), calib, bias_correction)
         gate = mahalanobis2(motion, lms) < _CHI2_3_99
         if gate.sum() < 12:
             return self.value
-        m = Matches(m.prev[gate], m.curr[gate], m.cov_prev[gate], m.cov_curr[gate])
+        m = m.subset(gate)
         fit = heiv_fit(lms.subset(gate), start=motion, max_iter=6, tol=1e-10)  # starts near J min
         xs = np.array([d - h, d, d + h])
         J = np.empty(3)

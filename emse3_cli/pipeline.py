@@ -41,7 +41,7 @@ from .offset import OffsetEstimator, add_disparity_variance, apply_disparity_off
 from .peers import pnp_estimate
 from .run_config import RunConfig
 from .select import Prior, run_selector
-from .stereo import band_loss, landmarks_from_matches, vertical_disparity
+from .stereo import band_loss, epipolar_gate, landmarks_from_matches, vertical_disparity
 from .trajectory import compose_cov
 from .types import Landmarks, Matches, MotionEstimate, StereoCalib
 
@@ -81,6 +81,8 @@ class FrameRecord:
     disparity_offset_converged : bool   the offset estimate had converged (OffsetEstimator)
     stereo_dy_px, stereo_dy_spread_px : float   median and robust spread of y_l - y_r over this
         frame's stereo matches, px (:func:`emse3_cli.stereo.vertical_disparity`; nan: too few)
+    n_epipolar_rejected : int   quads with frame k-1 dropped off their row
+        (:func:`emse3_cli.stereo.epipolar_gate`), before ``n_matches``
     """
 
     index: int
@@ -107,6 +109,7 @@ class FrameRecord:
     disparity_offset_converged: bool = False
     stereo_dy_px: float = float("nan")
     stereo_dy_spread_px: float = float("nan")
+    n_epipolar_rejected: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,7 +161,7 @@ def _depth_gate(m: Matches, calib, max_depth: float | None) -> Matches:
         return m
     d_min = calib.f * calib.baseline / max_depth
     keep = ((m.prev[:, 0] - m.prev[:, 2]) > d_min) & ((m.curr[:, 0] - m.curr[:, 2]) > d_min)
-    return Matches(m.prev[keep], m.curr[keep], m.cov_prev[keep], m.cov_curr[keep])
+    return m.subset(keep)
 
 
 def _check(est: MotionEstimate, cfg: RunConfig) -> tuple[np.ndarray | None, np.ndarray | None, str]:
@@ -628,6 +631,10 @@ def run_trackers(seq, configs: list[RunConfig],
             t2 = time.perf_counter()
             raw_matches = match_frames(prev_feat, feat, mc, _prediction(configs[0], trackers[0],
                                                                         calib))
+            if mc.epipolar_mad_k is not None:
+                on_row, _ = epipolar_gate(raw_matches, mc.epipolar_mad_k, mc.epipolar_floor_px)
+                counts["n_epipolar_rejected"] = int((~on_row).sum())
+                raw_matches = raw_matches.subset(on_row)
             now = time.perf_counter()
             t["match"] = (now - t2) * 1e3
             t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
@@ -702,16 +709,24 @@ def results_from_state(seq, configs: list[RunConfig], state: PassState) -> list[
     return _results(trackers, seq.timestamps, state.wall_s, state.front_ms)
 
 
-def rectification_summary(frames, band_px: float) -> dict:
+def rectification_summary(frames, matcher) -> dict:
     """report.json's ``rectification``: the vertical disparity y_l - y_r of the stereo matches
     (:func:`emse3_cli.stereo.vertical_disparity`), the median over frames of each frame's median
-    and spread (px), and the share of true matches the epipolar band ``band_px`` loses at those
-    (:func:`emse3_cli.stereo.band_loss`). None figures when no frame had enough matches."""
+    and spread (px), the share of true matches the epipolar band ``matcher.epipolar_band_px``
+    loses at those (:func:`emse3_cli.stereo.band_loss`), and the share of quads the row test
+    dropped (:func:`emse3_cli.stereo.epipolar_gate`, ``matcher.epipolar_mad_k``; None when
+    off). None figures when no frame had enough matches."""
+    band_px = matcher.epipolar_band_px
     dy = np.array([f.stereo_dy_px for f in frames], dtype=float)
     sp = np.array([f.stereo_dy_spread_px for f in frames], dtype=float)
     ok = np.isfinite(dy) & np.isfinite(sp)
+    rejected = sum(f.n_epipolar_rejected for f in frames)
+    quads = rejected + sum(f.n_matches for f in frames)
     out = {"vertical_disparity_px": None, "vertical_disparity_spread_px": None,
-           "epipolar_band_px": float(band_px), "frames": int(ok.sum()), "band_loss_share": None}
+           "epipolar_band_px": float(band_px), "frames": int(ok.sum()), "band_loss_share": None,
+           "epipolar_mad_k": matcher.epipolar_mad_k,
+           "epipolar_rejected_share": (rejected / quads if matcher.epipolar_mad_k is not None
+                                       and quads else None)}
     if ok.any():
         med, spread = float(np.median(dy[ok])), float(np.median(sp[ok]))
         out.update(vertical_disparity_px=med, vertical_disparity_spread_px=spread,
@@ -763,7 +778,7 @@ def build_report(result: RunResult, seq=None) -> dict:
         "disparity_offset_estimated": result.config.estimate_disparity_offset,
         "median_inliers": float(np.median([f.n_inliers for f in frames[1:]])) if len(frames) > 1
         else 0.0,
-        "rectification": rectification_summary(frames, result.config.matcher.epipolar_band_px),
+        "rectification": rectification_summary(frames, result.config.matcher),
         "gt": None,
     }
     if seq is not None:

@@ -14,7 +14,7 @@ from .geometry.covariance import inv3
 from .types import ImageNoise, Landmarks, Matches, StereoCalib
 
 __all__ = ["triangulate", "triangulation_jacobian", "triangulation_bias", "project",
-           "vertical_disparity", "band_loss",
+           "vertical_disparity", "band_loss", "epipolar_gate",
            "landmarks_from_matches", "landmarks_from_observations", "covariances_at_fused_points"]
 
 
@@ -149,9 +149,13 @@ def vertical_disparity(obs: np.ndarray, min_matches: int = 8) -> tuple[float, fl
     o = np.asarray(obs, dtype=float)
     if len(o) < min_matches:
         return float("nan"), float("nan")
-    dy = o[:, 1] - o[:, 3]
-    med = float(np.median(dy))
-    return med, float(1.4826 * np.median(np.abs(dy - med)))
+    return _median_spread(o[:, 1] - o[:, 3])
+
+
+def _median_spread(x: np.ndarray) -> tuple[float, float]:
+    """Median and 1.4826 * median absolute deviation (the Gaussian sigma) of x (N,)."""
+    med = float(np.median(x))
+    return med, float(1.4826 * np.median(np.abs(x - med)))
 
 
 def band_loss(median_px: float, spread_px: float, band_px: float) -> float:
@@ -163,6 +167,47 @@ def band_loss(median_px: float, spread_px: float, band_px: float) -> float:
         return float("nan")
     s = max(float(spread_px), 1e-9) * math.sqrt(2.0)
     return 0.5 * (math.erfc((band_px - median_px) / s) + math.erfc((band_px + median_px) / s))
+
+
+def epipolar_gate(matches: Matches, k: float, floor_px: float,
+                  min_matches: int = 8) -> tuple[np.ndarray, float]:
+    """Quads whose two stereo matches both sit on the frame's own row offset [ours].
+
+    The epipolar band (``epipolar_band_px``, 2 px) is what the matcher allows before anything is
+    known of the images. Once a frame's quads exist, the rows of their stereo matches measure
+    the rectification directly (:func:`vertical_disparity`): in a rectified pair
+    ``e = y_l - y_r`` of a true match scatters around one value m with a robust spread s, and a
+    match far outside it sits on another image structure (typically a near-horizontal edge,
+    where the row is well defined but the position along the edge, and with it x_r and the
+    disparity, is not; the one landmark behind EuRoC's largest frame error is such a match, 4 s
+    off its row inside the band). A quad is kept when both its halves pass the modified
+    z-score test of Iglewicz and Hoaglin (1993),
+
+        |e - m| <= max(k * 1.4826 * MAD(e), floor_px),   m = median(e),
+
+    with m and MAD over both halves of all the frame's quads (2N values) and k = 3.5 their
+    recommended cut (a Gaussian would lose 4.7e-4 per half). The rows of real matches are
+    heavier-tailed than that: the test drops about 1 % of the quads on KITTI 06, 7 % on EuRoC
+    and 10 % on the rendered loops (SIFT), and the RPE rotation of EuRoC and of every rendered
+    loop improves while KITTI's stays within 0.1 % (README). It is opt-in
+    (``matcher.epipolar_mad_k``) because it drops static quads about twice as often as those
+    on a lorry driving alongside, which tips a scene at the edge of what em-refine tells apart
+    (README). ``floor_px`` keeps the test from collapsing on near-perfect images
+    (MAD -> 0). A calibration that leaves a pattern over the image (KITTI: ~1 px in the
+    corners) widens s, so the test then loosens instead of cutting the corners away.
+
+    matches : Matches of N quads (px); k : float > 0; floor_px : float >= 0, px
+    Returns (keep, threshold): keep (N,) bool, and the threshold on |e - m| in px (nan and all
+    kept with fewer than ``min_matches`` quads).
+    """
+    n = len(matches)
+    if n < min_matches:
+        return np.ones(n, dtype=bool), float("nan")
+    e_prev = matches.prev[:, 1] - matches.prev[:, 3]
+    e_curr = matches.curr[:, 1] - matches.curr[:, 3]
+    m, spread = _median_spread(np.concatenate([e_prev, e_curr]))
+    thr = max(k * spread, float(floor_px))
+    return (np.abs(e_prev - m) <= thr) & (np.abs(e_curr - m) <= thr), thr
 
 
 def landmarks_from_observations(obs_prev: np.ndarray, cov_prev: np.ndarray, obs_curr: np.ndarray,

@@ -79,6 +79,10 @@ class Matches:
     def __len__(self) -> int:
         return self.prev.shape[0]
 
+    def subset(self, idx) -> "Matches":
+        """The quads ``idx`` (a boolean mask (N,) or an index array)."""
+        return Matches(self.prev[idx], self.curr[idx], self.cov_prev[idx], self.cov_curr[idx])
+
 
 @dataclass(frozen=True)
 class ImageNoise:

@@ -4,6 +4,7 @@ objects carrying a third of the features do not pull the motion, and a selector 
 pass of `compare` equals `emse3 run --selector`."""
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import replace
 
@@ -41,6 +42,9 @@ def test_run_on_a_rendered_folder_follows_the_exact_ground_truth(clip, tmp_path)
     r = rep["rectification"]                        # rendered exactly rectified
     assert abs(r["vertical_disparity_px"]) < 0.03 and r["vertical_disparity_spread_px"] < 0.25
     assert r["band_loss_share"] < 1e-3 and r["frames"] == rep["frames"]
+    rows = list(csv.DictReader((out / "frames.csv").open()))    # the row test is opt-in
+    assert r["epipolar_mad_k"] is None and r["epipolar_rejected_share"] is None
+    assert all(x["quads_off_row"] == "0" for x in rows)
     assert g["rpe_rot_rmse_deg"] < 0.05
     assert abs(rep["disparity_offset_px"]) < 0.1    # no bias was injected
 
@@ -120,7 +124,10 @@ def test_a_vertical_rectification_error_is_measured_and_warned_about(tmp_path, v
     cfg = replace(preset("demo"), frames=4)
     render_sequence(replace(cfg, camera=replace(cfg.camera, vertical_bias_px=vbias)), out,
                     workers=2)
-    res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run")])
+    gate = tmp_path / "gate.yaml"             # with the row test on (opt-in)
+    gate.write_text("matcher:\n  epipolar_mad_k: 3.5\n")
+    res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run"),
+                                    "--config", str(gate)])
     # at 2.5 px too few stereo matches are left to estimate (bridged frames: exit code 1)
     assert res.exit_code in ((0,) if vbias < 1.0 else (0, 1)), res.output
     r = json.loads((tmp_path / "run" / "report.json").read_text())["rectification"]
@@ -128,6 +135,13 @@ def test_a_vertical_rectification_error_is_measured_and_warned_about(tmp_path, v
     if vbias < 1.0:
         assert abs(r["vertical_disparity_px"] + vbias) < 0.05, r
         assert r["band_loss_share"] < 0.01 and not warned
+        # the row test centres on the measured offset: a test about 0 would drop nearly all
+        rows = list(csv.DictReader((tmp_path / "run" / "frames.csv").open()))
+        off = sum(int(x["quads_off_row"]) for x in rows)
+        assert r["epipolar_mad_k"] == 3.5
+        assert r["epipolar_rejected_share"] == off / (off + sum(int(x["quad_matches"])
+                                                                for x in rows))
+        assert 0 < r["epipolar_rejected_share"] < 0.2
     else:               # the matches seen are those inside the band: the median is truncated
         assert -2.0 <= r["vertical_disparity_px"] < -1.5, r
         assert len(warned) == 1 and "calib.yaml" in warned[0] and "epipolar_band_px" in warned[0]

@@ -2,6 +2,7 @@
 import numpy as np
 
 from emse3_cli.stereo import project, triangulate, triangulation_bias, triangulation_jacobian
+from emse3_cli.types import Matches
 from scene import KITTI
 
 
@@ -132,3 +133,51 @@ def test_band_loss_is_the_gaussian_tail_outside_the_band():
         ref = norm.cdf(-band, m, s) + norm.sf(band, m, s)
         assert abs(band_loss(m, s, band) - ref) < 1e-12, (m, s, band)
     assert np.isnan(band_loss(float("nan"), 0.3, 2.0))
+
+
+def _quads(e_prev: np.ndarray, e_curr: np.ndarray, rng) -> Matches:
+    """Quads with the given y_l - y_r per half (random positions, unit covariances)."""
+    n = len(e_prev)
+
+    def half(e):
+        xl, yl = rng.uniform(100, 1100, n), rng.uniform(20, 350, n)
+        return np.column_stack([xl, yl, xl - rng.uniform(1, 60, n), yl - e])
+    cov = np.broadcast_to(np.eye(2), (n, 2, 2, 2)).copy()
+    return Matches(half(e_prev), half(e_curr), cov, cov.copy())
+
+
+def test_epipolar_gate_drops_off_row_matches_and_keeps_the_gaussian_bulk():
+    """The row test against known truth: Gaussian y_l - y_r (offset 0.3, sigma 0.1) in both
+    halves plus 2 % of quads with one half 1 px off the row. The threshold is 3.5 sigma, every
+    planted mismatch goes, and the true quads lose about the Gaussian two-tail share
+    2 * 2 * sf(3.5) = 9.3e-4 (scipy)."""
+    from scipy.stats import norm
+
+    from emse3_cli.stereo import epipolar_gate
+    rng = np.random.default_rng(11)
+    n = 20000
+    e_prev, e_curr = 0.3 + rng.normal(0, 0.1, n), 0.3 + rng.normal(0, 0.1, n)
+    bad = rng.random(n) < 0.02
+    flip = rng.random(n) < 0.5
+    e_prev[bad & flip] += rng.choice([-1.0, 1.0], (bad & flip).sum())
+    e_curr[bad & ~flip] += rng.choice([-1.0, 1.0], (bad & ~flip).sum())
+    keep, thr = epipolar_gate(_quads(e_prev, e_curr, rng), 3.5, 0.05)
+    assert abs(thr - 0.35) < 0.02
+    assert not keep[bad].any()
+    lost = 1 - keep[~bad].mean()
+    expected = 2 * 2 * norm.sf(3.5)
+    assert 0.3 * expected < lost < 3 * expected
+
+
+def test_epipolar_gate_floor_and_too_few_quads():
+    """Exact rows (MAD 0) cut at the floor, not at 0; under 8 quads nothing is dropped."""
+    from emse3_cli.stereo import epipolar_gate
+    rng = np.random.default_rng(5)
+    e = np.zeros(50)
+    e_off = e.copy()
+    e_off[:3] = [0.2, -0.3, 0.26]
+    keep, thr = epipolar_gate(_quads(e, e_off, rng), 3.5, 0.25)
+    assert thr == 0.25
+    np.testing.assert_array_equal(keep, np.r_[True, False, False, np.ones(47, bool)])
+    keep, thr = epipolar_gate(_quads(e[:7], e_off[:7] + 5, rng), 3.5, 0.25)
+    assert keep.all() and np.isnan(thr)

@@ -74,6 +74,8 @@ def _summary_table(rep: dict) -> Table:
     if r.get("vertical_disparity_px") is not None:
         t.add_row("vertical disparity y_l - y_r", f"{r['vertical_disparity_px']:+.2f} px "
                   f"(spread {r['vertical_disparity_spread_px']:.2f} px)")
+    if r.get("epipolar_rejected_share") is not None:
+        t.add_row("quads off their row (dropped)", f"{100 * r['epipolar_rejected_share']:.1f} %")
     g = rep.get("gt")
     if g:
         t.add_section()

@@ -38,6 +38,11 @@ class MatcherConfig:
                                          # (SIFT: L2 of OpenCV's 512-norm descriptors, ORB:
                                          # Hamming bits of 256); None = detector default
     epipolar_band_px: float = 2.0        # px, max |y_l - y_r| of a stereo match (rectified)
+    epipolar_mad_k: float | None = None  # 1, drop quads whose y_l - y_r lies beyond k robust
+                                         # sigmas (1.4826 MAD) of the frame's median
+                                         # (stereo.epipolar_gate; 3.5 as published, opt-in:
+                                         # README); None = the band only
+    epipolar_floor_px: float = 0.25      # px, the gate never cuts closer than this
     min_disparity_px: float = 0.5        # px, smallest accepted disparity x_l - x_r (> 0)
     max_disparity_px: float = 300.0      # px, largest accepted disparity
     subpixel: bool = True                # refine x_r by ZNCC + parabola along the row
@@ -108,6 +113,9 @@ class MatcherConfig:
                              f"{self.min_disparity_px}, {self.max_disparity_px}")
         if self.epipolar_band_px < 0:
             raise ValueError(f"epipolar_band_px must be >= 0, got {self.epipolar_band_px}")
+        optional_positive(self, "epipolar_mad_k")
+        if not self.epipolar_floor_px >= 0:
+            raise ValueError(f"epipolar_floor_px must be >= 0, got {self.epipolar_floor_px}")
         if self.subpixel_patch_radius_px < 1 or self.subpixel_search_px < 1:
             raise ValueError("subpixel_patch_radius_px and subpixel_search_px must be >= 1")
         if self.subpixel_iterations < 0:

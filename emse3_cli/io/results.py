@@ -40,8 +40,8 @@ __all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean", "config
 FRAME_COLUMNS = ("frame", "timestamp_s", "status", "reason", "features_left", "features_right",
                  "stereo_matches", "quad_matches", "landmarks", "hypotheses", "inliers",
                  "em_iterations", "p_inlier", "method", "disparity_offset_px",
-                 "disparity_offset_sigma_px", "stereo_dy_px", "stereo_dy_spread_px", "t_load_ms",
-                 "t_extract_ms",
+                 "disparity_offset_sigma_px", "stereo_dy_px", "stereo_dy_spread_px",
+                 "quads_off_row", "t_load_ms", "t_extract_ms",
                  "t_match_ms", "t_landmarks_ms", "t_hypotheses_ms", "t_select_ms", "t_total_ms")
 
 README_TEXT = f"""# emse3 run results
@@ -61,7 +61,8 @@ README_TEXT = f"""# emse3 run results
   fixed), disparity_offset_px (added to the disparities of this frame's quads; self-calibrated online
   when `estimate_disparity_offset`), stereo_dy_px and stereo_dy_spread_px (median and robust
   spread of y_l - y_r over the frame's stereo matches: the rectification residual; empty
-  with fewer than 8 matches), time per stage in ms (load, extract, match, landmarks,
+  with fewer than 8 matches), quads_off_row (quads dropped before quad_matches because a stereo
+  match sat off the frame's row, `matcher.epipolar_mad_k`), time per stage in ms (load, extract, match, landmarks,
   hypotheses, select incl. the offset update, total).
 - `report.json`: status (`partial` while the run goes or after an interrupt, `complete`, or
   `failed` with `error`), frames_written (rows of frames.csv the other files agree with),
@@ -71,7 +72,8 @@ README_TEXT = f"""# emse3 run results
   disparity_offset_converged_frame (first frame whose offset had sigma < 0.02 px; null: not
   converged), rectification (the median over frames of stereo_dy_px and stereo_dy_spread_px,
   the epipolar band and the share of true stereo matches it loses at those; `emse3 run` warns
-  above 5 % or when the median is beyond half the band), distance_m (estimated
+  above 5 % or when the median is beyond half the band; epipolar_mad_k and the share of quads
+  dropped off their row), distance_m (estimated
   path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
@@ -114,6 +116,7 @@ def _row(rec) -> list:
             _fmt(float(rec.disparity_offset_px)), _fmt(float(rec.disparity_offset_sigma_px)),
             *[_fmt(float(v)) if math.isfinite(v) else ""          # empty: too few matches
               for v in (rec.stereo_dy_px, rec.stereo_dy_spread_px)],
+            rec.n_epipolar_rejected,
             *[_fmt(float(t.get(s, 0.0))) for s in ("load", "extract", "match", "landmarks",
                                                       "hypotheses", "select", "total")]]
 
