@@ -62,8 +62,8 @@ README_TEXT = f"""# emse3 run results
   when `estimate_disparity_offset`), stereo_dy_px and stereo_dy_spread_px (median and robust
   spread of y_l - y_r over the frame's stereo matches: the rectification residual; empty
   with fewer than 8 matches), quads_off_row (quads dropped before quad_matches because a stereo
-  match sat off the frame's row, `matcher.epipolar_mad_k`), time per stage in ms (load, extract, match, landmarks,
-  hypotheses, select incl. the offset update, total).
+  match sat off the frame's row, `matcher.epipolar_mad_k`; 0 when off), time per stage in ms
+  (load, extract, match, landmarks, hypotheses, select incl. the offset update, total).
 - `report.json`: status (`partial` while the run goes or after an interrupt, `complete`, or
   `failed` with `error`), frames_written (rows of frames.csv the other files agree with),
   emse3_version, config_sha256 (SHA-256 of config_resolved.yaml's parameters as sorted JSON),
@@ -73,8 +73,7 @@ README_TEXT = f"""# emse3 run results
   converged), rectification (the median over frames of stereo_dy_px and stereo_dy_spread_px,
   the epipolar band and the share of true stereo matches it loses at those; `emse3 run` warns
   above 5 % or when the median is beyond half the band; epipolar_mad_k and the share of quads
-  dropped off their row), distance_m (estimated
-  path length), loop_closure_error_m
+  dropped off their row, null when off), distance_m (estimated path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
   RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
 - `config_resolved.yaml`: every parameter of the run.
