@@ -180,8 +180,9 @@ def test_moving_objects_with_a_third_of_the_landmarks_do_not_pull_the_motion():
     shares = [_moving_share(seq, k, cfg) for k in (5, 9, 13)]
     assert 0.3 <= np.mean(shares) <= 0.5, shares
     moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
-    # three random streams in one pass: the result must not hang on one seed's luck (RPE
-    # rotation 0.15-0.31 deg, all far from the lorry's motion)
+    # three random streams in one pass (RPE rotation 0.15-0.31 deg, all far from the lorry's
+    # motion). This gap is at the edge: of seeds 0-5, seed 4 locks on the lorry from frame 9,
+    # where the wrong motion has more inliers than the true one (README, "Row test")
     for res in run_trackers(seq, [replace(cfg, seed=s) for s in (0, 1, 2)]):
         ev = evaluate(seq.gt_poses, res.poses)
         assert res.n_bridged == 0
