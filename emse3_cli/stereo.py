@@ -131,7 +131,13 @@ def project(points: np.ndarray, calib: StereoCalib) -> np.ndarray:
     return np.stack([xl, yl, xr, yl], -1)
 
 
-def vertical_disparity(obs: np.ndarray, min_matches: int = 8) -> tuple[float, float]:
+#: fewest stereo matches whose rows give a median and spread (:func:`vertical_disparity`,
+#: :func:`epipolar_gate`)
+MIN_ROW_MATCHES = 8
+
+
+def vertical_disparity(obs: np.ndarray,
+                       min_matches: int = MIN_ROW_MATCHES) -> tuple[float, float]:
     """The rectification residual of one frame's stereo matches [ours]: median and robust
     spread of ``y_l - y_r``, px.
 
@@ -170,7 +176,7 @@ def band_loss(median_px: float, spread_px: float, band_px: float) -> float:
 
 
 def epipolar_gate(matches: Matches, k: float, floor_px: float,
-                  min_matches: int = 8) -> tuple[np.ndarray, float]:
+                  min_matches: int = MIN_ROW_MATCHES) -> tuple[np.ndarray, float]:
     """Quads whose two stereo matches both sit on the frame's own row offset [ours].
 
     The epipolar band (``epipolar_band_px``, 2 px) is what the matcher allows before anything is
@@ -180,7 +186,7 @@ def epipolar_gate(matches: Matches, k: float, floor_px: float,
     match far outside it sits on another image structure (typically a near-horizontal edge,
     where the row is well defined but the position along the edge, and with it x_r and the
     disparity, is not; the one landmark behind EuRoC's largest frame error is such a match, 4 s
-    off its row inside the band). A quad is kept when both its halves pass the modified
+    (spreads) off its row inside the band). A quad is kept when both its halves pass the modified
     z-score test of Iglewicz and Hoaglin (1993),
 
         |e - m| <= max(k * 1.4826 * MAD(e), floor_px),   m = median(e),
