@@ -218,10 +218,11 @@ def test_subpixel_refinement_reduces_the_disparity_error_end_to_end():
 
 @pytest.mark.parametrize("scale", [1.0, 0.7, 0.5])
 def test_sift_detect_scale_keeps_feature_positions_and_sizes(scale):
-    """Gaussian blobs at known sub-pixel centres: SIFT finds each at its centre + 0.25 px (OpenCV's
-    convention: its doubled first octave's pixel u sits at u / 2 - 0.25, reported at u / 2) and
-    the same size at every ``sift_detect_scale`` (the image resized before SIFT, points mapped
-    back)."""
+    """Gaussian blobs at known sub-pixel centres: each found at its centre (OpenCV's SIFT alone
+    reports it 0.25 px right of and below, as its doubled first octave's pixel u sits at
+    u / 2 - 0.25 and is reported at u / 2; checked below, so the correction cannot go stale) and
+    at the same size at every ``sift_detect_scale`` (the image resized before SIFT, points
+    mapped back)."""
     from emse3_cli.features.descriptors import _detect        # the per-image detector itself
     from emse3_cli.matcher import DETECTORS as DET
     h, w, sigma = 240, 320, 4.0
@@ -238,8 +239,14 @@ def test_sift_detect_scale_keeps_feature_positions_and_sizes(scale):
     near = d.min(1) < 1.5
     assert near.sum() >= len(centres)             # every blob found (some twice, two orientations)
     err = pts[near] - centres[d.argmin(1)[near]]
-    assert np.allclose(np.median(err, axis=0), 0.25, atol=0.03), np.median(err, axis=0)
-    assert np.percentile(np.abs(err - 0.25), 90) < 0.1
+    assert np.allclose(np.median(err, axis=0), 0.0, atol=0.03), np.median(err, axis=0)
+    assert np.percentile(np.abs(err), 90) < 0.1
+    if scale == 1.0:   # OpenCV's own positions: the +0.25 px the correction takes off
+        raw = cv2.KeyPoint_convert(cv2.SIFT_create().detect(img, None)).reshape(-1, 2)
+        dr = np.linalg.norm(raw[:, None] - centres[None], axis=2)
+        rn = dr.min(1) < 1.5
+        assert np.allclose(np.median(raw[rn] - centres[dr.argmin(1)[rn]], axis=0), 0.25,
+                           atol=0.03)
     # sizes in image px whatever the scale (7.1 px for these blobs with OpenCV's own scale 1)
     assert 6.6 < np.median(sizes[near]) < 7.6, np.median(sizes[near])
 

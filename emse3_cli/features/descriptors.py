@@ -131,14 +131,19 @@ def _detect(det: _Detector, config: MatcherConfig, img: np.ndarray):
     pts = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
     # cv2 exposes KeyPoint.size only per object: one attribute read each (no array accessor).
     sizes = np.fromiter((kp.size for kp in kps), dtype=np.float64, count=len(kps))
-    if scale != 1.0:
+    if config.detector == "sift":
         # OpenCV's SIFT reports every point 0.25 px right of and below its true position in the
-        # image it is given (pt = u / 2 on the doubled first octave, whose pixel u sits at
-        # u / 2 - 0.25), and cv2.resize maps pixel centres (x = (x' + 0.5) * W / W' - 0.5):
-        # true position in the small image pt - 0.25, in the image (pt + 0.25) * W / W' - 0.5;
-        # + 0.25 keeps OpenCV's convention, so the scale moves no feature
+        # image it is given: its first octave is the image doubled by cv2.resize, whose pixel u
+        # sits at u / 2 - 0.25 (pixel centres: x = (x' + 0.5) W / W' - 0.5), and a point found
+        # at u is reported at u / 2 (opencv/opencv#23123). Left uncorrected, the shift is common
+        # to both images and every frame: disparities keep, but every bearing turns by 0.25 / f
+        # rad about the image axes, so every motion comes out conjugated by that rotation and
+        # the trajectory turned by it about its start (position errors of 0.25 / f times the
+        # distance from the start: 3.5e-4 on KITTI, f = 718 px).
+        # Here the points move to their true positions, in the small image pt - 0.25 and in the
+        # given image (pt + 0.25) W / W' - 0.5 (cv2.resize's centres again): pt - 0.25 at scale 1.
         sx, sy = img.shape[1] / src.shape[1], img.shape[0] / src.shape[0]
-        pts = (pts + 0.25) * (sx, sy) - 0.25
+        pts = (pts + 0.25) * (sx, sy) - 0.5
         sizes *= sx                      # in image px (KeyPoint.size is in the small image's)
     if config.detector == "orb" and config.orb_subpixel_radius_px > 0:
         # ORB keypoints sit on the pixel grid of their pyramid level: refine them to sub-pixel
