@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import SE3
+from .geometry.covariance import inv3
 from .hypotheses import heiv_batch, heiv_fit
 from .select.scoring import mahalanobis2
 from .stereo import landmarks_from_matches
@@ -107,6 +108,9 @@ class OffsetEstimator:
         self.skipped = 0
         self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
         self.d_k: list[float] = []   # per-frame minimum δ_k, px
+        #: the first-order (HEIV cost) profile's minimum of the same frames, px: a diagnostic
+        #: (scripts/study_offset_bias.py), not part of the estimate or of a checkpoint
+        self.d_first_order: list[float] = []
         self.n_updates = 0           # update calls (estimated frames) so far
         self.value = start_px
         self.converged_at: int | None = None   # update count at which sigma fell below the bound
@@ -222,15 +226,111 @@ class OffsetEstimator:
         J[0], J[2] = nb.cost
         if not np.all(np.isfinite(J)):
             return self.value
-        a = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
-        if a <= 0:
+        a1 = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
+        if a1 <= 0:
             return self.value
-        b = (J[2] - J[0]) / (2 * h) - 2 * a * d
-        j_min = J[1] - ((J[2] - J[0]) / (2 * h)) ** 2 / (4 * a)   # the parabola's minimum
+        j_min = J[1] - ((J[2] - J[0]) / (2 * h)) ** 2 / (4 * a1)   # the parabola's minimum
         if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
             self.skipped += 1   # residuals beyond the noise model: the profile is biased
             return self.value
+        # the profile itself from the image-space χ² at the three HEIV motions (its minimum in
+        # δ is not moved by the weight-error correlation of the first-order cost)
+        per = image_space_cost(m, SE3.stack([nb.motions[0], fit.motion, nb.motions[1]]), xs,
+                               calib)
+        E = per[:, np.isfinite(per).all(axis=0)].sum(axis=1)   # the quads that stay in front
+        a = (E[0] - 2 * E[1] + E[2]) / (2 * h * h)
+        if a <= 0:
+            return self.value
+        b = (E[2] - E[0]) / (2 * h) - 2 * a * d
+        self.d_first_order.append(d - (J[2] - J[0]) / (4 * h * a1))
         return self.add(-b / (2 * a), a)
+
+
+def _inv2(c: np.ndarray) -> np.ndarray:
+    """Inverses of 2x2 matrices (..., 2, 2), in closed form."""
+    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
+    out = np.empty_like(c)
+    out[..., 0, 0] = c[..., 1, 1] / det
+    out[..., 1, 1] = c[..., 0, 0] / det
+    out[..., 0, 1] = -c[..., 0, 1] / det
+    out[..., 1, 0] = -c[..., 1, 0] / det
+    return out
+
+
+def image_space_cost(m: Matches, motions: SE3, offsets: np.ndarray, calib,
+                     iterations: int = 2) -> np.ndarray:
+    """The image-space χ² of the quads ``m`` under K hypotheses (motion, disparity offset), each
+    landmark's point re-estimated for it [ours].
+
+    ``J(T, δ) = Σ_i min_P Σ_j r_ij^T Σ_ij^-1 r_ij`` over the four features j of quad i (left and
+    right at t-1 and t), ``r = u_measured - π_j(P)`` with π the inverse of eq. 15 and the right
+    x predicted at ``x_r + δ`` (the measured disparity is δ short); the curr features see
+    ``T^-1 P``. Σ_ij are the eq. 18 image covariances, which do not depend on δ. Each P is
+    held as inverse depth, (x/z, y/z, 1/z) in the t-1 left camera, where the t-1 predictions are
+    linear and a far point stays well conditioned; the minimum is taken by ``iterations``
+    Gauss-Newton steps from the t-1 stereo measurement at δ.
+
+    The HEIV cost (section 4) is this χ² to first order only: its 3-D covariances are eq. 16
+    evaluated at the measured disparities, so a point measured too far weighs too little, and
+    the first-order profile's minimum in δ moves by O(σ²) towards negative offsets (-0.005 px at
+    0.1 px noise, -0.07 px at 0.3 px on the synthetic KITTI scene; ``scripts/
+    study_offset_bias.py``). This one moves by +0.004 and +0.012 px there.
+
+    Parameters
+    ----------
+    m : Matches, N quads, px; covariances (N, 2, 2, 2), px²
+    motions : SE3 (K,)   T_prev_curr per hypothesis
+    offsets : array (K,)   δ per hypothesis, px
+    calib : StereoCalib
+
+    Returns
+    -------
+    array (K, N)   each quad's χ² per hypothesis (dimensionless; summed over the quads ≈ χ² with
+    5N - 6 dof at the truth); not finite where a point left the front of a camera
+    """
+    f, b = calib.f, calib.baseline
+    k = len(offsets)
+    wp, wc = (np.zeros((m.prev.shape[0], 4, 4)) for _ in range(2))   # weights of each side's
+    for w, cov in ((wp, m.cov_prev), (wc, m.cov_curr)):              # 4 coordinates
+        w[:, :2, :2] = _inv2(cov[:, 0])
+        w[:, 2:, 2:] = _inv2(cov[:, 1])
+    c = np.array([calib.cx, calib.cy, calib.cx, calib.cy])
+    shift = np.zeros((k, 1, 4))
+    shift[:, 0, 2] = offsets
+    meas_p = m.prev[None] - c - shift                                    # (K, N, 4)
+    meas_c = m.curr[None] - c - shift
+    # start: the t-1 measurement, p = (x/z, y/z, 1/z) = (x_l / f, y_l / f, (d + δ) / (f b))
+    p = np.stack([meas_p[..., 0] / f, meas_p[..., 1] / f,
+                  (meas_p[..., 0] - meas_p[..., 2]) / (f * b)], -1)
+    # t-1 predictions are linear in p: u = A p, so their Gauss-Newton part is fixed
+    A = np.array([[f, 0, 0], [0, f, 0], [f, 0, -f * b], [0, f, 0]], dtype=float)
+    h_prev = A.T @ wp @ A                                                # (N, 3, 3)
+    rt = np.swapaxes(motions.rotation, -1, -2)[:, None]                  # (K, 1, 3, 3)
+    # t: q = R^T ((x/z, y/z, 1) - t / z), the curr point times 1/z; dq/dp = R^T [e_x, e_y, -t]
+    dq = rt @ np.concatenate([np.broadcast_to(np.eye(3)[:, :2], (k, 3, 2)),
+                              -motions.trans[:, :, None]], -1)[:, None]    # (K, 1, 3, 3)
+    t = motions.trans[:, None]
+    for it in range(iterations + 1):
+        q = (rt @ (np.concatenate([p[..., :2], np.ones(p.shape[:-1] + (1,))], -1)
+                   - p[..., 2:] * t)[..., None])[..., 0]
+        iz = 1.0 / q[..., 2]
+        uc = f * np.stack([q[..., 0], q[..., 1], q[..., 0] - b * p[..., 2], q[..., 1]], -1) \
+            * iz[..., None]
+        rp = (meas_p - p @ A.T)[..., None]                               # (K, N, 4, 1)
+        rc = (meas_c - uc)[..., None]
+        wrp, wrc = wp @ rp, wc @ rc
+        if it == iterations:
+            chi2 = (rp * wrp).sum(axis=(2, 3)) + (rc * wrc).sum(axis=(2, 3))
+            return np.where(q[..., 2] > 0, chi2, np.inf)
+        jq = np.zeros(q.shape[:-1] + (4, 3))                             # d uc / d q
+        jq[..., 0, 0] = jq[..., 1, 1] = jq[..., 2, 0] = jq[..., 3, 1] = f * iz
+        jq[..., 0, 2] = -uc[..., 0] * iz
+        jq[..., 1, 2] = jq[..., 3, 2] = -uc[..., 1] * iz
+        jq[..., 2, 2] = -uc[..., 2] * iz
+        jc = jq @ dq
+        jc[..., 2, 2] -= f * b * iz                                      # x_r's own -b / z term
+        jct = np.swapaxes(jc, -1, -2)
+        p = p + (inv3(h_prev + jct @ wc @ jc) @ (A.T @ wrp + jct @ wrc))[..., 0]
 
 
 def add_disparity_variance(m: Matches, var_px2: float) -> Matches:

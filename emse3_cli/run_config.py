@@ -57,7 +57,7 @@ class RunConfig:
     #                                   value and the centre of its prior. Never tune it on
     #                                   ground truth.
     estimate_disparity_offset: bool = True  # self-calibrate the offset online: minimise the summed
-    #                                   HEIV cost of the inlier landmarks over the frames so far
+    #                                   image-space χ² of the inlier quads over the frames so far
     #                                   (offset.OffsetEstimator); used from the next frame on
     disparity_offset_step_px: float = 0.2   # px, half-width of the 3-point parabola per frame
     disparity_offset_prior_sigma_px: float = 0.5  # px, σ of the Gaussian prior on the offset
