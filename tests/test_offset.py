@@ -68,9 +68,20 @@ def test_image_space_cost_equals_a_per_point_least_squares_fit():
     assert got.shape == (3, len(m))
     want = [_scipy_cost(m, hyps[k], offsets[k]) for k in range(3)]
     np.testing.assert_allclose(got.sum(axis=1), want, rtol=1e-7)
-    # the default two Gauss-Newton steps are as good to well below what the parabola resolves
+    # the default, one Gauss-Newton step, is within 1e-3 of the χ², and its three-point parabola
+    # in δ (what the estimator takes) has the converged one's minimum to 1e-3 px
     np.testing.assert_allclose(image_space_cost(m, hyps, offsets, CALIB).sum(axis=1), want,
-                               rtol=1e-4)
+                               rtol=1e-3)
+    xs = np.array([0.2, 0.4, 0.6])
+    three = SE3.stack([truth] * 3)
+
+    def minimum(E):
+        return xs[1] - (E[2] - E[0]) / (2 * (E[0] - 2 * E[1] + E[2])) * (xs[2] - xs[1])
+
+    one = image_space_cost(m, three, xs, CALIB).sum(axis=1)
+    eight = image_space_cost(m, three, xs, CALIB, iterations=8).sum(axis=1)
+    assert abs(minimum(one) - minimum(eight)) < 1e-3, (minimum(one), minimum(eight))
+    assert abs(minimum(eight) - 0.4) < 0.1          # near the injected offset
 
 
 @pytest.mark.parametrize("offset", [0.0, 0.4])
