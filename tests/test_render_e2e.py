@@ -143,7 +143,9 @@ def test_a_vertical_rectification_error_is_measured_and_warned_about(tmp_path, v
                                                                 for x in rows))
         assert 0 < r["epipolar_rejected_share"] < 0.2
     else:               # the matches seen are those inside the band: the median is truncated
-        assert -2.0 <= r["vertical_disparity_px"] < -1.5, r
+        # to the band's outer half on the bias's side (-1.50 px before the SIFT positions were
+        # corrected, -1.496 px after: which of the tail's matches pass moves slightly)
+        assert -2.0 <= r["vertical_disparity_px"] < -1.0, r
         assert len(warned) == 1 and "calib.yaml" in warned[0] and "epipolar_band_px" in warned[0]
 
 
