@@ -96,4 +96,6 @@ pnp:                         # the pnp selector (OpenCV solvePnPRansac on the sa
 # select: the selectors' own parameters (SelectConfig, emse3_cli/select/config.py: em, ransac,
 # refine). They are owned by the selector code and keep its defaults unless given here, e.g.
 #   select: {refine: {gate_chi2: 11.345}}
+# or, to end em-refine / ransac-refine with HEIV at the fused points instead of the image-space
+# bundle adjustment (select/bundle.py): select: {refine: {bundle_adjust: false}}
 # config_resolved.yaml of every run lists all of them with their values.

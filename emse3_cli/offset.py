@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import SE3
-from .geometry.covariance import inv3
+from .geometry.covariance import inv2, inv3
 from .hypotheses import heiv_batch, heiv_fit
 from .select.scoring import mahalanobis2
 from .stereo import landmarks_from_matches
@@ -246,17 +246,6 @@ class OffsetEstimator:
         return self.add(-b / (2 * a), a)
 
 
-def _inv2(c: np.ndarray) -> np.ndarray:
-    """Inverses of 2x2 matrices (..., 2, 2), in closed form."""
-    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
-    out = np.empty_like(c)
-    out[..., 0, 0] = c[..., 1, 1] / det
-    out[..., 1, 1] = c[..., 0, 0] / det
-    out[..., 0, 1] = -c[..., 0, 1] / det
-    out[..., 1, 0] = -c[..., 1, 0] / det
-    return out
-
-
 def image_space_cost(m: Matches, motions: SE3, offsets: np.ndarray, calib,
                      iterations: int = 1) -> np.ndarray:
     """The image-space χ² of the quads ``m`` under K hypotheses (motion, disparity offset), each
@@ -293,8 +282,8 @@ def image_space_cost(m: Matches, motions: SE3, offsets: np.ndarray, calib,
     k = len(offsets)
     wp, wc = (np.zeros((m.prev.shape[0], 4, 4)) for _ in range(2))   # weights of each side's
     for w, cov in ((wp, m.cov_prev), (wc, m.cov_curr)):              # 4 coordinates
-        w[:, :2, :2] = _inv2(cov[:, 0])
-        w[:, 2:, 2:] = _inv2(cov[:, 1])
+        w[:, :2, :2] = inv2(cov[:, 0])
+        w[:, 2:, 2:] = inv2(cov[:, 1])
     c = np.array([calib.cx, calib.cy, calib.cx, calib.cy])
     shift = np.zeros((k, 1, 4))
     shift[:, 0, 2] = offsets

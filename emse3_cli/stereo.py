@@ -223,7 +223,8 @@ def landmarks_from_observations(obs_prev: np.ndarray, cov_prev: np.ndarray, obs_
     covariances) into a :class:`Landmarks` pair that remembers its image noise."""
     p_prev, c_prev = triangulate(obs_prev, cov_prev, calib, bias_correction)
     p_curr, c_curr = triangulate(obs_curr, cov_curr, calib, bias_correction)
-    return Landmarks(p_prev, p_curr, c_prev, c_curr, ImageNoise(cov_prev, cov_curr, calib))
+    return Landmarks(p_prev, p_curr, c_prev, c_curr, ImageNoise(cov_prev, cov_curr, calib,
+                                                              obs_prev, obs_curr))
 
 
 def landmarks_from_matches(matches: Matches, calib: StereoCalib,

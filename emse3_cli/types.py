@@ -91,14 +91,20 @@ class ImageNoise:
 
     cov_prev, cov_curr : array, shape (N, 2, 2, 2)   2x2 px^2 covariances, [:, 0] left, [:, 1] right
     calib : StereoCalib
+    obs_prev, obs_curr : array, shape (N, 4), optional   the stereo observations themselves,
+        (x_l, y_l, x_r, y_r) absolute px (any disparity offset applied), for the image-space
+        refit (``select.bundle``)
     """
 
     cov_prev: np.ndarray
     cov_curr: np.ndarray
     calib: StereoCalib
+    obs_prev: np.ndarray | None = None
+    obs_curr: np.ndarray | None = None
 
     def subset(self, idx) -> "ImageNoise":
-        return ImageNoise(self.cov_prev[idx], self.cov_curr[idx], self.calib)
+        obs = [None if o is None else o[idx] for o in (self.obs_prev, self.obs_curr)]
+        return ImageNoise(self.cov_prev[idx], self.cov_curr[idx], self.calib, *obs)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@ chi2(6) 95 % quantile, and the mean along-track error (% of the motion; negative
 
 1. plain HEIV with the covariances of eq. 16-17 at the measured disparities;
 2. the same on bias-corrected points (second-order triangulation bias removed);
-3. HEIV with the covariances re-evaluated at the fused points (what em-refine does).
+3. HEIV with the covariances re-evaluated at the fused points (what em-refine does);
+4. the two-view bundle adjustment on the image-space cost (``select.bundle``), from 3.
 
     python scripts/study_nees.py [--trials 200] [--sigma 0.5]
 """
@@ -19,6 +20,7 @@ import numpy as np
 
 from emse3_cli.geometry import SE3
 from emse3_cli.hypotheses import heiv_fit
+from emse3_cli.select.bundle import stereo_bundle_adjust
 from emse3_cli.stereo import covariances_at_fused_points, landmarks_from_observations
 from emse3_cli.synth import SynthConfig, generate_trial, trial_seed, true_motion
 
@@ -36,7 +38,7 @@ def main() -> None:
     a = ap.parse_args()
     cfg = SynthConfig()
     calib = cfg.camera.calib()
-    out = {k: [] for k in ("plain", "bias-corrected", "fused covariances")}
+    out = {k: [] for k in ("plain", "bias-corrected", "fused covariances", "bundle adjustment")}
     for k in range(a.trials):
         T = true_motion(cfg.motion, k % cfg.trials, cfg.trials)
         d = generate_trial(calib, T, cfg.landmarks, 0.0,
@@ -52,6 +54,8 @@ def main() -> None:
         for _ in range(2):
             fit = heiv_fit(covariances_at_fused_points(lms, fit.motion), start=fit.motion)
         out["fused covariances"].append(_score(fit, T))
+        out["bundle adjustment"].append(_score(stereo_bundle_adjust(
+            d.obs_prev, d.obs_curr, d.obs_cov, d.obs_cov, fit.motion, calib), T))
     print(f"{a.trials} trials, {cfg.landmarks} landmarks, z {cfg.volume.z_m} m, sigma {a.sigma} px")
     print(f"{'':20s}{'NEES mean':>10s}{'< chi2 95%':>12s}{'along-track %':>15s}")
     for k, v in out.items():

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import quaternion as Q
 
-__all__ = ["CONVENTIONS", "convert_cov", "FILE_CONVENTION_TEXT", "inv3"]
+__all__ = ["CONVENTIONS", "convert_cov", "FILE_CONVENTION_TEXT", "inv2", "inv3"]
 
 CONVENTIONS = ("half_angle_right", "rotvec_left")
 
@@ -49,6 +49,17 @@ def convert_cov(cov: np.ndarray, q_mean: np.ndarray, src: str, dst: str) -> np.n
     if src == "rotvec_left":
         J = np.linalg.inv(J)
     return J @ cov @ np.swapaxes(J, -1, -2)
+
+
+def inv2(c: np.ndarray) -> np.ndarray:
+    """Inverses of 2x2 matrices (..., 2, 2), in closed form."""
+    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
+    out = np.empty_like(c)
+    out[..., 0, 0] = c[..., 1, 1] / det
+    out[..., 1, 1] = c[..., 0, 0] / det
+    out[..., 0, 1] = -c[..., 0, 1] / det
+    out[..., 1, 0] = -c[..., 1, 0] / det
+    return out
 
 
 def inv3(a: np.ndarray) -> np.ndarray:

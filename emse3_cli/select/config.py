@@ -67,6 +67,8 @@ class RefineConfig:
     max_rounds: int = 5           # gate -> HEIV refit rounds, until the inlier set is stable
     fused_covariances: bool = True  # refit with landmark covariances re-evaluated at the fused
     #                                 points (removes the weight/error correlation bias)
+    bundle_adjust: bool = True    # the last refit on the image-space χ² of the inlier quads, points
+    #                               marginalised (select.bundle; needs the landmarks' observations)
     consistency_p: float = 0.999  # a k-point hypothesis is self-consistent if its ML cost J is
     #                               below the χ²_(3k-6) quantile at this level (METHOD.md 4)
     adaptive: bool = True         # draw more hypotheses until min_consistent are self-consistent
@@ -79,8 +81,9 @@ class RefineConfig:
         in_open_unit(self, "consistency_p")
         at_least(self, 1, "max_rounds", "min_consistent", "max_hypotheses")
         at_least(self, 3, "min_inliers")
-        require(isinstance(self.adaptive, bool) and isinstance(self.fused_covariances, bool),
-                "adaptive", self.adaptive, "true or false")
+        for name in ("adaptive", "fused_covariances", "bundle_adjust"):
+            require(isinstance(getattr(self, name), bool), name, getattr(self, name),
+                    "true or false")
 
 
 @dataclass(frozen=True)

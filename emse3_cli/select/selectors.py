@@ -24,6 +24,7 @@ from ..geometry import SE3
 from ..hypotheses import generate_hypotheses, heiv_fit
 from ..stereo import covariances_at_fused_points
 from ..types import Hypotheses, Landmarks, MotionEstimate
+from .bundle import BundleFit, stereo_bundle_adjust
 from .config import Prior, SelectConfig
 from .em import em_se3
 from .scoring import bhattacharyya, mahalanobis2
@@ -99,7 +100,10 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
     """Gate landmarks (χ² on the ML residual, :func:`_gate`) and refit with HEIV until the inlier
     set is stable; each refit uses the covariances re-evaluated at the fused points of the current
     motion (:func:`stereo.covariances_at_fused_points`, when the landmarks carry their image
-    noise), and a last refit follows the final motion.
+    noise). A last refit follows the final inlier set: with ``refine.bundle_adjust`` and the
+    landmarks' observations at hand, the image-space bundle adjustment of the inlier quads
+    (:func:`bundle.stereo_bundle_adjust`: the cost the 3-D covariances approximate, without their
+    O(σ²) along-track bias), else HEIV once more at the fused points.
     Returns (motion, cov (6,6) rotvec_left or None, inlier mask (N,), rounds, stable).
     """
     rc = config.refine
@@ -117,10 +121,42 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
             stable = True
             break
         inl = new
-    if stable and rc.fused_covariances and lms.noise is not None:
+    ba = (_bundle_refit(motion, cov, lms.subset(inl), rc.gate_chi2)
+          if stable and rc.bundle_adjust else None)
+    if ba is not None:
+        motion, cov = ba.motion, ba.cov
+        inl = inl.copy()
+        inl[inl] = ba.used
+    elif stable and rc.fused_covariances and lms.noise is not None:
         fit = heiv_fit(fit_lms.subset(inl), start=motion, max_iter=30, tol=1e-10)
         motion, cov = fit.motion, fit.cov
     return motion, cov, inl, rounds, stable
+
+
+#: χ²_6 99.9 % quantile: the bundle adjustment and the HEIV refit it starts from estimate the
+#: same motion from the same measurements, so they differ by the first-order cost's bias (a small
+#: fraction of σ); farther apart, the image-space cost has found another minimum and HEIV stands
+_BUNDLE_AGREEMENT_CHI2 = 22.458
+
+
+def _bundle_refit(motion: SE3, cov: np.ndarray, lms: Landmarks,
+                  gate_chi2: float) -> BundleFit | None:
+    """The image-space refit (:func:`bundle.stereo_bundle_adjust`) of the inlier landmarks'
+    quads from the HEIV refit ``motion`` (covariance ``cov``, rotvec_left), each quad gated on
+    its own image-space χ² there (``gate_chi2``, the 3-D gate's χ²_3 level); None when the
+    landmarks do not carry their observations, too few of their points pass, or the two
+    estimates disagree beyond :data:`_BUNDLE_AGREEMENT_CHI2` (the HEIV refit then stands)."""
+    nz = lms.noise
+    if nz is None or nz.obs_prev is None or len(lms) < 3 or cov is None:
+        return None
+    try:
+        fit = stereo_bundle_adjust(nz.obs_prev, nz.obs_curr, nz.cov_prev, nz.cov_curr, motion,
+                                   nz.calib, gate_chi2=gate_chi2)
+        d = np.r_[fit.motion.trans - motion.trans, (fit.motion @ motion.inverse()).rotvec()]
+        agree = float(d @ np.linalg.solve(cov, d)) < _BUNDLE_AGREEMENT_CHI2
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    return fit if agree and np.isfinite(fit.cov).all() else None
 
 
 def _refined(base: MotionEstimate, lms: Landmarks, config: SelectConfig, method: str) -> MotionEstimate:
