@@ -150,10 +150,11 @@ def _bundle_refit(motion: SE3, cov: np.ndarray, lms: Landmarks,
     if nz is None or nz.obs_prev is None or len(lms) < 3 or cov is None:
         return None
     try:
-        fit = stereo_bundle_adjust(nz.obs_prev, nz.obs_curr, nz.cov_prev, nz.cov_curr, motion,
-                                   nz.calib, gate_chi2=gate_chi2)
-        d = np.r_[fit.motion.trans - motion.trans, (fit.motion @ motion.inverse()).rotvec()]
-        agree = float(d @ np.linalg.solve(cov, d)) < _BUNDLE_AGREEMENT_CHI2
+        with np.errstate(all="ignore"):   # a degenerate frame shows as non-finite, checked here
+            fit = stereo_bundle_adjust(nz.obs_prev, nz.obs_curr, nz.cov_prev, nz.cov_curr,
+                                       motion, nz.calib, gate_chi2=gate_chi2)
+            d = np.r_[fit.motion.trans - motion.trans, (fit.motion @ motion.inverse()).rotvec()]
+            agree = float(d @ np.linalg.solve(cov, d)) < _BUNDLE_AGREEMENT_CHI2
     except (ValueError, np.linalg.LinAlgError):
         return None
     return fit if agree and np.isfinite(fit.cov).all() else None
