@@ -21,7 +21,7 @@ from .geometry import SE3
 from .geometry.covariance import inv2, inv3
 from .hypotheses import heiv_batch, heiv_fit
 from .select.scoring import mahalanobis2
-from .stereo import landmarks_from_matches
+from .stereo import landmarks_from_matches, predict_curr, prev_jacobian
 from .types import Matches
 
 __all__ = ["OffsetEstimator", "apply_disparity_offset", "add_disparity_variance"]
@@ -293,30 +293,21 @@ def image_space_cost(m: Matches, motions: SE3, offsets: np.ndarray, calib,
     p = np.stack([meas_p[..., 0] / f, meas_p[..., 1] / f,
                   (meas_p[..., 0] - meas_p[..., 2]) / (f * b)], -1)
     # t-1 predictions are linear in p: u = A p, so their Gauss-Newton part is fixed
-    A = np.array([[f, 0, 0], [0, f, 0], [f, 0, -f * b], [0, f, 0]], dtype=float)
+    A = prev_jacobian(f, b, rows=4)
     h_prev = A.T @ wp @ A                                                # (N, 3, 3)
-    rt = np.swapaxes(motions.rotation, -1, -2)[:, None]                  # (K, 1, 3, 3)
+    R = motions.rotation                                                 # (K, 3, 3)
     # t: q = R^T ((x/z, y/z, 1) - t / z), the curr point times 1/z; dq/dp = R^T [e_x, e_y, -t]
-    dq = rt @ np.concatenate([np.broadcast_to(np.eye(3)[:, :2], (k, 3, 2)),
-                              -motions.trans[:, :, None]], -1)[:, None]    # (K, 1, 3, 3)
-    t = motions.trans[:, None]
+    dq = np.swapaxes(R, -1, -2) @ np.concatenate(
+        [np.broadcast_to(np.eye(3)[:, :2], (k, 3, 2)), -motions.trans[:, :, None]], -1)
+    dq = dq[:, None]                                                     # (K, 1, 3, 3)
     for it in range(iterations + 1):
-        q = (rt @ (np.concatenate([p[..., :2], np.ones(p.shape[:-1] + (1,))], -1)
-                   - p[..., 2:] * t)[..., None])[..., 0]
-        iz = 1.0 / q[..., 2]
-        uc = f * np.stack([q[..., 0], q[..., 1], q[..., 0] - b * p[..., 2], q[..., 1]], -1) \
-            * iz[..., None]
+        uc, _, q, iz, jq = predict_curr(p, R, motions.trans, f, b, rows=4)
         rp = (meas_p - p @ A.T)[..., None]                               # (K, N, 4, 1)
         rc = (meas_c - uc)[..., None]
         wrp, wrc = wp @ rp, wc @ rc
         if it == iterations:
             chi2 = (rp * wrp).sum(axis=(2, 3)) + (rc * wrc).sum(axis=(2, 3))
             return np.where(q[..., 2] > 0, chi2, np.inf)
-        jq = np.zeros(q.shape[:-1] + (4, 3))                             # d uc / d q
-        jq[..., 0, 0] = jq[..., 1, 1] = jq[..., 2, 0] = jq[..., 3, 1] = f * iz
-        jq[..., 0, 2] = -uc[..., 0] * iz
-        jq[..., 1, 2] = jq[..., 3, 2] = -uc[..., 1] * iz
-        jq[..., 2, 2] = -uc[..., 2] * iz
         jc = jq @ dq
         jc[..., 2, 2] -= f * b * iz                                      # x_r's own -b / z term
         jct = np.swapaxes(jc, -1, -2)

@@ -35,6 +35,7 @@ import numpy as np
 from ..geometry import SE3
 from ..geometry import quaternion as Q
 from ..geometry.covariance import inv2, inv3
+from ..stereo import predict_curr, prev_jacobian
 
 __all__ = ["BundleFit", "stereo_bundle_adjust", "measurement_weights"]
 
@@ -72,21 +73,6 @@ def measurement_weights(cov: np.ndarray) -> np.ndarray:
     return w
 
 
-def _curr_prediction(p, R, t, f, b):
-    """Curr-frame stereo prediction of inverse-depth points p (N, 3) under T_prev_curr.
-
-    Returns (uc (N, 3) centred px (x_l, y_l, x_r), v (N, 3) = (p_x, p_y, 1) - p_z t,
-    q (N, 3) = R^T v = p_z T^-1 P, iz = 1 / q_z (N,), J_q (N, 3, 3) = d uc / d q)."""
-    v = np.concatenate([p[:, :2], np.ones((len(p), 1))], -1) - p[:, 2:] * t
-    q = v @ R   # rows: R^T v
-    iz = 1.0 / q[:, 2]
-    uc = f * np.stack([q[:, 0], q[:, 1], q[:, 0] - b * p[:, 2]], -1) * iz[:, None]
-    jq = np.zeros((len(p), 3, 3))
-    jq[:, 0, 0] = jq[:, 1, 1] = jq[:, 2, 0] = f * iz
-    jq[:, :, 2] = -uc * iz[:, None]
-    return uc, v, q, iz, jq
-
-
 def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: np.ndarray,
                          cov_curr: np.ndarray, motion: SE3, calib, max_iter: int = 10,
                          tol: float = 1e-5, gate_chi2: float | None = None) -> BundleFit:
@@ -107,7 +93,8 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
 
     The points start at their t-1 stereo measurement. A step that raises the cost is halved
     (up to 4 times); quads whose point is not in front of the t camera at the start are dropped.
-    ``tol`` 1e-5 is 1 % of a frame's typical σ: from the HEIV start the third step is ~1e-6. The gate matters for far points: a temporal mismatch at 1 px of disparity has two 3-D
+    ``tol`` 1e-5 is 1 % of a frame's typical σ: from the HEIV start the third step is ~1e-6.
+    The gate matters for far points: a temporal mismatch at 1 px of disparity has two 3-D
     covariances hundreds of metres long along two different rays, which span a plane where the
     3-D χ² sees no error, while its bearing is tens of pixels off (seen on the rendered long
     loop: one such quad held 94 % of the frame's image-space cost). Returns a :class:`BundleFit`.
@@ -118,7 +105,7 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
     mc = np.asarray(obs_curr, float)[:, :3] - c
     wp = measurement_weights(np.asarray(cov_prev, float))
     wc = measurement_weights(np.asarray(cov_curr, float))
-    A = np.array([[f, 0, 0], [0, f, 0], [f, 0, -f * b]], dtype=float)   # t-1: u = A p
+    A = prev_jacobian(f, b)                              # t-1: u = A p
     hp = A.T @ wp @ A                                   # (N, 3, 3): the t-1 part of H_pp
     p = np.stack([mp[:, 0] / f, mp[:, 1] / f, (mp[:, 0] - mp[:, 2]) / (f * b)], -1)
     R, t = motion.rotation, motion.trans
@@ -129,7 +116,7 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
         and the Gauss-Newton blocks, H_pp^-1 (N, 3, 3), H_Tp (N, 6, 3), H_TT (N, 6, 6), the
         gradients b_p (N, 3) and b_T (N, 6) (J^T W r, J = d(prediction)/d(p, δt, δφ))."""
         mp, mc, wp, wc, hp = inputs
-        uc, v, q, iz, jq = _curr_prediction(p, R, t, f, b)
+        uc, v, q, iz, jq = predict_curr(p, R, t, f, b)
         rp, rc = mp - p @ A.T, mc - uc
         cost = np.where(q[:, 2] > 0, _quad(rp, wp) + _quad(rc, wc), np.inf)
         n = len(p)

@@ -23,7 +23,7 @@ import numpy as np
 from ..geometry import SE3
 from ..hypotheses import generate_hypotheses, heiv_fit
 from ..stereo import covariances_at_fused_points
-from ..types import Hypotheses, Landmarks, MotionEstimate
+from ..types import Hypotheses, ImageNoise, Landmarks, MotionEstimate
 from .bundle import BundleFit, stereo_bundle_adjust
 from .config import Prior, SelectConfig
 from .em import em_se3
@@ -121,7 +121,7 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
             stable = True
             break
         inl = new
-    ba = (_bundle_refit(motion, cov, lms.subset(inl), rc.gate_chi2)
+    ba = (_bundle_refit(motion, cov, lms.noise, inl, rc.gate_chi2)
           if stable and rc.bundle_adjust else None)
     if ba is not None:
         motion, cov = ba.motion, ba.cov
@@ -139,16 +139,17 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
 _BUNDLE_AGREEMENT_CHI2 = 22.458
 
 
-def _bundle_refit(motion: SE3, cov: np.ndarray, lms: Landmarks,
+def _bundle_refit(motion: SE3, cov: np.ndarray, noise: ImageNoise | None, inl: np.ndarray,
                   gate_chi2: float) -> BundleFit | None:
-    """The image-space refit (:func:`bundle.stereo_bundle_adjust`) of the inlier landmarks'
-    quads from the HEIV refit ``motion`` (covariance ``cov``, rotvec_left), each quad gated on
-    its own image-space χ² there (``gate_chi2``, the 3-D gate's χ²_3 level); None when the
-    landmarks do not carry their observations, too few of their points pass, or the two
-    estimates disagree beyond :data:`_BUNDLE_AGREEMENT_CHI2` (the HEIV refit then stands)."""
-    nz = lms.noise
-    if nz is None or nz.obs_prev is None or len(lms) < 3 or cov is None:
+    """The image-space refit (:func:`bundle.stereo_bundle_adjust`) of the inlier (``inl``, (N,)
+    bool) quads of the landmarks' ``noise`` from the HEIV refit ``motion`` (covariance ``cov``,
+    rotvec_left), each quad gated on its own image-space χ² there (``gate_chi2``, the 3-D gate's
+    χ²_3 level); None when the landmarks do not carry their observations, too few of their
+    points pass, or the two estimates disagree beyond :data:`_BUNDLE_AGREEMENT_CHI2` (the HEIV
+    refit then stands)."""
+    if noise is None or noise.obs_prev is None or inl.sum() < 3 or cov is None:
         return None
+    nz = noise.subset(inl)
     try:
         with np.errstate(all="ignore"):   # a degenerate frame shows as non-finite, checked here
             fit = stereo_bundle_adjust(nz.obs_prev, nz.obs_curr, nz.cov_prev, nz.cov_curr,
