@@ -18,7 +18,8 @@ disparity_offset_px: 0.0     # px, added to every measured disparity before tria
                              # with estimate_disparity_offset: the start value and prior centre
 estimate_disparity_offset: true  # self-calibrate the offset online from the image-space chi2
                              # of the inlier quads (offset.OffsetEstimator); no ground truth used
-disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
+disparity_offset_step_px: 0.2      # px, margin: only landmarks whose disparity at (offset - this)
+                             # clears the bounds below inform the offset
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 5.0       # px, sanity bound of the estimate (+- this; not a clamp in use)
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it

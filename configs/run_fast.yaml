@@ -18,7 +18,8 @@ disparity_offset_px: 0.0     # px, added to every measured disparity before tria
 estimate_disparity_offset: true  # on as in run.yaml: KLT points are sub-pixel in both images
                              # (LK), the noise model holds and the estimate is stable (+0.22 px
                              # on KITTI 06, SIFT +0.20); ORB needed it off
-disparity_offset_step_px: 0.2      # px, half-width of the per-frame 3-point parabola
+disparity_offset_step_px: 0.2      # px, margin: only landmarks whose disparity at (offset - this)
+                             # clears the bounds below inform the offset
 disparity_offset_prior_sigma_px: 0.5  # px, sigma of the Gaussian prior on the offset
 disparity_offset_max_px: 5.0       # px, sanity bound of the estimate (+- this; not a clamp in use)
 disparity_offset_min_disparity_px: 0.0  # px, only landmarks with a larger disparity inform it

@@ -6,8 +6,8 @@ the disparity error is common to all points and dominates a far point's depth
 frame:
 
 * :func:`apply_disparity_offset`: the current offset estimate δ̂ added to every disparity;
-* :class:`OffsetEstimator`: δ̂ estimated online from the HEIV cost of each frame's inlier
-  landmarks, with a robust combination over frames and an honest uncertainty;
+* :class:`OffsetEstimator`: δ̂ estimated online from the image-space χ² of each frame's inlier
+  quads, with a robust combination over frames and an honest uncertainty;
 * :func:`add_disparity_variance`: the systematic part as extra x_r variance in eq. 16, so far
   points inform rotation (their bearing) and hardly the translation (their depth).
 
@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import SE3
-from .geometry.covariance import inv2, inv3
 from .hypotheses import heiv_batch, heiv_fit
 from .select.scoring import mahalanobis2
-from .stereo import landmarks_from_matches, predict_curr, prev_jacobian
+from .select.bundle import stereo_bundle_adjust
+from .stereo import landmarks_from_matches
 from .types import Matches
 
 __all__ = ["OffsetEstimator", "apply_disparity_offset", "add_disparity_variance"]
@@ -49,15 +49,26 @@ class OffsetEstimator:
     """Online self-calibration of a constant disparity offset δ (px) [ours].
 
     A disparity bias δ between calibration and images scales each landmark's depth differently
-    (z ≈ f b / (d + δ)), so a wrong δ makes the two landmark sets of a frame non-rigid: the HEIV
-    cost J (METHOD.md section 4, the first-order image-space χ² after eliminating the points)
-    of the inlier landmarks, minimised over the motion, is a profile likelihood of δ.
+    (z ≈ f b / (d + δ)), so a wrong δ makes the two landmark sets of a frame non-rigid: the
+    image-space χ² of the inlier quads (eq. 18 covariances), minimised over the motion and the
+    points, is a profile likelihood of δ.
 
     Per frame, the selector's inliers are re-gated at δ̂ (χ²_3 99 % on the ML residual of the
-    estimate), so the set does not depend on the selector, and refitted with HEIV; J_k is
-    evaluated at δ̂ - h, δ̂, δ̂ + h (a few HEIV steps from the refit each) and the parabola
-    ``J_k(δ) ≈ a_k (δ - δ_k)^2 + c_k`` through the three values is kept: frame k's own minimum
-    δ_k with variance ``1 / a_k`` (J is a χ², -2 log-likelihood).
+    estimate), so the set does not depend on the selector, and adjusted in the images at δ̂
+    (:func:`emse3_cli.select.bundle.stereo_bundle_adjust` from the estimate): motion and points
+    at their minimum, δ then enters as a seventh unknown common to all quads (the measured x_r
+    of both frames predicted at ``π_r(P) + δ``), and the Gauss-Newton slope and curvature of
+    the χ² in δ, motion and points marginalised, give the frame's parabola
+    ``J_k(δ) ≈ a_k (δ - δ_k)^2 + c_k`` about δ̂: δ_k is δ̂ plus the Newton step, with variance
+    ``1 / a_k`` (J is a χ², -2 log-likelihood). It is the local profile at δ̂, not the joint
+    minimum: a frame where δ is barely observable (a hovering camera) then adds its slope at
+    δ̂, while the joint minimum of a profile flat over pixels lands far away with a curvature
+    that no longer describes it there (EuRoC V1_01's first 95 frames ended at -0.73 px that
+    way, against -0.02 px). The weights are the eq. 18 image covariances, which do not depend
+    on δ, so unlike the first-order HEIV cost (eq. 16 at the measured disparities,
+    :meth:`first_order_minimum`) the minimum is not moved by the weights' correlation with the
+    depth errors. The quads' own noise is used, without the systematic term
+    :func:`add_disparity_variance` adds for the motion.
 
     The estimate combines them robustly (Huber, c = 2, on the standardised residuals
     ``(δ_k - δ̂) sqrt(a_k)``, a few reweighting steps over all frames so far) with a Gaussian
@@ -74,17 +85,20 @@ class OffsetEstimator:
     the safe side. :attr:`converged` is set once sigma is below ``converged_sigma_px`` (and at
     least ``3 block`` frames informed it).
 
-    Frames add nothing when their parabola is not convex (δ unobservable, e.g. a still camera)
-    or when the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 6), exceeds
-    ``max_chi2_dof``: with residuals larger than the modelled noise the first-order profile
-    prefers pushing landmarks away (larger covariances, smaller J) and is biased towards
-    negative δ. Seen with ORB keypoints (J/dof ≈ 1.2; estimates -0.2 to -0.7 px that worsen the
-    end point), against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06.
+    Frames add nothing when the adjustment fails or its δ has no finite variance, and when
+    the cost per degree of freedom at δ̂, J / (3 n - 6), exceeds ``max_chi2_dof``:
+    residuals larger than the modelled noise mean a biased profile (the first-order profile,
+    for one, then prefers pushing landmarks away, larger covariances and smaller J, towards
+    negative δ; seen with ORB keypoints: J/dof ≈ 1.2, estimates -0.2 to -0.7 px that worsen
+    the end point, against SIFT's J/dof ≈ 0.3 and +0.11 px on KITTI 06). A still camera leaves
+    δ unobservable: its variance is huge and its weight nil.
 
     Parameters
     ----------
-    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, sanity bound; px
-    min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t are used
+    start_px, step_px, prior_sigma_px, max_px : float   δ0, h, σ0, sanity bound; px (h: the
+        disparity margin below, and the half-width of :meth:`first_order_minimum`'s parabola)
+    min_disparity_px : float   only landmarks with a larger disparity (px) at t-1 and t, at
+        δ̂ - h, are used
     max_chi2_dof : float   the noise-model check above
     block : int   frames: before 3 frames the variance is the curvature bound times this, and
         at least 3 x this many frames must inform the estimate before it counts as converged
@@ -108,9 +122,6 @@ class OffsetEstimator:
         self.skipped = 0
         self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
         self.d_k: list[float] = []   # per-frame minimum δ_k, px
-        #: the first-order (HEIV cost) profile's minimum of the same frames, px: a diagnostic
-        #: (scripts/study_offset_bias.py), not part of the estimate or of a checkpoint
-        self.d_first_order: list[float] = []
         self.n_updates = 0           # update calls (estimated frames) so far
         self.value = start_px
         self.converged_at: int | None = None   # update count at which sigma fell below the bound
@@ -195,123 +206,75 @@ class OffsetEstimator:
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:
-        """Add one frame: quads at offset 0, inlier mask (N,), estimate T_prev_curr. Returns δ̂."""
+        """Add one frame: quads at offset 0, inlier mask (N,), estimate T_prev_curr. Returns δ̂.
+
+        The frame's parabola (class docstring) is the local offset profile of its gated inlier
+        quads at δ̂ (:func:`select.bundle.stereo_bundle_adjust` with ``estimate_offset``):
+        δ_k = δ̂ + the Newton step, ``a_k = 1 / var(δ_k)``."""
         self.n_updates += 1
-        d = self.value
-        h = self.h
+        use = self._usable(matches, inliers, motion, calib, bias_correction, min_disparity_px)
+        if use is None:
+            return self.value
+        m = apply_disparity_offset(matches.subset(use), self.value, 0.0)
+        try:
+            with np.errstate(all="ignore"):   # a degenerate frame shows as non-finite
+                fit = stereo_bundle_adjust(m.prev, m.curr, m.cov_prev, m.cov_curr, motion, calib,
+                                           estimate_offset=True)
+        except (ValueError, np.linalg.LinAlgError):
+            return self.value
+        if not (np.isfinite(fit.offset) and np.isfinite(fit.offset_var) and fit.offset_var > 0):
+            return self.value
+        if not fit.cost <= self.max_chi2_dof * (3 * fit.n - 6):
+            self.skipped += 1   # residuals beyond the noise model: the profile is biased
+            return self.value
+        return self.add(self.value + fit.offset, 1.0 / fit.offset_var)
+
+    def _usable(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
+                bias_correction: bool, min_disparity_px: float) -> np.ndarray | None:
+        """The quads (N,) bool that inform the offset, or None when fewer than 12: the
+        selector's inliers with a disparity above the bounds at δ̂ - h (t-1 and t), re-gated at
+        δ̂ with their own noise (χ²_3 99 % on the ML residual of ``motion``), so the set does
+        not depend on the selector's own gate."""
+        d, h = self.value, self.h
         disp = np.minimum(matches.prev[:, 0] - matches.prev[:, 2],
                           matches.curr[:, 0] - matches.curr[:, 2])
         use = np.asarray(inliers, bool) & (disp + d - h > max(min_disparity_px, self.dmin))
         if use.sum() < 12:
-            return self.value
-        m = matches.subset(use)
-        # a selector-independent inlier set and motion: gate at δ̂ (χ²_3 99 %), HEIV refit
-        lms = landmarks_from_matches(apply_disparity_offset(m, d, 0.0), calib, bias_correction)
+            return None
+        lms = landmarks_from_matches(apply_disparity_offset(matches.subset(use), d, 0.0), calib,
+                                     bias_correction)
         gate = mahalanobis2(motion, lms) < _CHI2_3_99
         if gate.sum() < 12:
-            return self.value
-        m = m.subset(gate)
-        fit = heiv_fit(lms.subset(gate), start=motion, max_iter=6, tol=1e-10)  # starts near J min
-        xs = np.array([d - h, d, d + h])
-        J = np.empty(3)
-        J[1] = fit.cost
-        # the two neighbouring offsets as one HEIV batch (each problem of a batch is fitted
-        # independently: the same costs as two separate fits)
-        lx = [landmarks_from_matches(apply_disparity_offset(m, xs[i], 0.0), calib,
-                                     bias_correction) for i in (0, 2)]
-        nb = heiv_batch(np.stack([l.curr for l in lx]), np.stack([l.prev for l in lx]),
-                        np.stack([l.cov_curr for l in lx]), np.stack([l.cov_prev for l in lx]),
+            return None
+        use[use] = gate
+        return use
+
+    def first_order_minimum(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
+                            bias_correction: bool = False,
+                            min_disparity_px: float = 0.0) -> float | None:
+        """Diagnostic: the minimum (px) of the first-order profile of the frame :meth:`update`
+        would add, the three-point parabola of the HEIV cost J (METHOD.md section 4) at
+        δ̂ - h, δ̂, δ̂ + h. Its weights are eq. 16 at the measured disparities, so it settles
+        O(σ²) towards negative offsets (``scripts/study_offset_bias.py``); not part of the
+        estimate. None where :meth:`update` would add nothing or the parabola is not convex."""
+        use = self._usable(matches, inliers, motion, calib, bias_correction, min_disparity_px)
+        if use is None:
+            return None
+        m, d, h = matches.subset(use), self.value, self.h
+        lx = [landmarks_from_matches(apply_disparity_offset(m, x, 0.0), calib, bias_correction)
+              for x in (d - h, d, d + h)]
+        fit = heiv_fit(lx[1], start=motion, max_iter=6, tol=1e-10)
+        nb = heiv_batch(np.stack([lx[i].curr for i in (0, 2)]),
+                        np.stack([lx[i].prev for i in (0, 2)]),
+                        np.stack([lx[i].cov_curr for i in (0, 2)]),
+                        np.stack([lx[i].cov_prev for i in (0, 2)]),
                         q0=np.repeat(fit.motion.quat_wxyz[None], 2, axis=0), max_iter=3,
                         tol=1e-10)
-        J[0], J[2] = nb.cost
-        if not np.all(np.isfinite(J)):
-            return self.value
+        J = np.array([nb.cost[0], fit.cost, nb.cost[1]])
         a1 = (J[0] - 2 * J[1] + J[2]) / (2 * h * h)
-        if a1 <= 0:
-            return self.value
-        j_min = J[1] - ((J[2] - J[0]) / (2 * h)) ** 2 / (4 * a1)   # the parabola's minimum
-        if not j_min <= self.max_chi2_dof * (3 * int(gate.sum()) - 6):
-            self.skipped += 1   # residuals beyond the noise model: the profile is biased
-            return self.value
-        # the profile itself from the image-space χ² at the three HEIV motions (its minimum in
-        # δ is not moved by the weight-error correlation of the first-order cost)
-        per = image_space_cost(m, SE3.stack([nb.motions[0], fit.motion, nb.motions[1]]), xs,
-                               calib)
-        E = per[:, np.isfinite(per).all(axis=0)].sum(axis=1)   # the quads that stay in front
-        a = (E[0] - 2 * E[1] + E[2]) / (2 * h * h)
-        if a <= 0:
-            return self.value
-        b = (E[2] - E[0]) / (2 * h) - 2 * a * d
-        self.d_first_order.append(d - (J[2] - J[0]) / (4 * h * a1))
-        return self.add(-b / (2 * a), a)
-
-
-def image_space_cost(m: Matches, motions: SE3, offsets: np.ndarray, calib,
-                     iterations: int = 1) -> np.ndarray:
-    """The image-space χ² of the quads ``m`` under K hypotheses (motion, disparity offset), each
-    landmark's point re-estimated for it [ours].
-
-    ``J(T, δ) = Σ_i min_P Σ_j r_ij^T Σ_ij^-1 r_ij`` over the four features j of quad i (left and
-    right at t-1 and t), ``r = u_measured - π_j(P)`` with π the inverse of eq. 15 and the right
-    x predicted at ``x_r + δ`` (the measured disparity is δ short); the curr features see
-    ``T^-1 P``. Σ_ij are the eq. 18 image covariances, which do not depend on δ. Each P is
-    held as inverse depth, (x/z, y/z, 1/z) in the t-1 left camera, where the t-1 predictions are
-    linear and a far point stays well conditioned; the minimum is taken by ``iterations``
-    Gauss-Newton steps from the t-1 stereo measurement at δ (one step already puts the offset
-    parabola's minimum within 3e-5 px of the converged one at 0.3 px of noise).
-
-    The HEIV cost (section 4) is this χ² to first order only: its 3-D covariances are eq. 16
-    evaluated at the measured disparities, so a point measured too far weighs too little, and
-    the first-order profile's minimum in δ moves by O(σ²) towards negative offsets (-0.005 px at
-    0.1 px noise, -0.07 px at 0.3 px on the synthetic KITTI scene; ``scripts/
-    study_offset_bias.py``). This one moves by +0.004 and +0.012 px there.
-
-    Parameters
-    ----------
-    m : Matches, N quads, px; covariances (N, 2, 2, 2), px²
-    motions : SE3 (K,)   T_prev_curr per hypothesis
-    offsets : array (K,)   δ per hypothesis, px
-    calib : StereoCalib
-
-    Returns
-    -------
-    array (K, N)   each quad's χ² per hypothesis (dimensionless; summed over the quads ≈ χ² with
-    5N - 6 dof at the truth); not finite where a point left the front of a camera
-    """
-    f, b = calib.f, calib.baseline
-    k = len(offsets)
-    wp, wc = (np.zeros((m.prev.shape[0], 4, 4)) for _ in range(2))   # weights of each side's
-    for w, cov in ((wp, m.cov_prev), (wc, m.cov_curr)):              # 4 coordinates
-        w[:, :2, :2] = inv2(cov[:, 0])
-        w[:, 2:, 2:] = inv2(cov[:, 1])
-    c = np.array([calib.cx, calib.cy, calib.cx, calib.cy])
-    shift = np.zeros((k, 1, 4))
-    shift[:, 0, 2] = offsets
-    meas_p = m.prev[None] - c - shift                                    # (K, N, 4)
-    meas_c = m.curr[None] - c - shift
-    # start: the t-1 measurement, p = (x/z, y/z, 1/z) = (x_l / f, y_l / f, (d + δ) / (f b))
-    p = np.stack([meas_p[..., 0] / f, meas_p[..., 1] / f,
-                  (meas_p[..., 0] - meas_p[..., 2]) / (f * b)], -1)
-    # t-1 predictions are linear in p: u = A p, so their Gauss-Newton part is fixed
-    A = prev_jacobian(f, b, rows=4)
-    h_prev = A.T @ wp @ A                                                # (N, 3, 3)
-    R = motions.rotation                                                 # (K, 3, 3)
-    # t: q = R^T ((x/z, y/z, 1) - t / z), the curr point times 1/z; dq/dp = R^T [e_x, e_y, -t]
-    dq = np.swapaxes(R, -1, -2) @ np.concatenate(
-        [np.broadcast_to(np.eye(3)[:, :2], (k, 3, 2)), -motions.trans[:, :, None]], -1)
-    dq = dq[:, None]                                                     # (K, 1, 3, 3)
-    for it in range(iterations + 1):
-        uc, _, q, iz, jq = predict_curr(p, R, motions.trans, f, b, rows=4)
-        rp = (meas_p - p @ A.T)[..., None]                               # (K, N, 4, 1)
-        rc = (meas_c - uc)[..., None]
-        wrp, wrc = wp @ rp, wc @ rc
-        if it == iterations:
-            chi2 = (rp * wrp).sum(axis=(2, 3)) + (rc * wrc).sum(axis=(2, 3))
-            return np.where(q[..., 2] > 0, chi2, np.inf)
-        jc = jq @ dq
-        jc[..., 2, 2] -= f * b * iz                                      # x_r's own -b / z term
-        jct = np.swapaxes(jc, -1, -2)
-        p = p + (inv3(h_prev + jct @ wc @ jc) @ (A.T @ wrp + jct @ wrc))[..., 0]
+        if not (np.all(np.isfinite(J)) and a1 > 0):
+            return None
+        return float(d - (J[2] - J[0]) / (4 * h * a1))
 
 
 def add_disparity_variance(m: Matches, var_px2: float) -> Matches:

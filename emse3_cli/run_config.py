@@ -59,7 +59,7 @@ class RunConfig:
     estimate_disparity_offset: bool = True  # self-calibrate the offset online: minimise the summed
     #                                   image-space χ² of the inlier quads over the frames so far
     #                                   (offset.OffsetEstimator); used from the next frame on
-    disparity_offset_step_px: float = 0.2   # px, half-width of the 3-point parabola per frame
+    disparity_offset_step_px: float = 0.2   # px, disparity margin of the offset's landmarks
     disparity_offset_prior_sigma_px: float = 0.5  # px, σ of the Gaussian prior on the offset
     disparity_offset_max_px: float = 5.0    # px, sanity bound of the estimate (± this)
     disparity_offset_min_disparity_px: float = 0.0  # px, only landmarks with a larger disparity

@@ -6,9 +6,10 @@ true motion handed over, so only the estimator is measured), frames of 200 landm
 Gaussian noise of sigma px on every image coordinate are fed to
 :class:`emse3_cli.offset.OffsetEstimator` exactly as a run does (all points inliers). The true
 offset is 0. Prints per sigma the mean, with its standard error, of the frames' own minima
-delta_k of two profiles: the first-order HEIV cost's (what the estimator used before; kept as
-``OffsetEstimator.d_first_order``) and the image-space chi^2's (what it uses,
-:func:`emse3_cli.offset.image_space_cost`); then the combined estimate with its reported sigma.
+delta_k of two profiles: the first-order HEIV cost's (what the estimator used before;
+``OffsetEstimator.first_order_minimum``) and the image-space chi^2's (what it uses: the joint
+adjustment of motion, offset and points, :func:`emse3_cli.select.bundle.stereo_bundle_adjust`);
+then the combined estimate with its reported sigma.
 
 The HEIV cost is the image-space chi^2 only to first order in the noise; its minimiser moves by
 O(sigma^2), towards negative offsets (longer paths). This script is how that bias was measured
@@ -42,13 +43,17 @@ def main() -> None:
     for sigma in (float(s) for s in a.sigmas.split(",")):
         rng = np.random.default_rng(a.seed)
         est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+        first = []
         for k in range(a.frames):
             T = true_motion(cfg.motion, k, a.frames)
             tr = generate_trial(calib, T, a.landmarks, 0.0, rng, sigma_px=sigma)
             m = Matches(tr.obs_prev, tr.obs_curr, tr.obs_cov, tr.obs_cov)
+            d1 = est.first_order_minimum(m, np.ones(len(tr), bool), T, calib)
+            if d1 is not None:
+                first.append(d1)
             est.update(m, np.ones(len(tr), bool), T, calib, False, 0.0)
         cols = []
-        for d in (np.asarray(est.d_first_order), np.asarray(est.d_k)):
+        for d in (np.asarray(first), np.asarray(est.d_k)):
             cols.append(f"{d.mean():>+14.4f} ± {d.std() / np.sqrt(len(d)):.4f}")
         print(f"{sigma:>9.3f} {len(est.d_k):>7d} {cols[0]} {cols[1]} {est.value:>+12.4f} "
               f"{est.sigma:>13.4f}")

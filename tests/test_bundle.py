@@ -77,6 +77,52 @@ def test_bundle_adjustment_equals_a_dense_least_squares_over_motion_and_points()
     np.testing.assert_allclose(fit.cov, cov, rtol=2e-4, atol=1e-14)
 
 
+def test_offset_profile_equals_a_dense_least_squares_newton_step():
+    """With ``estimate_offset``: at the minimum over motion and points (δ = 0), the offset's
+    Newton step and variance equal those of the full problem in all 7 + 3N unknowns (scipy's
+    least_squares minimum at δ = 0, its finite-difference J^T J and gradient, x_r of both
+    frames predicted at π_r(P) + δ); the motion is the plain adjustment's."""
+    rng = np.random.default_rng(5)
+    m = _quads(rng, MOTION, 40, 0.3, 0.35)        # measured disparities 0.35 px short
+    start = SE3.from_rotvec(MOTION.rotvec() + 1e-3, MOTION.trans + 0.01)
+    fit = stereo_bundle_adjust(m.prev, m.curr, m.cov_prev, m.cov_curr, start, CALIB, tol=1e-12,
+                               max_iter=30, estimate_offset=True)
+    plain = stereo_bundle_adjust(m.prev, m.curr, m.cov_prev, m.cov_curr, start, CALIB,
+                                 tol=1e-12, max_iter=30)
+    np.testing.assert_array_equal(fit.motion.trans, plain.motion.trans)
+    np.testing.assert_array_equal(fit.cov, plain.cov)
+    R0, t0 = start.rotation, start.trans
+    z0 = CALIB.f * CALIB.baseline / (m.prev[:, 0] - m.prev[:, 2])
+    P0 = np.column_stack([(m.prev[:, 0] - CALIB.cx) * z0 / CALIB.f,
+                          (m.prev[:, 1] - CALIB.cy) * z0 / CALIB.f, z0])
+
+    def shifted(d):     # the observations with δ taken out of both x_r
+        prev, curr = m.prev.copy(), m.curr.copy()
+        prev[:, 2] -= d
+        curr[:, 2] -= d
+        return type(m)(prev, curr, m.cov_prev, m.cov_curr)
+
+    def res(x):   # x = (δt, δφ, δ, P)
+        return _whitened_residuals(shifted(x[6]), _exp(x[3:6]) @ R0, t0 + x[:3],
+                                   x[7:].reshape(-1, 3))
+
+    sol = least_squares(lambda y: res(np.r_[y[:6], 0.0, y[6:]]), np.r_[np.zeros(6), P0.ravel()],
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    x0 = np.r_[sol.x[:6], 0.0, sol.x[6:]]
+    assert fit.cost == pytest.approx(float(sol.fun @ sol.fun), rel=1e-9)
+    J = np.empty((sol.fun.size, x0.size))
+    for k in range(x0.size):
+        e = np.zeros_like(x0)
+        e[k] = 1e-6 * (1.0 if k < 7 else max(1.0, abs(x0[k])))
+        J[:, k] = (res(x0 + e) - res(x0 - e)) / (2 * e[k])
+    full = np.linalg.inv(J.T @ J)
+    newton = -full @ (J.T @ res(x0))
+    assert fit.offset_var == pytest.approx(full[6, 6], rel=2e-4)
+    assert fit.offset == pytest.approx(newton[6], rel=2e-4)
+    # one step from 0 lands near the injected offset
+    assert abs(fit.offset - 0.35) < 3 * np.sqrt(fit.offset_var), (fit.offset, fit.offset_var)
+
+
 def test_bundle_adjustment_drops_points_behind_the_camera_and_needs_three():
     rng = np.random.default_rng(4)
     m = _quads(rng, MOTION, 12, 0.3, 0.0)
@@ -210,3 +256,4 @@ def test_the_gate_drops_a_far_mismatch_the_3d_covariances_cannot_see():
     loose = stereo_bundle_adjust(prev, curr, cp, cc, MOTION, CALIB)
     assert loose.cost > 10 * clean.cost   # ungated, the one quad pulls the motion by centimetres
     assert np.linalg.norm(loose.motion.trans - clean.motion.trans) > 0.02
+

@@ -28,7 +28,7 @@ convention, translation first: ``R <- Exp(δφ) R``, ``t <- t + δt``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,7 +47,10 @@ class BundleFit:
     motion : SE3 () T_prev_curr; cov : (6, 6) rotvec_left, translation first; cost : the
     image-space χ² at the estimate (≈ χ²(3N - 6) for N inlier quads); iterations : Gauss-Newton
     iterations run; n : quads used; used : (N,) bool, which of the input quads (in front of the
-    t camera, and within the gate when one is given).
+    t camera, and within the gate when one is given); offset, offset_var : with
+    ``estimate_offset``, the Newton step of the disparity offset still in the observations from
+    0 and its variance, px and px² (the local profile's minimum and inverse curvature, motion
+    and points marginalised); else 0 and nan.
     """
 
     motion: SE3
@@ -56,6 +59,8 @@ class BundleFit:
     iterations: int
     n: int
     used: np.ndarray
+    offset: float = 0.0
+    offset_var: float = float("nan")
 
 
 def _quad(r: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -75,7 +80,8 @@ def measurement_weights(cov: np.ndarray) -> np.ndarray:
 
 def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: np.ndarray,
                          cov_curr: np.ndarray, motion: SE3, calib, max_iter: int = 10,
-                         tol: float = 1e-5, gate_chi2: float | None = None) -> BundleFit:
+                         tol: float = 1e-5, gate_chi2: float | None = None,
+                         estimate_offset: bool = False) -> BundleFit:
     """Motion T_prev_curr minimising the image-space χ² of N stereo quads, points marginalised.
 
     Parameters
@@ -90,6 +96,14 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
     gate_chi2 : drop the quads whose own image-space χ² at the start motion (3 dof: six
         measurements, three point coordinates; the point at one Gauss-Newton step from its
         t-1 measurement) exceeds this; None keeps all
+    estimate_offset : also take the local profile of a disparity offset δ still in the
+        observations, a seventh unknown common to all quads (the measured x_r of both frames
+        predicted at ``π_r(P) + δ``): at the minimum in motion and points (δ = 0), the slope
+        and Gauss-Newton curvature of the χ² in δ with motion and points marginalised, as
+        ``offset`` (the Newton step) and ``offset_var`` (the inverse curvature). Taken at 0
+        rather than iterated to the joint minimum, so that a frame where δ is barely
+        observable (a hovering camera: a profile flat over pixels) gives its local slope, not a
+        far minimum whose curvature no longer describes the profile at 0.
 
     The points start at their t-1 stereo measurement. A step that raises the cost is halved
     (up to 4 times); quads whose point is not in front of the t camera at the start are dropped.
@@ -111,37 +125,47 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
     R, t = motion.rotation, motion.trans
     inputs = [mp, mc, wp, wc, hp]
 
-    def linearise(R, t, p):
+    def linearise(R, t, p, with_offset=False):
         """Per quad: the image-space χ² (inf where the point is not in front of the t camera)
-        and the Gauss-Newton blocks, H_pp^-1 (N, 3, 3), H_Tp (N, 6, 3), H_TT (N, 6, 6), the
-        gradients b_p (N, 3) and b_T (N, 6) (J^T W r, J = d(prediction)/d(p, δt, δφ))."""
+        and the Gauss-Newton blocks, H_pp^-1 (N, 3, 3), H_Gp (N, ng, 3), H_GG (N, ng, ng), the
+        gradients b_p (N, 3) and b_G (N, ng) (J^T W r, J = d(prediction)/d(p, δt, δφ[, δ]))."""
         mp, mc, wp, wc, hp = inputs
         uc, v, q, iz, jq = predict_curr(p, R, t, f, b)
         rp, rc = mp - p @ A.T, mc - uc
         cost = np.where(q[:, 2] > 0, _quad(rp, wp) + _quad(rc, wc), np.inf)
-        n = len(p)
+        n, ng = len(p), 7 if with_offset else 6      # global unknowns: δt, δφ[, δ]
         # with G = (d uc / d q) R^T (N, 3, 3): d uc / d p = G [e_x, e_y, -t] (+ x_r's own
-        # -f b / q_z), d uc / d δt = -p_z G, d uc / d δφ = G [v]_x, whose rows are g_k x v
+        # -f b / q_z), d uc / d δt = -p_z G, d uc / d δφ = G [v]_x, whose rows are g_k x v,
+        # d uc / d δ = e_xr
         G = (jq.reshape(3 * n, 3) @ R.T).reshape(n, 3, 3)
-        J = np.empty((n, 3, 9))                                  # columns: p, δt, δφ
+        J = np.empty((n, 3, 3 + ng))                             # columns: p, δt, δφ[, δ]
         J[..., :2] = G[..., :2]
         J[..., 2] = -(G @ t)
         J[:, 2, 2] -= f * b * iz
         J[..., 3:6] = -p[:, 2, None, None] * G
-        J[..., 6:] = np.cross(G, v[:, None, :])
-        WJ = wc @ J                                              # (N, 3, 9)
-        H = np.swapaxes(J, -1, -2) @ WJ                          # (N, 9, 9) per quad
-        gi = (WJ * rc[..., None]).sum(axis=1)                    # (N, 9)
-        bp = gi[:, :3] + (wp * rp[:, None, :]).sum(axis=2) @ A
-        return cost, inv3(hp + H[:, :3, :3]), H[:, 3:, :3], H[:, 3:, 3:], bp, gi[:, 3:]
+        J[..., 6:9] = np.cross(G, v[:, None, :])
+        if with_offset:
+            J[..., 9] = 0.0
+            J[:, 2, 9] = 1.0
+        WJ = wc @ J                                              # (N, 3, 3 + ng)
+        H = np.swapaxes(J, -1, -2) @ WJ                          # (N, 3 + ng, 3 + ng) per quad
+        gi = (WJ * rc[..., None]).sum(axis=1)                    # (N, 3 + ng)
+        wrp = (wp * rp[:, None, :]).sum(axis=2)                  # W_p r_p (N, 3)
+        bp = gi[:, :3] + wrp @ A
+        HGp, HGG, bG = H[:, 3:, :3], H[:, 3:, 3:], gi[:, 3:]
+        if with_offset:                      # the t-1 measurement's x_r row also reads δ
+            HGp[:, 6] += wp[:, 2] @ A
+            HGG[:, 6, 6] += wp[:, 2, 2]
+            bG[:, 6] += wrp[:, 2]
+        return cost, inv3(hp + H[:, :3, :3]), HGp, HGG, bp, bG
 
     def schur(lin):
-        """The reduced normal equations of the motion, S (6, 6) and g (6,)."""
+        """The reduced normal equations of the global unknowns, S (ng, ng) and g (ng,)."""
         _, Hi, HTp, HTT, bp, bT = lin
         HTpHi = HTp @ Hi
-        n = len(bp)
-        S = HTT.sum(axis=0) - (np.swapaxes(HTpHi, 0, 1).reshape(6, 3 * n)
-                               @ np.swapaxes(HTp, 0, 1).reshape(6, 3 * n).T)
+        n, ng = HTp.shape[:2]
+        S = HTT.sum(axis=0) - (np.swapaxes(HTpHi, 0, 1).reshape(ng, 3 * n)
+                               @ np.swapaxes(HTp, 0, 1).reshape(ng, 3 * n).T)
         return S, bT.sum(axis=0) - (HTpHi * bp[:, None, :]).sum(axis=(0, 2))
 
     lin = linearise(R, t, p)
@@ -161,13 +185,13 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
     it = 0
     for it in range(1, max_iter + 1):
         S, g = schur(lin)
-        dT = np.linalg.solve(S, g)
+        dG = np.linalg.solve(S, g)
         _, Hi, HTp, _, bp, _ = lin
-        dp = (Hi * (bp - dT @ HTp)[:, None, :]).sum(axis=2)
+        dp = (Hi * (bp - dG @ HTp)[:, None, :]).sum(axis=2)
         step = 1.0
         for _ in range(5):
-            Rn = Q.q_to_matrix(Q.rotvec_to_q(step * dT[3:])) @ R
-            tn, pn = t + step * dT[:3], p + step * dp
+            Rn = Q.q_to_matrix(Q.rotvec_to_q(step * dG[3:6])) @ R
+            tn, pn = t + step * dG[:3], p + step * dp
             lin_n = linearise(Rn, tn, pn)
             cn = float(lin_n[0].sum())
             if cn <= cost * (1 + 1e-12):
@@ -176,7 +200,12 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
         else:
             break   # no step lowers the cost: at the minimum to numerical precision
         R, t, p, cost, lin = Rn, tn, pn, cn, lin_n
-        if step * np.linalg.norm(dT) < tol:
+        if step * np.linalg.norm(dG) < tol:
             break
     cov = np.linalg.inv(schur(lin)[0])   # the inverse Schur complement at the estimate
-    return BundleFit(SE3(Q.qcanon(Q.matrix_to_q(R)), t), 0.5 * (cov + cov.T), cost, it, n, used)
+    fit = BundleFit(SE3(Q.qcanon(Q.matrix_to_q(R)), t), 0.5 * (cov + cov.T), cost, it, n, used)
+    if not estimate_offset:
+        return fit
+    S, g = schur(linearise(R, t, p, with_offset=True))
+    C = np.linalg.inv(S)
+    return replace(fit, offset=float(C[6] @ g), offset_var=float(C[6, 6]))
