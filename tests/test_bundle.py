@@ -257,3 +257,19 @@ def test_the_gate_drops_a_far_mismatch_the_3d_covariances_cannot_see():
     assert loose.cost > 10 * clean.cost   # ungated, the one quad pulls the motion by centimetres
     assert np.linalg.norm(loose.motion.trans - clean.motion.trans) > 0.02
 
+
+def test_em_refine_stops_em_early_for_the_same_refit():
+    """em-refine's EM-SE(3) stops at ``refine.em_tol`` (1e-6) instead of em.tol (1e-9): fewer
+    iterations, and the refit it starts lands on the same motion and inliers, on frames with
+    0-40 % outliers."""
+    tight = SelectConfig(refine=RefineConfig(em_tol=1e-9))
+    fewer = 0
+    for k, outliers in enumerate((0.0, 0.2, 0.4)):
+        d, lms, hyps, calib = _scene(k, 200, outliers, 20 + k)
+        est = run_selector("em-refine", hyps, lms, rng=np.random.default_rng(1))
+        ref = run_selector("em-refine", hyps, lms, config=tight, rng=np.random.default_rng(1))
+        assert np.array_equal(est.inliers, ref.inliers)
+        np.testing.assert_allclose(est.motion.trans, ref.motion.trans, atol=1e-9)
+        np.testing.assert_allclose(est.motion.rotation, ref.motion.rotation, atol=1e-10)
+        fewer += est.iterations < ref.iterations
+    assert fewer == 3

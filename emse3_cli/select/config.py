@@ -75,9 +75,11 @@ class RefineConfig:
     min_consistent: int = 5       # wanted number of self-consistent hypotheses
     max_hypotheses: int = 12000   # cap on the adaptive total
     min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
+    em_tol: float = 1e-6          # em-refine's EM-SE(3) stop tolerance (instead of em.tol): its
+    #                               mean only starts the refit (a frame's σ is ~1e-3 m, 1e-4 rad)
 
     def __post_init__(self) -> None:
-        positive(self, "gate_chi2")
+        positive(self, "gate_chi2", "em_tol")
         in_open_unit(self, "consistency_p")
         at_least(self, 1, "max_rounds", "min_consistent", "max_hypotheses")
         at_least(self, 3, "min_inliers")

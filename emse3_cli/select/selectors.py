@@ -16,6 +16,7 @@ Every selector has the signature ``(hyps, lms, *, config, prior, rng) -> MotionE
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from statistics import NormalDist
 
 import numpy as np
@@ -231,16 +232,20 @@ def select_em_refine(hyps: Hypotheses, lms: Landmarks, *, config: SelectConfig =
 
     1. Keep the hypotheses whose own ML cost passes the χ² test (:func:`consistent_hypotheses`),
        drawing more while fewer than ``refine.min_consistent`` pass (adaptive count).
-    2. EM-SE(3) (the paper's algorithm, section 3) on those, from the prediction or the robust seed.
-    3. Gate every landmark on its ML residual and refit with HEIV until the inlier set is stable;
-       the covariance is the refit's first-order covariance (``rotvec_left``).
+    2. EM-SE(3) (the paper's algorithm, section 3) on those, from the prediction or the robust
+       seed, to ``refine.em_tol`` (the refit moves its mean by far more than the plain em's
+       ``em.tol``: on KITTI 06 the poses agree to 1e-12 with 27 instead of 44 iterations).
+    3. Gate every landmark on its ML residual and refit with HEIV until the inlier set is stable,
+       then end with the image-space bundle adjustment (:func:`refine`); the covariance is the
+       last fit's (``rotvec_left``).
     With no consistent hypothesis at all, EM runs on all of them.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     allh, ok, n_total = consistent_hypotheses(hyps, lms, config, rng)
     use = allh if ok.sum() < 2 else Hypotheses(allh.motions[ok], allh.samples[ok],
                                                  allh.covs[ok], allh.cost[ok])
-    base = select_em(use, lms, config=config, prior=prior, rng=rng)
+    em_cfg = replace(config, em=replace(config.em, tol=config.refine.em_tol))
+    base = select_em(use, lms, config=em_cfg, prior=prior, rng=rng)
     est = _refined(base, lms, config, "em-refine")
     w = np.zeros(len(allh))
     w[np.flatnonzero(ok) if ok.sum() >= 2 else slice(None)] = base.weights
