@@ -132,32 +132,28 @@ def project(points: np.ndarray, calib: StereoCalib) -> np.ndarray:
     return np.stack([xl, yl, xr, yl], -1)
 
 
-def prev_jacobian(f: float, b: float, rows: int = 3) -> np.ndarray:
+def prev_jacobian(f: float, b: float) -> np.ndarray:
     """The t-1 stereo measurement of an inverse-depth point ``p = (x/z, y/z, 1/z)`` (t-1 left
-    camera) is linear in it: centred ``(x_l, y_l, x_r[, y_r]) = A p``; A (rows, 3), rows 3 or 4."""
-    return np.array([[f, 0, 0], [0, f, 0], [f, 0, -f * b], [0, f, 0]], dtype=float)[:rows]
+    camera) is linear in it: centred ``(x_l, y_l, x_r) = A p``; A (3, 3)."""
+    return np.array([[f, 0, 0], [0, f, 0], [f, 0, -f * b]], dtype=float)
 
 
-def predict_curr(p: np.ndarray, R: np.ndarray, t: np.ndarray, f: float, b: float,
-                 rows: int = 3):
+def predict_curr(p: np.ndarray, R: np.ndarray, t: np.ndarray, f: float, b: float):
     """The t stereo measurement of inverse-depth points under T_prev_curr = (R, t) [ours].
 
-    p : (..., N, 3) ``(x/z, y/z, 1/z)`` in the t-1 left camera; R (..., 3, 3), t (..., 3);
-    rows 3 predicts centred (x_l, y_l, x_r) (eq. 15 reads no y_r), 4 also y_r = y_l.
-    Returns (uc (..., N, rows) centred px; v (..., N, 3) = (p_x, p_y, 1) - p_z t;
-    q (..., N, 3) = R^T v = p_z T^-1 P; iz = 1 / q_z (..., N); J_q (..., N, rows, 3) =
+    p : (..., N, 3) ``(x/z, y/z, 1/z)`` in the t-1 left camera; R (..., 3, 3), t (..., 3).
+    Predicts centred (x_l, y_l, x_r) (eq. 15 reads no y_r).
+    Returns (uc (..., N, 3) centred px; v (..., N, 3) = (p_x, p_y, 1) - p_z t;
+    q (..., N, 3) = R^T v = p_z T^-1 P; iz = 1 / q_z (..., N); J_q (..., N, 3, 3) =
     d uc / d q). uc also depends on p_z directly: d x_r / d p_z holds ``-f b iz`` more.
     """
     ones = np.ones(p.shape[:-1] + (1,))
     v = np.concatenate([p[..., :2], ones], -1) - p[..., 2:] * t[..., None, :]
     q = v @ R   # rows: R^T v
     iz = 1.0 / q[..., 2]
-    cols = [q[..., 0], q[..., 1], q[..., 0] - b * p[..., 2], q[..., 1]][:rows]
-    uc = f * np.stack(cols, -1) * iz[..., None]
-    jq = np.zeros(q.shape[:-1] + (rows, 3))
+    uc = f * np.stack([q[..., 0], q[..., 1], q[..., 0] - b * p[..., 2]], -1) * iz[..., None]
+    jq = np.zeros(q.shape[:-1] + (3, 3))
     jq[..., 0, 0] = jq[..., 1, 1] = jq[..., 2, 0] = f * iz
-    if rows == 4:
-        jq[..., 3, 1] = f * iz
     jq[..., :, 2] = -uc * iz[..., None]
     return uc, v, q, iz, jq
 
