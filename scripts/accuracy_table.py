@@ -8,8 +8,8 @@ variant's prediction, so only the first variant's row is exactly that config's o
 per clip and variant: end-point error (% of the ground-truth distance), RPE rotation RMSE (deg
 per frame), KITTI t_err (%) and r_err (deg/100 m, when the clip is long enough for the devkit's
 segments), the loop-closure error (%), rotation drift (end-point rotation error, deg per 100 m of
-ground truth) and the final disparity offset (px). Nothing is tuned here: the same variants run
-on every clip.
+ground truth) and the final disparity offset with its reported sigma (px). Nothing is tuned
+here: the same variants run on every clip.
 
 Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
 rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and
@@ -97,8 +97,9 @@ def figures(seq, res, k0: int = 0) -> dict:
     if gt is None:             # no ground truth (KITTI raw 0001): the estimated path only
         return {"end_pct": None, "rpe_rot_deg": None, "rpe_trans_m": None, "t_err": None,
                 "r_err": None, "loop_pct": lc_pct, "rot_drift_deg_100m": None,
-                "offset_px": res.frames[-1].disparity_offset_px, "bridged": res.n_bridged,
-                "dist_m": path_length(res.poses)}
+                "offset_px": res.frames[-1].disparity_offset_px,
+                "offset_sigma_px": res.frames[-1].disparity_offset_sigma_px,
+                "bridged": res.n_bridged, "dist_m": path_length(res.poses)}
     ev = evaluate(gt, res.poses)
     dist = path_length(gt)
     E = np.linalg.inv(gt[-1]) @ res.poses[-1]
@@ -115,7 +116,8 @@ def figures(seq, res, k0: int = 0) -> dict:
             "rpe_trans_m": ev["rpe_trans_rmse_m"],
             "t_err": ev["kitti_t_err_pct"], "r_err": ev["kitti_r_err_deg_per_100m"],
             "loop_pct": lc_pct, "rot_drift_deg_100m": rdrift,
-            "offset_px": res.frames[-1].disparity_offset_px, "bridged": res.n_bridged,
+            "offset_px": res.frames[-1].disparity_offset_px,
+            "offset_sigma_px": res.frames[-1].disparity_offset_sigma_px, "bridged": res.n_bridged,
             "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale}
 
 
@@ -161,7 +163,8 @@ def main() -> None:
                   f"deg  RPE t {g('rpe_trans_m', '.4f')} m  t_err {g('t_err', '.3f'):>6} %  "
                   f"r_err {g('r_err', '.3f'):>6}  loop {g('loop_pct', '.3f'):>6} %  "
                   f"rdrift {g('rot_drift_deg_100m', '.3f')} deg/100m  offset "
-                  f"{g('offset_px', '+.3f')} px  bridged {f['bridged']}  dist {f['dist_m']:.2f} m"
+                  f"{g('offset_px', '+.3f')} ± {g('offset_sigma_px', '.3f')} px  "
+                  f"bridged {f['bridged']}  dist {f['dist_m']:.2f} m"
                   + (f"  along {f['along_pct']:+.3f} % across {f['across_pct']:.3f} % "
                      f"length {f['scale_pct']:+.3f} %" if f.get("along_pct") is not None else ""),
                   flush=True)
