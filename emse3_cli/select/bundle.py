@@ -25,6 +25,11 @@ Gauss-Newton on (T, p_1..p_N) with the points eliminated by the Schur complement
 one 6x6 solve and N closed-form 3x3 inverses, all batched. The motion's covariance is the inverse
 of the Schur complement at the estimate (the points marginalised), in the ``rotvec_left``
 convention, translation first: ``R <- Exp(δφ) R``, ``t <- t + δt``.
+
+The same normal equations with one more common unknown, a disparity offset δ in every measured
+x_r, give the offset's local profile at the estimate (``estimate_offset``): its slope and
+curvature with motion and points marginalised, which :class:`emse3_cli.offset.OffsetEstimator`
+combines over frames.
 """
 from __future__ import annotations
 
@@ -185,13 +190,13 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
     it = 0
     for it in range(1, max_iter + 1):
         S, g = schur(lin)
-        dG = np.linalg.solve(S, g)
+        dT = np.linalg.solve(S, g)
         _, Hi, HTp, _, bp, _ = lin
-        dp = (Hi * (bp - dG @ HTp)[:, None, :]).sum(axis=2)
+        dp = (Hi * (bp - dT @ HTp)[:, None, :]).sum(axis=2)
         step = 1.0
         for _ in range(5):
-            Rn = Q.q_to_matrix(Q.rotvec_to_q(step * dG[3:6])) @ R
-            tn, pn = t + step * dG[:3], p + step * dp
+            Rn = Q.q_to_matrix(Q.rotvec_to_q(step * dT[3:])) @ R
+            tn, pn = t + step * dT[:3], p + step * dp
             lin_n = linearise(Rn, tn, pn)
             cn = float(lin_n[0].sum())
             if cn <= cost * (1 + 1e-12):
@@ -200,7 +205,7 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
         else:
             break   # no step lowers the cost: at the minimum to numerical precision
         R, t, p, cost, lin = Rn, tn, pn, cn, lin_n
-        if step * np.linalg.norm(dG) < tol:
+        if step * np.linalg.norm(dT) < tol:
             break
     cov = np.linalg.inv(schur(lin)[0])   # the inverse Schur complement at the estimate
     fit = BundleFit(SE3(Q.qcanon(Q.matrix_to_q(R)), t), 0.5 * (cov + cov.T), cost, it, n, used)
