@@ -86,7 +86,8 @@ class OffsetEstimator:
     least ``3 block`` frames informed it).
 
     Frames add nothing when the adjustment fails or its δ has no finite variance, and when
-    the cost per degree of freedom at δ̂, J / (3 n - 6), exceeds ``max_chi2_dof``:
+    the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 7), exceeds
+    ``max_chi2_dof``:
     residuals larger than the modelled noise mean a biased profile (the first-order profile,
     for one, then prefers pushing landmarks away, larger covariances and smaller J, towards
     negative δ; seen with ORB keypoints: J/dof ≈ 1.2, estimates -0.2 to -0.7 px that worsen
@@ -224,7 +225,10 @@ class OffsetEstimator:
             return self.value
         if not (np.isfinite(fit.offset) and np.isfinite(fit.offset_var) and fit.offset_var > 0):
             return self.value
-        if not fit.cost <= self.max_chi2_dof * (3 * fit.n - 6):
+        # the χ² at the profile's minimum (the local parabola's), with the offset fitted too:
+        # at δ̂ itself a wrong δ̂ inflates it by what the offset explains
+        j_min = fit.cost - fit.offset ** 2 / fit.offset_var
+        if not j_min <= self.max_chi2_dof * (3 * fit.n - 7):
             self.skipped += 1   # residuals beyond the noise model: the profile is biased
             return self.value
         return self.add(self.value + fit.offset, 1.0 / fit.offset_var)
