@@ -37,6 +37,24 @@ def _exp(phi):
     return SE3.from_rotvec(phi, np.zeros(3)).rotation
 
 
+def _start_points(m):
+    """The t-1 stereo triangulation of each quad (N, 3), m: scipy's start."""
+    z0 = CALIB.f * CALIB.baseline / (m.prev[:, 0] - m.prev[:, 2])
+    return np.column_stack([(m.prev[:, 0] - CALIB.cx) * z0 / CALIB.f,
+                            (m.prev[:, 1] - CALIB.cy) * z0 / CALIB.f, z0])
+
+
+def _fd_jacobian(res, x, n_global):
+    """Central-difference Jacobian of ``res`` at x: steps of 1e-6 on the first ``n_global``
+    unknowns, 1e-6 times max(1, |x_k|) on the point coordinates after them."""
+    J = np.empty((res(x).size, x.size))
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = 1e-6 * (1.0 if k < n_global else max(1.0, abs(x[k])))
+        J[:, k] = (res(x + e) - res(x - e)) / (2 * e[k])
+    return J
+
+
 def test_bundle_adjustment_equals_a_dense_least_squares_over_motion_and_points():
     """The same minimum as scipy's least_squares on all 6 + 3N unknowns at once (no Schur
     complement, Euclidean points), and the covariance equal to the motion block of the inverse
@@ -47,9 +65,7 @@ def test_bundle_adjustment_equals_a_dense_least_squares_over_motion_and_points()
     fit = stereo_bundle_adjust(m.prev, m.curr, m.cov_prev, m.cov_curr, start, CALIB, tol=1e-12,
                                max_iter=30)
     R0, t0 = start.rotation, start.trans
-    z0 = CALIB.f * CALIB.baseline / (m.prev[:, 0] - m.prev[:, 2])
-    P0 = np.column_stack([(m.prev[:, 0] - CALIB.cx) * z0 / CALIB.f,
-                          (m.prev[:, 1] - CALIB.cy) * z0 / CALIB.f, z0])
+    P0 = _start_points(m)
 
     def res(x):   # x = (δt, δφ, P): R = Exp(δφ) R0, t = t0 + δt
         return _whitened_residuals(m, _exp(x[3:6]) @ R0, t0 + x[:3], x[6:].reshape(-1, 3))
@@ -64,15 +80,10 @@ def test_bundle_adjustment_equals_a_dense_least_squares_over_motion_and_points()
     # the covariance: around the solution, with its own (δt, δφ) perturbation
     P = sol.x[6:].reshape(-1, 3)
 
-    def res_at(x):
-        return _whitened_residuals(m, _exp(x[3:6]) @ R, t + x[:3], P + x[6:].reshape(-1, 3))
+    def res_at(x):   # x = (δt, δφ about the solution, P)
+        return _whitened_residuals(m, _exp(x[3:6]) @ R, t + x[:3], x[6:].reshape(-1, 3))
 
-    x = np.zeros(6 + P.size)
-    J = np.empty((res_at(x).size, x.size))
-    for k in range(x.size):
-        e = np.zeros_like(x)
-        e[k] = 1e-6 * (1.0 if k < 6 else max(1.0, abs(P.ravel()[k - 6])))
-        J[:, k] = (res_at(x + e) - res_at(x - e)) / (2 * e[k])
+    J = _fd_jacobian(res_at, np.r_[np.zeros(6), P.ravel()], 6)
     cov = np.linalg.inv(J.T @ J)[:6, :6]
     np.testing.assert_allclose(fit.cov, cov, rtol=2e-4, atol=1e-14)
 
@@ -92,9 +103,7 @@ def test_offset_profile_equals_a_dense_least_squares_newton_step():
     np.testing.assert_array_equal(fit.motion.trans, plain.motion.trans)
     np.testing.assert_array_equal(fit.cov, plain.cov)
     R0, t0 = start.rotation, start.trans
-    z0 = CALIB.f * CALIB.baseline / (m.prev[:, 0] - m.prev[:, 2])
-    P0 = np.column_stack([(m.prev[:, 0] - CALIB.cx) * z0 / CALIB.f,
-                          (m.prev[:, 1] - CALIB.cy) * z0 / CALIB.f, z0])
+    P0 = _start_points(m)
 
     def shifted(d):     # the observations with δ taken out of both x_r
         prev, curr = m.prev.copy(), m.curr.copy()
@@ -110,11 +119,7 @@ def test_offset_profile_equals_a_dense_least_squares_newton_step():
                         xtol=1e-15, ftol=1e-15, gtol=1e-15)
     x0 = np.r_[sol.x[:6], 0.0, sol.x[6:]]
     assert fit.cost == pytest.approx(float(sol.fun @ sol.fun), rel=1e-9)
-    J = np.empty((sol.fun.size, x0.size))
-    for k in range(x0.size):
-        e = np.zeros_like(x0)
-        e[k] = 1e-6 * (1.0 if k < 7 else max(1.0, abs(x0[k])))
-        J[:, k] = (res(x0 + e) - res(x0 - e)) / (2 * e[k])
+    J = _fd_jacobian(res, x0, 7)
     full = np.linalg.inv(J.T @ J)
     newton = -full @ (J.T @ res(x0))
     assert fit.offset_var == pytest.approx(full[6, 6], rel=2e-4)

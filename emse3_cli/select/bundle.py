@@ -207,10 +207,12 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
         R, t, p, cost, lin = Rn, tn, pn, cn, lin_n
         if step * np.linalg.norm(dT) < tol:
             break
-    cov = np.linalg.inv(schur(lin)[0])   # the inverse Schur complement at the estimate
+    # the inverse Schur complement at the estimate; with the offset column, its motion block is
+    # the same Schur complement (δ held), so one linearisation serves both
+    S, g = schur(linearise(R, t, p, with_offset=True)) if estimate_offset else schur(lin)
+    cov = np.linalg.inv(S[:6, :6])
     fit = BundleFit(SE3(Q.qcanon(Q.matrix_to_q(R)), t), 0.5 * (cov + cov.T), cost, it, n, used)
     if not estimate_offset:
         return fit
-    S, g = schur(linearise(R, t, p, with_offset=True))
     C = np.linalg.inv(S)
     return replace(fit, offset=float(C[6] @ g), offset_var=float(C[6, 6]))
