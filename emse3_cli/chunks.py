@@ -81,6 +81,8 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
     try:
         import cv2
         cv2.setNumThreads(1)       # one worker process per core already
+        from .allocator import retain_freed_memory
+        retain_freed_memory()   # a worker process: reuse freed memory (allocator.py)
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))

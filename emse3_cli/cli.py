@@ -74,6 +74,8 @@ class Emse3Group(click.Group):
     """The click group with the one top-level error handler (see the module docstring)."""
 
     def invoke(self, ctx: click.Context):
+        from .allocator import retain_freed_memory
+        retain_freed_memory()           # a command runs (not --help): reuse freed memory
         try:
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.Abort, click.UsageError):

@@ -575,6 +575,8 @@ def _dask_trial_task(args) -> list[dict[str, Any]]:
     try:
         import cv2
         cv2.setNumThreads(1)
+        from .allocator import retain_freed_memory
+        retain_freed_memory()   # a worker process: reuse freed memory (allocator.py)
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
     return _trial_task(args)

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 import yaml
 
+from ..allocator import retain_freed_memory
 from ..config import from_dict, safe_load_yaml, to_dict
 from ..io.output import atomic_write_bytes
 from ..interrupts import children_ignore_sigint
@@ -171,22 +172,9 @@ def _png(img: np.ndarray) -> bytes:
 _WORKER: dict = {}
 
 
-def _keep_freed_memory() -> None:
-    """Ask glibc to keep freed large blocks instead of returning them to the kernel: a frame
-    allocates and frees hundreds of image-sized temporaries, and fresh pages cost a page fault
-    each (measured: 0.57 -> 0.46 s per frame, page faults 291k -> 39k). No-op elsewhere."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 1 << 30)    # M_MMAP_THRESHOLD: large blocks from the heap, not mmap
-        libc.mallopt(-1, 1 << 30)    # M_TRIM_THRESHOLD: keep up to 1 GiB of freed heap
-    except (OSError, AttributeError):
-        pass
-
-
 def _init_worker(cfg_dict: dict) -> None:
     cv2.setNumThreads(1)
-    _keep_freed_memory()
+    retain_freed_memory()
     _WORKER["r"] = Renderer(from_dict(RenderConfig, cfg_dict, "scene"))
 
 
@@ -273,7 +261,7 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
                 ex.shutdown(wait=True, cancel_futures=True)
                 raise
     else:
-        _keep_freed_memory()
+        retain_freed_memory()
         _WORKER["r"] = r
         for job in jobs:
             k, sh = _render_to(job)

@@ -1,0 +1,56 @@
+"""Keep freed memory in the process instead of handing it back to the kernel between frames.
+
+Every frame allocates and frees the same large buffers: an OpenCV image pyramid, the
+goodFeaturesToTrack eigenvalue map (1241 x 376 float32, 1.9 MB), numpy temporaries over all
+landmarks and hypotheses. glibc's malloc serves a block above its mmap threshold (128 kB at
+first) with a fresh ``mmap`` and ``munmap``s it on free, and it trims the top of a heap back
+to the kernel above its trim threshold, so the next frame touches new zero pages, each a minor
+page fault. Measured on the 2-core machine of issue 11 (KITTI 06, 51 frames, ``emse3 run
+--fast``, medians of 5 alternating runs): 146 000 page faults and 1.10 s of system time per
+command, against 13 800 and 0.51 s with the settings below, 0.172 -> 0.151 CPU s per frame;
+one ``cv2.cornerMinEigenVal`` of a KITTI image 14.6 -> 4.0 ms (2700 -> 180 faults a call).
+
+:func:`retain_freed_memory` sets glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` to 1 GB
+(blocks below that come from the heap, and a heap is not trimmed while less than that is free
+at its top) and ``M_TOP_PAD`` to 64 MB (a heap grows in large steps; this also covers the
+per-thread arenas of OpenCV's workers and the prefetch thread). The process's resident memory
+then stays at its peak (~100 MB for ``emse3 run``) instead of falling between frames. The
+results do not depend on it (the same bytes come out). The renderer's workers had the first
+two settings of their own since the demo world (0.57 -> 0.46 s per rendered frame); every
+command and worker process now takes them from here. Skipped where the C library has no
+``mallopt`` (macOS, Windows) and when the user sets a ``MALLOC_*_`` tunable or
+``GLIBC_TUNABLES`` in the environment (their choice stands).
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["retain_freed_memory"]
+
+# glibc <malloc.h>
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+#: mallopt parameter -> value, bytes
+SETTINGS = {_M_MMAP_THRESHOLD: 1 << 30, _M_TRIM_THRESHOLD: 1 << 30, _M_TOP_PAD: 64 << 20}
+_ENV = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "GLIBC_TUNABLES")
+_done: bool | None = None
+
+
+def retain_freed_memory() -> bool:
+    """Apply :data:`SETTINGS` once per process; True when glibc took all of them."""
+    global _done
+    if _done is not None:
+        return _done
+    _done = False
+    if not sys.platform.startswith("linux") or any(k in os.environ for k in _ENV):
+        return _done
+    try:
+        import ctypes
+        mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
+    except (ImportError, OSError):       # pragma: no cover - no C library to ask
+        return _done
+    if mallopt is None:                  # pragma: no cover - not glibc
+        return _done
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    _done = all(mallopt(k, v) == 1 for k, v in SETTINGS.items())
+    return _done
