@@ -4,7 +4,9 @@
     python scripts/bench_core.py [--repeats 15]
 
 Targets on the 2-core machine: 293 HEIV hypotheses <= 15 ms; `em` <= 5 ms for 293 hypotheses and
-flat in the number of landmarks; EM/RANSAC time ratio <= 0.25 at 1000 landmarks.
+flat in the number of landmarks; EM/RANSAC time ratio <= 0.25 at 1000 landmarks. The allocator
+keeps freed memory as every ``emse3`` command does (:mod:`emse3_cli.allocator`);
+``--system-malloc`` leaves glibc's defaults.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from scene import scene  # noqa: E402
 
+from emse3_cli.allocator import retain_freed_memory  # noqa: E402
 from emse3_cli.hypotheses import generate_hypotheses  # noqa: E402
 from emse3_cli.select import run_selector  # noqa: E402
 
@@ -36,8 +39,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--eps", type=float, default=0.3, help="outlier ratio of the scene")
+    ap.add_argument("--system-malloc", action="store_true",
+                    help="glibc's default allocator settings (not those of emse3's commands)")
     args = ap.parse_args()
-    print(f"outlier ratio {args.eps}, 293 hypotheses, median of {args.repeats} runs")
+    kept = False if args.system_malloc else retain_freed_memory()
+    print(f"outlier ratio {args.eps}, 293 hypotheses, median of {args.repeats} runs, "
+          f"freed memory {'kept' if kept else 'returned (system malloc)'}")
     print(f"{'landmarks':>9} {'heiv(293) ms':>13} {'em ms':>8} {'ransac ms':>10} "
           f"{'em-refine ms':>13} {'em/ransac':>10}")
     rows = []
