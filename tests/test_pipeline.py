@@ -358,3 +358,26 @@ def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch)
     for r in (res, plain):
         err = np.linalg.norm(r.poses[-1][:3, 3] - (np.linalg.inv(gt[0]) @ gt[-1])[:3, 3])
         assert err < 0.02 * path, (err, path)     # 0.20 m in 8 frames: ~1.2 % both ways
+
+
+
+def test_prefetch_equals_the_sequential_order(clip8):
+    """With prefetch, frame k+1 is loaded and extracted in a worker thread while frame k is
+    estimated: every record equals that of the plain sequential order (prefetch off), KLT
+    tracks from the prediction and the disparity offset included, for one tracker and for a
+    shared-offset pass of two (compare's)."""
+    from emse3_cli.matcher import MatcherConfig
+    seq = open_sequence(clip8)
+    base = RunConfig(matcher=MatcherConfig(detector="klt"))
+    assert base.estimate_disparity_offset and base.predict_tracks and base.prefetch
+    for cfgs, shared in (([base], False),
+                         ([base, replace(base, selector="ransac-refine")], True)):
+        runs = {p: P.run_trackers(seq, [replace(c, prefetch=p) for c in cfgs],
+                                  shared_offset=shared) for p in (True, False)}
+        for a, b in zip(runs[True], runs[False]):
+            assert np.array_equal(a.poses, b.poses)
+            assert np.array_equal(a.pose_covs, b.pose_covs)
+            assert [(r.status, r.n_matches, r.n_inliers, r.disparity_offset_px,
+                     r.disparity_offset_sigma_px, sorted(r.timings_ms)) for r in a.frames] == \
+                [(r.status, r.n_matches, r.n_inliers, r.disparity_offset_px,
+                  r.disparity_offset_sigma_px, sorted(r.timings_ms)) for r in b.frames]
