@@ -163,3 +163,13 @@ def test_inv3_matches_lapack_on_stereo_like_covariances():
         assert rel.max() < 1e-7
     np.testing.assert_allclose(got @ C, np.broadcast_to(np.eye(3), C.shape), atol=1e-6)
     assert np.array_equal(got, np.swapaxes(got, -1, -2))
+
+
+def test_cross3_is_numpys_cross_bit_for_bit_under_broadcasting():
+    from emse3_cli.geometry.quaternion import cross3
+    rng = np.random.default_rng(7)
+    for sa, sb in (((3,), (3,)), ((50, 3), (3,)), ((40, 3, 3), (40, 1, 3)), ((4, 1, 3), (4, 6, 3))):
+        a, b = rng.normal(size=sa), rng.normal(size=sb)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))
+    e = np.eye(3)
+    assert np.array_equal(cross3(e[0], e[1]), e[2])       # x cross y = z

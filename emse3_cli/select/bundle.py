@@ -148,14 +148,14 @@ def stereo_bundle_adjust(obs_prev: np.ndarray, obs_curr: np.ndarray, cov_prev: n
         J[..., 2] = -(G @ t)
         J[:, 2, 2] -= f * b * iz
         J[..., 3:6] = -p[:, 2, None, None] * G
-        J[..., 6:9] = np.cross(G, v[:, None, :])
+        J[..., 6:9] = Q.cross3(G, v[:, None, :])
         if with_offset:
             J[..., 9] = 0.0
             J[:, 2, 9] = 1.0
         WJ = wc @ J                                              # (N, 3, 3 + ng)
         H = np.swapaxes(J, -1, -2) @ WJ                          # (N, 3 + ng, 3 + ng) per quad
-        gi = (WJ * rc[..., None]).sum(axis=1)                    # (N, 3 + ng)
-        wrp = (wp * rp[:, None, :]).sum(axis=2)                  # W_p r_p (N, 3)
+        gi = WJ[:, 0] * rc[:, :1] + WJ[:, 1] * rc[:, 1:2] + WJ[:, 2] * rc[:, 2:]   # (N, 3 + ng)
+        wrp = wp[..., 0] * rp[:, :1] + wp[..., 1] * rp[:, 1:2] + wp[..., 2] * rp[:, 2:]   # W_p r_p
         bp = gi[:, :3] + wrp @ A
         HGp, HGG, bG = H[:, 3:, :3], H[:, 3:, 3:], gi[:, 3:]
         if with_offset:                      # the t-1 measurement's x_r row also reads δ
