@@ -6,9 +6,10 @@ landmarks and hypotheses. glibc's malloc serves a block above its mmap threshold
 first) with a fresh ``mmap`` and ``munmap``s it on free, and it trims the top of a heap back
 to the kernel above its trim threshold, so the next frame touches new zero pages, each a minor
 page fault. Measured on the 2-core machine of issue 11 (KITTI 06, 51 frames, ``emse3 run
---fast``, medians of 5 alternating runs): 146 000 page faults and 1.10 s of system time per
-command, against 13 800 and 0.51 s with the settings below, 0.172 -> 0.151 CPU s per frame;
-one ``cv2.cornerMinEigenVal`` of a KITTI image 14.6 -> 4.0 ms (2700 -> 180 faults a call).
+--fast``, alternating runs): 146 000 page faults and 1.06 s of system time per command, against
+13 900 and 0.42 s with the settings below (``scripts/bench_cli.py``, 5 paired rounds: 0.853x the
+CPU per frame, 1.12x the frames per wall second; SIFT 0.915x and 1.11x); one
+``cv2.cornerMinEigenVal`` of a KITTI image 14.6 -> 4.0 ms (2700 -> 180 faults a call).
 
 :func:`retain_freed_memory` sets glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` to 1 GB
 (blocks below that come from the heap, and a heap is not trimmed while less than that is free
