@@ -264,7 +264,7 @@ def test_the_gate_drops_a_far_mismatch_the_3d_covariances_cannot_see():
 
 
 def test_em_refine_stops_em_early_for_the_same_refit():
-    """em-refine's EM-SE(3) stops at ``refine.em_tol`` (1e-6) instead of em.tol (1e-9): fewer
+    """em-refine's EM-SE(3) stops at ``refine.em_tol`` (1e-4) instead of em.tol (1e-9): fewer
     iterations, and the refit it starts lands on the same motion and inliers, on frames with
     0-40 % outliers."""
     tight = SelectConfig(refine=RefineConfig(em_tol=1e-9))

@@ -75,8 +75,11 @@ class RefineConfig:
     min_consistent: int = 5       # wanted number of self-consistent hypotheses
     max_hypotheses: int = 12000   # cap on the adaptive total
     min_inliers: int = 6          # fewer inlier landmarks than this: the estimate is flagged
-    em_tol: float = 1e-6          # em-refine's EM-SE(3) stop tolerance (instead of em.tol): its
-    #                               mean only starts the refit (a frame's σ is ~1e-3 m, 1e-4 rad)
+    em_tol: float = 1e-4          # em-refine's EM-SE(3) stop tolerance (instead of em.tol): its
+    #                               mean only seeds the gate and the refit; a mean ~1 σ of the
+    #                               frame's motion off (~1e-3 m, 1e-4 rad) moves a landmark's own
+    #                               residual by ~1/sqrt(N) of its σ, and the refit iterates the
+    #                               gate to a stable set (KITTI 06's poses equal to 2e-10)
 
     def __post_init__(self) -> None:
         positive(self, "gate_chi2", "em_tol")
