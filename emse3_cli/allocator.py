@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["retain_freed_memory"]
+__all__ = ["retain_freed_memory", "configure_worker_process"]
 
 # glibc <malloc.h>
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
@@ -55,3 +55,13 @@ def retain_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     _done = all(mallopt(k, v) == 1 for k, v in SETTINGS.items())
     return _done
+
+
+def configure_worker_process() -> None:
+    """A worker process of a pool with one worker per core (``batch``'s and ``run --chunks``'
+    tasks, ``synth``'s Dask trials, the renderer's workers): OpenCV single-threaded, as the pool
+    already uses the cores, and freed memory kept (:func:`retain_freed_memory`). Results do not
+    depend on either."""
+    import cv2
+    cv2.setNumThreads(1)
+    retain_freed_memory()

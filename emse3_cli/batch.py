@@ -327,11 +327,10 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
     """
     import io
 
-    import cv2
     from rich.console import Console
-    cv2.setNumThreads(1)   # one task per worker process and a worker per core: no oversubscription
-    from .allocator import retain_freed_memory
-    retain_freed_memory()   # a worker process: reuse freed memory (allocator.py)
+
+    from .allocator import configure_worker_process
+    configure_worker_process()   # one task per worker process and a worker per core
     t0 = time.perf_counter()
     row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
                            "segments": None, "wall_s": 0.0}

@@ -76,15 +76,10 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
     -------
     RunResult   of the slice: poses ``T_first_k``, its own chained covariances, wall time.
     """
+    from .allocator import configure_worker_process
     from .io.sequences import open_sequence
     from .pipeline import run_sequence
-    try:
-        import cv2
-        cv2.setNumThreads(1)       # one worker process per core already
-        from .allocator import retain_freed_memory
-        retain_freed_memory()   # a worker process: reuse freed memory (allocator.py)
-    except ImportError:  # pragma: no cover - cv2 is a dependency
-        pass
+    configure_worker_process()       # one worker process per core already
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     return run_sequence(sub_sequence(seq, first, last), cfg)
 

@@ -570,15 +570,11 @@ def _trial_task(args) -> list[dict[str, Any]]:
 
 
 def _dask_trial_task(args) -> list[dict[str, Any]]:
-    """:func:`_trial_task` on a Dask worker: OpenCV single-threaded there (the cluster's
-    processes already use the cores; the results do not depend on it)."""
-    try:
-        import cv2
-        cv2.setNumThreads(1)
-        from .allocator import retain_freed_memory
-        retain_freed_memory()   # a worker process: reuse freed memory (allocator.py)
-    except ImportError:  # pragma: no cover - cv2 is a dependency
-        pass
+    """:func:`_trial_task` on a Dask worker, set up by :func:`allocator.configure_worker_process`
+    (OpenCV single-threaded, as the cluster's processes already use the cores; freed memory
+    kept; the results depend on neither)."""
+    from .allocator import configure_worker_process
+    configure_worker_process()
     return _trial_task(args)
 
 

@@ -360,7 +360,6 @@ def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch)
         assert err < 0.02 * path, (err, path)     # 0.20 m in 8 frames: ~1.2 % both ways
 
 
-
 def test_prefetch_equals_the_sequential_order(clip8):
     """With prefetch, frame k+1 is loaded and extracted in a worker thread while frame k is
     estimated: every record equals that of the plain sequential order (prefetch off), KLT

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import yaml
 
-from ..allocator import retain_freed_memory
+from ..allocator import configure_worker_process, retain_freed_memory
 from ..config import from_dict, safe_load_yaml, to_dict
 from ..io.output import atomic_write_bytes
 from ..interrupts import children_ignore_sigint
@@ -173,8 +173,7 @@ _WORKER: dict = {}
 
 
 def _init_worker(cfg_dict: dict) -> None:
-    cv2.setNumThreads(1)
-    retain_freed_memory()
+    configure_worker_process()
     _WORKER["r"] = Renderer(from_dict(RenderConfig, cfg_dict, "scene"))
 
 
