@@ -77,17 +77,26 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         finally:
             client.close()
         return
+    import dask
     n = n_local_workers(workers)
     # one thread per worker process: the work is CPU-bound numpy / OpenCV and the processes
     # already use the cores; the environment reaches the spawned workers
     from .interrupts import children_ignore_sigint
-    with children_ignore_sigint():  # a Ctrl-C reaches the process group: the parent decides
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
-                               # no dashboard; the scheduler's small HTTP server (health,
-                               # metrics) on a free port, not 8787, which another cluster may hold
-                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                               silence_logs=logging.ERROR)
+    before = dict(os.environ)
+    try:
+        # without Dask's MALLOC_TRIM_THRESHOLD_ for the workers (_NANNY_ENV), and the parent's
+        # environment as it was once they run
+        with children_ignore_sigint(), dask.config.set(_NANNY_ENV):
+            # (a Ctrl-C reaches the process group: the parent decides)
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None,
+                                   # no dashboard; the scheduler's small HTTP server (health,
+                                   # metrics) on a free port, not 8787, which another cluster
+                                   # may hold
+                                   scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                   silence_logs=logging.ERROR)
+    finally:
+        _restore_environ(before)
     try:
         client = Client(cluster)
         try:
@@ -96,3 +105,23 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             client.close()
     finally:
         cluster.close()
+        _restore_environ(before)      # a nanny that restarted a worker set them again
+
+
+#: the Dask config of emse3's LocalClusters: a nanny sets ``distributed.nanny.pre-spawn-environ``
+#: in its own process's environment before it starts a worker (so in the parent, for a
+#: LocalCluster), by default ``MALLOC_TRIM_THRESHOLD_=65536`` among them. The workers would then
+#: run with glibc trimming freed memory at once, and :func:`emse3_cli.allocator.retain_freed_memory`
+#: leaves a process alone whose environment tunes malloc; every later process the parent starts
+#: (the renderer's workers, for one) too: measured, a 60-frame render 26 s -> 95 s after one
+#: chunked run in the same process. None unsets it (Dask's own rule); the thread counts stay.
+_NANNY_ENV = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+
+
+def _restore_environ(before: dict) -> None:
+    """``os.environ`` back to ``before``: keys added since removed, changed ones reset."""
+    for k in set(os.environ) - set(before):
+        del os.environ[k]
+    for k, v in before.items():
+        if os.environ.get(k) != v:
+            os.environ[k] = v

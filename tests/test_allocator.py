@@ -62,3 +62,34 @@ def test_a_users_malloc_tunable_is_left_alone():
     r = _probe({"MALLOC_TRIM_THRESHOLD_": "131072"})
     assert r["applied"] is False
     assert min(r["after"][1:]) >= 20                 # glibc's own behaviour stands
+
+
+def _worker_probe():
+    import os
+
+    from emse3_cli import allocator
+    return ({k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS")},
+            allocator.retain_freed_memory())
+
+
+@pytest.mark.skipif(any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_",
+                                                  "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_",
+                                                  "GLIBC_TUNABLES")),
+                    reason="this environment tunes malloc itself")
+def test_a_local_cluster_leaves_the_environment_and_its_workers_keep_freed_memory():
+    """emse3's LocalCluster (batch, run --chunks, synth), two real worker processes on
+    127.0.0.1: Dask's nanny writes ``distributed.nanny.pre-spawn-environ`` into its own process's
+    environment before it starts a worker, MALLOC_TRIM_THRESHOLD_=65536 among them; the workers
+    would then skip the allocator settings, and so would every process the parent starts later.
+    Here the workers get Dask's thread counts but not the malloc setting, so they keep freed
+    memory, and the parent's environment is unchanged while the cluster runs and after."""
+    from emse3_cli.cluster import dask_client
+    before = dict(os.environ)
+    with dask_client(workers=2) as client:
+        during = dict(os.environ)
+        out = list(client.run(_worker_probe).values())
+    assert during == before and dict(os.environ) == before
+    assert len(out) == 2
+    for env, kept in out:
+        assert env == {"MALLOC_TRIM_THRESHOLD_": None, "OMP_NUM_THREADS": "1"}, env
+        assert kept is True
