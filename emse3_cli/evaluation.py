@@ -27,7 +27,7 @@ __all__ = [
     "path_length", "trajectory_distances", "end_point_error", "loop_closure_error",
     "relative_poses", "rotation_angle", "rpe", "umeyama_se3", "ate_rmse", "kitti_segment_errors",
     "kitti_metrics", "segment_speeds", "devkit_curves", "evaluate", "associate_tum", "motion_nees",
-    "motion_errors", "error_split", "CHI2_6_95",
+    "motion_errors", "error_split", "translation_direction_offset", "CHI2_6_95",
 ]
 
 #: chi2(6) 95 % quantile: an honest 6-dof covariance has 95 % of its NEES values below it
@@ -406,7 +406,9 @@ def evaluate(gt, est, delta: int = 1) -> dict:
         ``end_point_error_m``, ``end_point_error_pct`` (of the gt path), ``rpe_trans_rmse_m``,
         ``rpe_rot_rmse_deg``, ``ate_rmse_m`` (no alignment), ``ate_aligned_rmse_m`` (SE(3)
         Umeyama), ``kitti_t_err_pct``, ``kitti_r_err_deg_per_100m``, ``kitti_segments``,
-        ``gt_distance_m``, ``est_distance_m``, ``frames``. Undefined figures are None.
+        ``gt_distance_m``, ``est_distance_m``, ``frames``, ``t_dir_offset_yaw_deg`` and
+        ``t_dir_offset_pitch_deg`` (:func:`translation_direction_offset`). Undefined figures
+        are None.
 
     Raises
     ------
@@ -417,6 +419,7 @@ def evaluate(gt, est, delta: int = 1) -> dict:
     ep_m, ep_pct = end_point_error(G, E)
     rpe_t, rpe_r = rpe(G, E, delta)
     kt, kr, kn = kitti_metrics(G, E)
+    tdir = translation_direction_offset(G, E)
     out = {
         "end_point_error_m": ep_m,
         "end_point_error_pct": ep_pct,
@@ -430,10 +433,65 @@ def evaluate(gt, est, delta: int = 1) -> dict:
         "gt_distance_m": path_length(G),
         "est_distance_m": path_length(E),
         "frames": int(G.shape[0]),
+        "t_dir_offset_yaw_deg": tdir["yaw_deg"],
+        "t_dir_offset_pitch_deg": tdir["pitch_deg"],
     }
     for k, v in out.items():
         if isinstance(v, float) and not math.isfinite(v):
             out[k] = None
+    return out
+
+
+# frames of reference ---------------------------------------------------------------------------
+def translation_direction_offset(gt, est, min_step_m: float = 0.05, from_frame: int = 0) -> dict:
+    """The constant angle between the estimate's and the ground truth's frame-to-frame
+    translation directions, in the camera frame [ours].
+
+    Each motion ``T_k_k+1`` (``relative_poses``) moves the camera along t, expressed in camera k
+    (x right, y down, z forward). Its direction as two angles: yaw ``atan2(t_x, t_z)`` (about
+    the camera's y axis) and pitch ``atan2(t_y, hypot(t_x, t_z))``. The estimate's minus the
+    ground truth's, over the motions whose ground-truth step is at least ``min_step_m`` (a
+    still camera has no direction), robustly summarised: the median and 1.4826 x the MAD.
+
+    Why: a rotation between the camera frame the estimate lives in and the one the ground truth
+    gives the camera (a ground-truth camera extrinsic off by that much, or a principal point off
+    by f tan(angle) px) turns every translation by the same angle. The end point then moves
+    sideways by about tan(angle) of the distance although no motion's rotation is wrong, and a
+    constant-velocity drift of the estimator shows as rotation error instead. A median far
+    above its spread / sqrt(motions) is that kind of offset.
+
+    Parameters
+    ----------
+    gt, est : array, shape (N, 4, 4)   T_world_cam, frame by frame, metres
+    min_step_m : float   motions with a shorter ground-truth step are left out, metres
+    from_frame : int   only the motions from this frame on (k >= from_frame)
+
+    Returns
+    -------
+    dict   ``yaw_deg``, ``pitch_deg`` (medians of est - gt, degrees), ``yaw_spread_deg``,
+        ``pitch_spread_deg`` (1.4826 MAD, degrees), ``motions`` (the count used); the angles
+        None when fewer than 3 motions qualify.
+    """
+    G, E = _pair(gt, est)
+    tg = relative_poses(G)[int(from_frame):, :3, 3]
+    te = relative_poses(E)[int(from_frame):, :3, 3]
+    use = np.linalg.norm(tg, axis=1) >= min_step_m
+    out = {"yaw_deg": None, "pitch_deg": None, "yaw_spread_deg": None, "pitch_spread_deg": None,
+           "motions": int(use.sum())}
+    if use.sum() < 3:
+        return out
+    tg, te = tg[use], te[use]
+
+    def angles(t):
+        return (np.arctan2(t[:, 0], t[:, 2]),
+                np.arctan2(t[:, 1], np.hypot(t[:, 0], t[:, 2])))
+
+    (yg, pg), (ye, pe) = angles(tg), angles(te)
+    for name, d in (("yaw", ye - yg), ("pitch", pe - pg)):
+        d = np.degrees(np.angle(np.exp(1j * d)))          # wrapped to (-180, 180]
+        med = float(np.median(d))
+        out[f"{name}_deg"] = med
+        out[f"{name}_spread_deg"] = float(1.4826 * np.median(np.abs(d - med)))
     return out
 
 

@@ -796,6 +796,7 @@ def build_report(result: RunResult, seq=None) -> dict:
                 "end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m",
                 "rpe_rot_rmse_deg", "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m",
                 "ate_aligned_rmse_m", "kitti_segments", "gt_distance_m", "motion_nees_mean",
-                "motion_nees_median", "motion_nees_below_95_share")}
+                "motion_nees_median", "motion_nees_below_95_share", "t_dir_offset_yaw_deg",
+                "t_dir_offset_pitch_deg")}
             rep["gt"]["source"] = seq.gt_source
     return rep

@@ -8,8 +8,12 @@ variant's prediction, so only the first variant's row is exactly that config's o
 per clip and variant: end-point error (% of the ground-truth distance), RPE rotation RMSE (deg
 per frame), KITTI t_err (%) and r_err (deg/100 m, when the clip is long enough for the devkit's
 segments), the loop-closure error (%), rotation drift (end-point rotation error, deg per 100 m of
-ground truth) and the final disparity offset with its reported sigma (px). Nothing is tuned
-here: the same variants run on every clip.
+ground truth) and the final disparity offset with its reported sigma (px); with ground truth
+also the end point split along and across the start-to-end chord, the path length error, the
+translation direction offset against the ground truth (median yaw / pitch of the per-frame
+translation directions, est - gt, :func:`emse3_cli.evaluation.translation_direction_offset`) and,
+as a diagnostic, the end point with that offset turned out. Nothing is tuned here: the same
+variants run on every clip.
 
 Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
 rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and
@@ -32,7 +36,9 @@ from pathlib import Path
 import numpy as np
 
 from emse3_cli.config import from_dict, merge_mapping, read_yaml_mapping, to_dict
-from emse3_cli.evaluation import evaluate, loop_closure_error, path_length
+from emse3_cli.evaluation import (evaluate, loop_closure_error, path_length, relative_poses,
+                                  translation_direction_offset)
+from emse3_cli.geometry import SE3
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import run_trackers
 from emse3_cli.run_config import RunConfig
@@ -112,13 +118,33 @@ def figures(seq, res, k0: int = 0) -> dict:
     along = float(err @ u) / max(dist, 1e-9) * 100
     across = float(np.linalg.norm(err - (err @ u) * u)) / max(dist, 1e-9) * 100
     scale = (path_length(res.poses) / max(dist, 1e-9) - 1) * 100
+    tdir = translation_direction_offset(gt, res.poses)
     return {"end_pct": ev["end_point_error_pct"], "rpe_rot_deg": ev["rpe_rot_rmse_deg"],
             "rpe_trans_m": ev["rpe_trans_rmse_m"],
             "t_err": ev["kitti_t_err_pct"], "r_err": ev["kitti_r_err_deg_per_100m"],
             "loop_pct": lc_pct, "rot_drift_deg_100m": rdrift,
             "offset_px": res.frames[-1].disparity_offset_px,
             "offset_sigma_px": res.frames[-1].disparity_offset_sigma_px, "bridged": res.n_bridged,
-            "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale}
+            "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale,
+            "tdir_yaw_deg": tdir["yaw_deg"], "tdir_pitch_deg": tdir["pitch_deg"],
+            "end_pct_tdir_removed": _end_without_direction_offset(gt, res.poses, tdir, dist)}
+
+
+def _end_without_direction_offset(gt, poses, tdir: dict, dist: float) -> float | None:
+    """A diagnostic, not an estimate: the end-point error (% of the distance) once every
+    estimated translation is turned back by the median direction offset against the ground
+    truth (evaluation.translation_direction_offset), i.e. what is left when the estimate's
+    camera frame is turned into the one the ground truth gives the camera."""
+    if tdir["yaw_deg"] is None:
+        return None
+    turn = SE3.from_rotvec(np.radians([-tdir["pitch_deg"], 0.0, 0.0]), np.zeros(3)).rotation @ \
+        SE3.from_rotvec(np.radians([0.0, tdir["yaw_deg"], 0.0]), np.zeros(3)).rotation
+    M = relative_poses(poses)
+    M[:, :3, 3] = M[:, :3, 3] @ turn       # turn^T t for each motion
+    out = [poses[0]]
+    for m in M:
+        out.append(out[-1] @ m)
+    return float(np.linalg.norm(out[-1][:3, 3] - gt[-1][:3, 3])) / max(dist, 1e-9) * 100
 
 
 def main() -> None:
@@ -166,7 +192,10 @@ def main() -> None:
                   f"{g('offset_px', '+.3f')} ± {g('offset_sigma_px', '.3f')} px  "
                   f"bridged {f['bridged']}  dist {f['dist_m']:.2f} m"
                   + (f"  along {f['along_pct']:+.3f} % across {f['across_pct']:.3f} % "
-                     f"length {f['scale_pct']:+.3f} %" if f.get("along_pct") is not None else ""),
+                     f"length {f['scale_pct']:+.3f} %" if f.get("along_pct") is not None else "")
+                  + (f"  t-dir yaw {f['tdir_yaw_deg']:+.3f} pitch {f['tdir_pitch_deg']:+.3f} deg"
+                     f" (end without it {f['end_pct_tdir_removed']:.3f} %)"
+                     if f.get("tdir_yaw_deg") is not None else ""),
                   flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({f"{c}|{n}": v for (c, n), v in results.items()},

@@ -351,3 +351,68 @@ def test_error_split_separates_the_ground_truths_own_error():
     assert r0["motions"] == n - 10 and np.all(r0["common"] == 0) and r0["nees_a_mean"] == 0
     with pytest.raises(ValueError, match="at least 2 motions"):
         error_split(poses["gt"], poses["a"], poses["b"], ca, cb, from_frame=n - 1)
+
+
+# --- translation direction offset ---------------------------------------------------------------
+def _drive(rng, n: int = 80) -> np.ndarray:
+    """A car-like trajectory: ~1 m forward steps with small turns, a little up and down."""
+    T = [np.eye(4)]
+    for _ in range(n - 1):
+        step = _pose(rng.normal(0, [0.002, 0.02, 0.001]),
+                     [rng.normal(0, 0.02), rng.normal(0, 0.01), 1.0 + rng.normal(0, 0.1)])
+        T.append(T[-1] @ step)
+    return np.array(T)
+
+
+def _rechain(T0: np.ndarray, motions: np.ndarray) -> np.ndarray:
+    out = [T0]
+    for M in motions:
+        out.append(out[-1] @ M)
+    return np.array(out)
+
+
+def test_translation_direction_offset_is_the_camera_frame_turn_of_every_step():
+    """Every motion's translation turned by 0.3 deg about the camera's y axis (the rotations
+    untouched): yaw +0.3 deg exactly, pitch 0, no spread. A rotation of the whole estimate in
+    the world, or of its start, is not a camera-frame offset: 0."""
+    rng = np.random.default_rng(4)
+    gt = _drive(rng)
+    M = ev.relative_poses(gt)
+    turn = _pose([0.0, math.radians(0.3), 0.0], [0, 0, 0])[:3, :3]
+    Mt = M.copy()
+    Mt[:, :3, 3] = M[:, :3, 3] @ turn.T
+    off = ev.translation_direction_offset(gt, _rechain(gt[0], Mt))
+    assert off["motions"] == len(M)
+    assert off["yaw_deg"] == pytest.approx(0.3, abs=1e-9)
+    assert abs(off["pitch_deg"]) < 1e-9 and off["yaw_spread_deg"] < 1e-9
+    world = ev.translation_direction_offset(gt, _pose([0.1, -0.4, 0.2], [3, 1, -2]) @ gt)
+    assert abs(world["yaw_deg"]) < 1e-9 and abs(world["pitch_deg"]) < 1e-9
+    # zero-mean direction noise of 0.2 deg per step: median near 0, spread near 0.2
+    noisy = M.copy()
+    for k in range(len(M)):
+        noisy[k, :3, 3] = _pose(rng.normal(0, math.radians(0.2), 3), [0, 0, 0])[:3, :3] @ M[k, :3, 3]
+    rnd = ev.translation_direction_offset(gt, _rechain(gt[0], noisy))
+    assert abs(rnd["yaw_deg"]) < 0.08 and 0.1 < rnd["yaw_spread_deg"] < 0.35
+    # a camera that stands still has no direction
+    still = np.tile(np.eye(4), (5, 1, 1))
+    assert ev.translation_direction_offset(still, still)["yaw_deg"] is None
+    m = ev.evaluate(gt, _rechain(gt[0], Mt))
+    assert m["t_dir_offset_yaw_deg"] == pytest.approx(0.3, abs=1e-9)
+
+
+def test_published_stereo_slam_shares_a_direction_offset_against_kitti_gt(ref_pair):
+    """ORB-SLAM2 and S-PTAM on KITTI 00 (two independent published stereo systems with bundle
+    adjustment and loop closing, reference_trajectories/): the translation directions of both
+    differ from the ground truth's by the same constant, about -0.3 deg of yaw and +0.3 deg of
+    pitch, tens of standard errors from 0. A fixed rotation between the ground truth's camera
+    frame and the images', not an estimator's error: emse3 measures the same on KITTI 06
+    (README, issue 8)."""
+    gt, orb, d = ref_pair
+    sptam = read_kitti(d / "KITTI_00_SPTAM.txt")
+    a, b = (ev.translation_direction_offset(gt, e) for e in (orb, sptam))
+    for name in ("yaw", "pitch"):
+        assert abs(a[f"{name}_deg"] - b[f"{name}_deg"]) < 0.06, (a, b)
+        for o in (a, b):
+            se = o[f"{name}_spread_deg"] / math.sqrt(o["motions"])
+            assert 0.2 < abs(o[f"{name}_deg"]) < 0.45 and abs(o[f"{name}_deg"]) > 20 * se, o
+    assert a["yaw_deg"] < 0 < a["pitch_deg"]

@@ -33,6 +33,8 @@ _ROWS = (
     ("KITTI translational error", "%", "kitti_t_err_pct"),
     ("KITTI rotational error", "deg/100 m", "kitti_r_err_deg_per_100m"),
     ("KITTI segments (100..800 m)", "", "kitti_segments"),
+    ("translation direction offset, yaw (median, est - gt)", "deg", "t_dir_offset_yaw_deg"),
+    ("translation direction offset, pitch (median, est - gt)", "deg", "t_dir_offset_pitch_deg"),
 )
 
 

@@ -75,7 +75,8 @@ README_TEXT = f"""# emse3 run results
   above 5 % or when the median is beyond half the band; epipolar_mad_k and the share of quads
   dropped off their row, null when off), distance_m (estimated path length), loop_closure_error_m
   and _pct (final vs start position, % of distance travelled), fps, selector, and `gt` (end point,
-  RPE, ATE without alignment, KITTI devkit metric; null when undefined) when ground truth exists.
+  RPE, ATE without alignment, KITTI devkit metric, motion NEES, the translation direction offset;
+  null when undefined) when ground truth exists.
 - `config_resolved.yaml`: every parameter of the run.
 - `trajectory_top.png`: top view (x-z) with the ground truth.
 - `resume.pkl`: while the run is not complete, the checkpoint `emse3 run --resume` continues from
