@@ -456,9 +456,10 @@ def translation_direction_offset(gt, est, min_step_m: float = 0.05, from_frame: 
     Why: a rotation between the camera frame the estimate lives in and the one the ground truth
     gives the camera (a ground-truth camera extrinsic off by that much, or a principal point off
     by f tan(angle) px) turns every translation by the same angle. The end point then moves
-    sideways by about tan(angle) of the distance although no motion's rotation is wrong, and a
-    constant-velocity drift of the estimator shows as rotation error instead. A median far
-    above its spread / sqrt(motions) is that kind of offset.
+    sideways by about tan(angle) of the distance although no motion's rotation is wrong; an
+    estimator's own heading drift comes with rotation errors instead and is not constant per
+    step. A median far above its spread / sqrt(motions) is that kind of offset (KITTI: -0.3 deg
+    of yaw for every stereo estimator measured, README).
 
     Parameters
     ----------
