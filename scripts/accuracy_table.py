@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from emse3_cli.config import from_dict, merge_mapping, read_yaml_mapping, to_dict
-from emse3_cli.evaluation import (evaluate, loop_closure_error, path_length, relative_poses,
-                                  translation_direction_offset)
+from emse3_cli.evaluation import evaluate, loop_closure_error, path_length, relative_poses
 from emse3_cli.geometry import SE3
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import run_trackers
 from emse3_cli.run_config import RunConfig
+from emse3_cli.trajectory import chain
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -118,7 +118,6 @@ def figures(seq, res, k0: int = 0) -> dict:
     along = float(err @ u) / max(dist, 1e-9) * 100
     across = float(np.linalg.norm(err - (err @ u) * u)) / max(dist, 1e-9) * 100
     scale = (path_length(res.poses) / max(dist, 1e-9) - 1) * 100
-    tdir = translation_direction_offset(gt, res.poses)
     return {"end_pct": ev["end_point_error_pct"], "rpe_rot_deg": ev["rpe_rot_rmse_deg"],
             "rpe_trans_m": ev["rpe_trans_rmse_m"],
             "t_err": ev["kitti_t_err_pct"], "r_err": ev["kitti_r_err_deg_per_100m"],
@@ -126,25 +125,26 @@ def figures(seq, res, k0: int = 0) -> dict:
             "offset_px": res.frames[-1].disparity_offset_px,
             "offset_sigma_px": res.frames[-1].disparity_offset_sigma_px, "bridged": res.n_bridged,
             "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale,
-            "tdir_yaw_deg": tdir["yaw_deg"], "tdir_pitch_deg": tdir["pitch_deg"],
-            "end_pct_tdir_removed": _end_without_direction_offset(gt, res.poses, tdir, dist)}
+            "tdir_yaw_deg": ev["t_dir_offset_yaw_deg"],
+            "tdir_pitch_deg": ev["t_dir_offset_pitch_deg"],
+            "end_pct_tdir_removed": _end_without_direction_offset(
+                gt, res.poses, ev["t_dir_offset_yaw_deg"], ev["t_dir_offset_pitch_deg"], dist)}
 
 
-def _end_without_direction_offset(gt, poses, tdir: dict, dist: float) -> float | None:
+def _end_without_direction_offset(gt, poses, yaw_deg: float | None, pitch_deg: float | None,
+                                  dist: float) -> float | None:
     """A diagnostic, not an estimate: the end-point error (% of the distance) once every
     estimated translation is turned back by the median direction offset against the ground
-    truth (evaluation.translation_direction_offset), i.e. what is left when the estimate's
-    camera frame is turned into the one the ground truth gives the camera."""
-    if tdir["yaw_deg"] is None:
+    truth (evaluation.translation_direction_offset, as evaluate() reports it), i.e. what is left
+    when the estimate's camera frame is turned into the one the ground truth gives the camera."""
+    if yaw_deg is None:
         return None
-    turn = SE3.from_rotvec(np.radians([-tdir["pitch_deg"], 0.0, 0.0]), np.zeros(3)).rotation @ \
-        SE3.from_rotvec(np.radians([0.0, tdir["yaw_deg"], 0.0]), np.zeros(3)).rotation
-    M = relative_poses(poses)
-    M[:, :3, 3] = M[:, :3, 3] @ turn       # turn^T t for each motion
-    out = [poses[0]]
-    for m in M:
-        out.append(out[-1] @ m)
-    return float(np.linalg.norm(out[-1][:3, 3] - gt[-1][:3, 3])) / max(dist, 1e-9) * 100
+    turn = SE3.from_rotvec(np.radians([-pitch_deg, 0.0, 0.0]), np.zeros(3)).rotation @ \
+        SE3.from_rotvec(np.radians([0.0, yaw_deg, 0.0]), np.zeros(3)).rotation
+    M = np.concatenate([np.eye(4)[None], relative_poses(poses)])
+    M[1:, :3, 3] = M[1:, :3, 3] @ turn       # turn^T t for each motion
+    end = poses[0] @ chain(M)[-1]
+    return float(np.linalg.norm(end[:3, 3] - gt[-1][:3, 3])) / max(dist, 1e-9) * 100
 
 
 def main() -> None:

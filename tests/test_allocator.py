@@ -16,6 +16,8 @@ import sys
 
 import pytest
 
+from emse3_cli import allocator
+
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
 
 _PROBE = r"""
@@ -72,9 +74,7 @@ def _worker_probe():
             allocator.retain_freed_memory())
 
 
-@pytest.mark.skipif(any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_",
-                                                  "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_",
-                                                  "GLIBC_TUNABLES")),
+@pytest.mark.skipif(any(k in os.environ for k in allocator._ENV),
                     reason="this environment tunes malloc itself")
 def test_a_local_cluster_leaves_the_environment_and_its_workers_keep_freed_memory():
     """emse3's LocalCluster (batch, run --chunks, synth), two real worker processes on

@@ -12,6 +12,7 @@ import pytest
 from emse3_cli import evaluation as ev
 from emse3_cli.geometry.quaternion import q_to_matrix, rotvec_to_q
 from emse3_cli.io.trajectory import read_kitti
+from emse3_cli.trajectory import chain
 
 from evo.core import metrics as evo_metrics
 from evo.core.trajectory import PosePath3D
@@ -365,10 +366,8 @@ def _drive(rng, n: int = 80) -> np.ndarray:
 
 
 def _rechain(T0: np.ndarray, motions: np.ndarray) -> np.ndarray:
-    out = [T0]
-    for M in motions:
-        out.append(out[-1] @ M)
-    return np.array(out)
+    """Poses from T0 on through ``motions`` (N - 1, 4, 4)."""
+    return T0 @ chain(np.concatenate([np.eye(4)[None], motions]))
 
 
 def test_translation_direction_offset_is_the_camera_frame_turn_of_every_step():

@@ -102,7 +102,7 @@ def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
     online estimate, without ground truth, ends within 0.05 px of it (issue 8's target), and
     its reported sigma is honest (|z| < 2). CI runs 1.5 px (beyond the old clamp); -1, 0 and
-    +0.5 px are slow (`-m slow`; each renders and runs 60 frames with SIFT, 1.5-3 min here),
+    +0.5 px are slow (`-m slow`; each renders and runs 60 frames with SIFT, ~40 s here),
     and `scripts/accuracy_table.py --offsets=-1,0,0.5,1.5` measures all four in both modes."""
     out = tmp_path / "biased"
     cfg = replace(preset("demo"), frames=60)
