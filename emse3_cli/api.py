@@ -203,7 +203,7 @@ def evaluate(gt, est) -> dict:
         ``kitti_r_err_deg_per_100m``, ``gt_distance_m``, ``est_distance_m``, ``frames``
         (:func:`emse3_cli.evaluation.evaluate`; undefined figures None)
     """
-    from .evaluation import evaluate as _evaluate
+    from .metrics.evaluate import evaluate as _evaluate
     return _evaluate(_poses(gt), _poses(est))
 
 

@@ -302,7 +302,7 @@ def _segments(seq, poses) -> dict | None:
     or None without ground truth."""
     import numpy as np
 
-    from .evaluation import kitti_segment_errors, segment_speeds
+    from .metrics.kitti import kitti_segment_errors, segment_speeds
     if seq.gt_poses is None:
         return None
     seg = kitti_segment_errors(seq.gt_poses, poses)

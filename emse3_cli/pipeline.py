@@ -750,8 +750,9 @@ def build_report(result: RunResult, seq=None) -> dict:
         :func:`evaluation.evaluate`: end point, RPE, ATE without alignment, KITTI devkit metric)
         when ground truth exists, else None.
     """
-    from .evaluation import (CHI2_6_95, evaluate, loop_closure_error, motion_nees,
-                             path_length)
+    from .metrics.evaluate import evaluate
+    from .metrics.motion import CHI2_6_95_REPORT, frame_motion_nees
+    from .metrics.trajectory import loop_closure_error, path_length
     lc_m, lc_pct = loop_closure_error(result.poses)
     frames = result.frames
     stages = STAGES + ("total",)
@@ -786,12 +787,12 @@ def build_report(result: RunResult, seq=None) -> dict:
         if seq.gt_poses is not None:
             gt = seq.gt_poses[:len(result.poses)]     # all of it, or a partial run's frames
             ev = evaluate(gt, result.poses)
-            ne = motion_nees(gt, result.poses, result.motion_covs)
+            ne = frame_motion_nees(gt, result.poses, result.motion_covs)
             ok = np.array([f.status == "ok" for f in result.frames[1:]], bool)
             ne = ne[ok & np.isfinite(ne)]
             ev["motion_nees_mean"] = float(ne.mean()) if len(ne) else None
             ev["motion_nees_median"] = float(np.median(ne)) if len(ne) else None
-            ev["motion_nees_below_95_share"] = float(np.mean(ne < CHI2_6_95)) if len(ne) else None
+            ev["motion_nees_below_95_share"] = float(np.mean(ne < CHI2_6_95_REPORT)) if len(ne) else None
             rep["gt"] = {k: ev[k] for k in (
                 "end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m",
                 "rpe_rot_rmse_deg", "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m",

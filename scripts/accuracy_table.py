@@ -11,7 +11,7 @@ segments), the loop-closure error (%), rotation drift (end-point rotation error,
 ground truth) and the final disparity offset with its reported sigma (px); with ground truth
 also the end point split along and across the start-to-end chord, the path length error, the
 translation direction offset against the ground truth (median yaw / pitch of the per-frame
-translation directions, est - gt, :func:`emse3_cli.evaluation.translation_direction_offset`) and,
+translation directions, est - gt, :func:`emse3_cli.metrics.trajectory.translation_direction_offset`) and,
 as a diagnostic, the end point with that offset turned out. Nothing is tuned here: the same
 variants run on every clip.
 
@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from emse3_cli.config import from_dict, merge_mapping, read_yaml_mapping, to_dict
-from emse3_cli.evaluation import evaluate, loop_closure_error, path_length, relative_poses
+from emse3_cli.metrics.evaluate import evaluate
+from emse3_cli.metrics.trajectory import loop_closure_error, path_length, relative_poses
 from emse3_cli.geometry import SE3
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import run_trackers

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from emse3_cli.config import load_yaml
-from emse3_cli.evaluation import evaluate
+from emse3_cli.metrics.evaluate import evaluate
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import STAGES, run_sequence
 from emse3_cli.run_config import RunConfig

@@ -3,7 +3,7 @@
 
 Two `emse3 run` folders of the same sequence from independent evidence (the SIFT and the KLT
 front end) are compared with each other and with the sequence's ground truth
-(:func:`emse3_cli.evaluation.error_split`): per axis, each run's rms error against the ground
+(:func:`emse3_cli.metrics.motion.error_split`): per axis, each run's rms error against the ground
 truth, the rms of their difference beside the rms that their covariances predict for it, and
 the part of the error both runs share (the ground truth's own frame-to-frame error, plus any
 error common to both front ends). The NEES of the difference needs no ground truth: 6 for
@@ -22,7 +22,7 @@ import argparse
 import numpy as np
 
 from emse3_cli.errors import UserError
-from emse3_cli.evaluation import error_split
+from emse3_cli.metrics.motion import error_split
 from emse3_cli.io.run_folder import read_run_folder
 from emse3_cli.io.sequences import open_sequence
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from emse3_cli.geometry import SE3
 from emse3_cli.hypotheses import heiv_fit
+from emse3_cli.metrics.motion import CHI2_6_95
 from emse3_cli.select.bundle import stereo_bundle_adjust
 from emse3_cli.stereo import covariances_at_fused_points, landmarks_from_observations
 from emse3_cli.synth import SynthConfig, generate_trial, trial_seed, true_motion
@@ -60,7 +61,7 @@ def main() -> None:
     print(f"{'':20s}{'NEES mean':>10s}{'< chi2 95%':>12s}{'along-track %':>15s}")
     for k, v in out.items():
         v = np.array(v)
-        print(f"{k:20s}{v[:, 0].mean():10.2f}{(v[:, 0] < 12.5916).mean():12.2f}{v[:, 1].mean():15.3f}")
+        print(f"{k:20s}{v[:, 0].mean():10.2f}{(v[:, 0] < CHI2_6_95).mean():12.2f}{v[:, 1].mean():15.3f}")
 
 
 if __name__ == "__main__":

@@ -227,7 +227,7 @@ def test_no_sequence_in_the_source_is_one_line(tmp_path):
 
 
 def test_devkit_curves_follow_the_devkit_rules():
-    from emse3_cli.evaluation import devkit_curves
+    from emse3_cli.metrics.kitti import devkit_curves
     rng = np.random.default_rng(0)
     L = np.repeat([100.0, 200.0, 300.0], [3, 2, 4])
     t = rng.uniform(0, 0.02, L.size)
@@ -246,7 +246,7 @@ def test_devkit_curves_follow_the_devkit_rules():
 
 
 def test_average_weights_t_err_by_segments():
-    from emse3_cli.leaderboard import LeaderRow, average
+    from emse3_cli.metrics.leaderboard import LeaderRow, average
     rows = [LeaderRow("x", "complete", frames=100, t_err_pct=1.0, r_err_deg_100m=0.5,
                       segments=30, wall_s=10.0),
             LeaderRow("y", "complete", frames=50, t_err_pct=4.0, r_err_deg_100m=2.0,

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from emse3_cli.cli import main
-from emse3_cli.segments import LABELS
+from emse3_cli.metrics.segments import LABELS
 from conftest import KITTI_04_12_CALIB_YAML
 
 N_FRAMES = 5
@@ -210,7 +210,7 @@ def test_a_selector_of_the_shared_pass_equals_run_selector(r_compared, rendered,
 
 def test_so3_frame_is_the_largest_rotation_by_default(r_compared):
     import numpy as np
-    from emse3_cli.evaluation import relative_poses, rotation_angle
+    from emse3_cli.metrics.trajectory import relative_poses, rotation_angle
     from emse3_cli.io.trajectory import read_kitti
     out, _ = r_compared
     with np.load(out / "so3_frame.npz") as z:

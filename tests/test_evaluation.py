@@ -9,7 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from emse3_cli import evaluation as ev
+from emse3_cli.metrics import trajectory as ev
+from emse3_cli.metrics.evaluate import evaluate
+from emse3_cli.metrics.kitti import kitti_metrics, kitti_segment_errors
 from emse3_cli.geometry.quaternion import q_to_matrix, rotvec_to_q
 from emse3_cli.io.trajectory import read_kitti
 from emse3_cli.trajectory import chain
@@ -84,7 +86,7 @@ def devkit_reference(gt, est):
 
 def test_kitti_metric_reproduces_devkit_reference(ref_pair):
     gt, est, _ = ref_pair
-    t, r, n = ev.kitti_metrics(gt, est)
+    t, r, n = kitti_metrics(gt, est)
     assert n == KITTI_SEGMENTS
     assert t == pytest.approx(KITTI_T_PCT_F64, abs=1e-5)
     assert r == pytest.approx(KITTI_R_DEG100_F64, abs=1e-5)
@@ -93,7 +95,7 @@ def test_kitti_metric_reproduces_devkit_reference(ref_pair):
 def test_kitti_metric_matches_plain_loop_on_perturbed_sequence(shared_data):
     gt = read_kitti(shared_data / "kitti_odometry_gt_full" / "07.txt")  # 1101 frames, ~695 m
     est = _perturbed(gt, seed=7)
-    t, r, n = ev.kitti_metrics(gt, est)
+    t, r, n = kitti_metrics(gt, est)
     t_ref, r_ref, n_ref = devkit_reference(gt, est)
     assert n == n_ref > 100
     assert t == pytest.approx(t_ref, rel=1e-12)
@@ -103,7 +105,7 @@ def test_kitti_metric_matches_plain_loop_on_perturbed_sequence(shared_data):
 
 def test_kitti_segments_follow_the_devkit_rule(shared_data):
     gt = read_kitti(shared_data / "kitti_odometry_gt_full" / "04.txt")
-    seg = ev.kitti_segment_errors(gt, gt)
+    seg = kitti_segment_errors(gt, gt)
     dist = ev.trajectory_distances(gt)
     assert np.all(seg["first"] % 10 == 0)
     assert np.all(dist[seg["last"]] > dist[seg["first"]] + seg["length_m"])
@@ -114,8 +116,8 @@ def test_kitti_segments_follow_the_devkit_rule(shared_data):
 def test_kitti_metric_short_path_gives_none():
     steps = np.tile(np.eye(4), (50, 1, 1))
     steps[:, 2, 3] = np.arange(50) * 1.5  # 73.5 m straight
-    assert ev.kitti_metrics(steps, steps) == (None, None, 0)
-    m = ev.evaluate(steps, steps)
+    assert kitti_metrics(steps, steps) == (None, None, 0)
+    m = evaluate(steps, steps)
     assert m["kitti_t_err_pct"] is None and m["kitti_segments"] == 0
     json.dumps(m, allow_nan=False)
 
@@ -213,13 +215,13 @@ def test_square_path_end_point_and_loop_closure():
 
 def test_evaluate_keys_and_json():
     gt = _square([[0, 0, 0], [10, 0, 0], [10, 0, 10], [0, 0, 10], [0, 0, 0]])
-    m = ev.evaluate(gt, gt)
+    m = evaluate(gt, gt)
     assert {"end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
             "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m", "kitti_segments",
             "gt_distance_m", "est_distance_m", "frames"} <= set(m)
     assert m["frames"] == 5 and m["kitti_segments"] == 0
     json.dumps(m, allow_nan=False)
-    one = ev.evaluate(gt[:1], gt[:1])  # a single pose: no path, no RPE, never NaN
+    one = evaluate(gt[:1], gt[:1])  # a single pose: no path, no RPE, never NaN
     assert one["rpe_trans_rmse_m"] is None and one["end_point_error_pct"] is None
     json.dumps(one, allow_nan=False)
 
@@ -227,7 +229,7 @@ def test_evaluate_keys_and_json():
 def test_length_mismatch_and_bad_shape_are_clear():
     gt = np.tile(np.eye(4), (5, 1, 1))
     with pytest.raises(ValueError, match="5 vs 4"):
-        ev.evaluate(gt, gt[:4])
+        evaluate(gt, gt[:4])
     with pytest.raises(ValueError, match=r"\(N, 4, 4\)"):
         ev.ate_rmse(gt[:, :3, :3], gt[:, :3, :3])
 
@@ -235,7 +237,7 @@ def test_length_mismatch_and_bad_shape_are_clear():
 def test_inputs_not_mutated():
     gt = _square([[0, 0, 0], [10, 0, 0], [10, 0, 10]])
     keep = gt.copy()
-    ev.evaluate(gt, gt)
+    evaluate(gt, gt)
     assert np.array_equal(gt, keep)
 
 
@@ -278,7 +280,7 @@ def test_motion_nees_is_chi2_6_for_errors_drawn_from_the_covariance():
     """Monte-Carlo: motions perturbed by samples of their own covariance (rotvec_left) have
     mean NEES 6 and 95 % below the chi2(6) quantile; a covariance 4x too small gives 4x."""
     from scipy.spatial.transform import Rotation
-    from emse3_cli.evaluation import CHI2_6_95, motion_nees
+    from emse3_cli.metrics.motion import CHI2_6_95, frame_motion_nees
     rng = np.random.default_rng(3)
     n = 4000
     gt = np.tile(np.eye(4), (n + 1, 1, 1))
@@ -298,9 +300,9 @@ def test_motion_nees_is_chi2_6_for_errors_drawn_from_the_covariance():
         gt[k] = gt[k - 1] @ M
         est[k] = est[k - 1] @ Me
     covs = np.tile(C, (n + 1, 1, 1))
-    ne = motion_nees(gt, est, covs)
+    ne = frame_motion_nees(gt, est, covs)
     assert abs(ne.mean() - 6) < 0.3 and abs(np.mean(ne < CHI2_6_95) - 0.95) < 0.015
-    assert abs(motion_nees(gt, est, covs / 4).mean() / ne.mean() - 4) < 1e-6
+    assert abs(frame_motion_nees(gt, est, covs / 4).mean() / ne.mean() - 4) < 1e-6
 
 
 def test_error_split_separates_the_ground_truths_own_error():
@@ -311,7 +313,7 @@ def test_error_split_separates_the_ground_truths_own_error():
     truth has mean 6 + tr(C_a^-1 C_g): the ground truth's noise inflates it, not the estimate's
     covariance."""
     from scipy.spatial.transform import Rotation
-    from emse3_cli.evaluation import error_split
+    from emse3_cli.metrics.motion import error_split
     rng = np.random.default_rng(5)
     n = 3000
 
@@ -395,7 +397,7 @@ def test_translation_direction_offset_is_the_camera_frame_turn_of_every_step():
     # a camera that stands still has no direction
     still = np.tile(np.eye(4), (5, 1, 1))
     assert ev.translation_direction_offset(still, still)["yaw_deg"] is None
-    m = ev.evaluate(gt, _rechain(gt[0], Mt))
+    m = evaluate(gt, _rechain(gt[0], Mt))
     assert m["t_dir_offset_yaw_deg"] == pytest.approx(0.3, abs=1e-9)
 
 

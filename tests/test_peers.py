@@ -7,6 +7,7 @@ import pytest
 
 from emse3_cli import synth as S
 from emse3_cli.geometry import SE3
+from emse3_cli.metrics.motion import CHI2_6_95, se3_nees
 from emse3_cli.peers import pnp_covariance, pnp_estimate
 from emse3_cli.stereo import project
 
@@ -44,10 +45,10 @@ def test_covariance_is_consistent_when_the_3d_points_are_exact():
     for _ in range(150):
         est = pnp_estimate(d.points_prev, clean + rng.normal(0, sigma, clean.shape), CALIB,
                            method="magsac", seed=0, sigma_px=sigma, threshold_px=3.0)
-        nees.append(float(S.nees(est.motion, est.cov, est.cov_convention, T)))
+        nees.append(float(se3_nees(est.motion, est.cov, est.cov_convention, T)))
     nees = np.array(nees)
     assert 5.0 < nees.mean() < 7.2
-    assert 0.88 < np.mean(nees < S.CHI2_6DOF_95) < 0.99
+    assert 0.88 < np.mean(nees < CHI2_6_95) < 0.99
 
 
 def test_covariance_against_a_numerical_jacobian():

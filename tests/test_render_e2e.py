@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from emse3_cli.cli import main
-from emse3_cli.evaluation import evaluate
+from emse3_cli.metrics.evaluate import evaluate
 from emse3_cli.matcher import extract_frame
 from emse3_cli.pipeline import run_sequence, run_trackers
 from emse3_cli.render import RenderedSequence, preset, render_sequence

@@ -1,11 +1,11 @@
-"""Table I's segment labelling (emse3_cli.segments): kinematics from motions, the rule, runs."""
+"""Table I's segment labelling (emse3_cli.metrics.segments): kinematics from motions, the rule, runs."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from emse3_cli.geometry import quaternion as Q
-from emse3_cli.segments import (LABELS, Segment, SegmentRule, label_frames, motion_profile,
+from emse3_cli.metrics.segments import (LABELS, Segment, SegmentRule, label_frames, motion_profile,
                                 segment_sigmas, segments_from_labels)
 
 DT = 0.1

@@ -12,6 +12,7 @@ from emse3_cli import synth as S
 from emse3_cli.config import load_yaml
 from emse3_cli.errors import UserError
 from emse3_cli.geometry import SE3
+from emse3_cli.metrics.motion import CHI2_6_95, motion_error_pct, se3_nees
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = S.SynthConfig()
@@ -97,18 +98,18 @@ def _rz(deg):
 def test_eq21_eq22_on_known_pairs():
     true = SE3.from_rotvec(_rz(10.0), [1.0, 0.0, 0.0])
     est = SE3.from_rotvec(_rz(11.0), [1.1, 0.0, 0.0])
-    tr, rot = S.motion_errors(est, true)
+    tr, rot = motion_error_pct(est, true)
     assert tr == pytest.approx(10.0)
     assert rot == pytest.approx(10.0)
     # an error about another axis: angle(q* q_true) = 1 deg, true angle 10 deg -> 10 %
     est2 = SE3.from_rotvec([np.deg2rad(1.0), 0, 0], [0, 0, 0]) @ SE3.from_rotvec(_rz(10.0), [0, 0, 0])
     est2 = SE3(est2.quat_wxyz, [1.0, 0.3, -0.4])
-    tr2, rot2 = S.motion_errors(est2, true)
+    tr2, rot2 = motion_error_pct(est2, true)
     assert tr2 == pytest.approx(50.0)
     assert rot2 == pytest.approx(10.0, rel=1e-9)
     # batched and sign-invariant (q and -q are one rotation)
     est_neg = SE3(-est.quat_wxyz, est.trans)
-    assert S.motion_errors(est_neg, true)[1] == pytest.approx(10.0)
+    assert motion_error_pct(est_neg, true)[1] == pytest.approx(10.0)
 
 
 def test_nees_hand_cases():
@@ -116,14 +117,14 @@ def test_nees_hand_cases():
     # translation only: e = (0.1, 0, 0), sigma_x = 0.1 -> NEES 1
     est = SE3(true.quat_wxyz, [0.1, 0.0, 1.0])
     cov = np.diag([0.01, 1, 1, 1, 1, 1.0])
-    assert S.nees(est, cov, "rotvec_left", true) == pytest.approx(1.0)
+    assert se3_nees(est, cov, "rotvec_left", true) == pytest.approx(1.0)
     # rotation only: R_est = Exp(0.02 e_y) R_true, sigma_phi = 0.01 -> NEES 4
     est = SE3((SE3.from_rotvec([0.0, 0.02, 0.0], [0, 0, 0]) @ true).quat_wxyz, true.trans)
     cov = np.diag([1, 1, 1, 1e-4, 1e-4, 1e-4])
-    assert S.nees(est, cov, "rotvec_left", true) == pytest.approx(4.0, rel=1e-9)
+    assert se3_nees(est, cov, "rotvec_left", true) == pytest.approx(4.0, rel=1e-9)
     # the same covariance in the half-angle chart (rotation block / 4, isotropic) -> the same NEES
     cov_h = np.diag([1, 1, 1, 0.25e-4, 0.25e-4, 0.25e-4])
-    assert S.nees(est, cov_h, "half_angle_right", true) == pytest.approx(4.0, rel=1e-9)
+    assert se3_nees(est, cov_h, "half_angle_right", true) == pytest.approx(4.0, rel=1e-9)
     # a full SPD covariance against a direct evaluation
     rng = np.random.default_rng(3)
     A = rng.normal(size=(6, 6))
@@ -131,10 +132,10 @@ def test_nees_hand_cases():
     est = SE3.from_rotvec([0.003, -0.002, 0.001], [0.01, -0.02, 0.03]) @ true
     est = SE3(est.quat_wxyz, true.trans + [0.01, -0.02, 0.03])
     e = np.r_[0.01, -0.02, 0.03, 0.003, -0.002, 0.001]
-    assert S.nees(est, cov, "rotvec_left", true) == pytest.approx(e @ np.linalg.inv(cov) @ e,
+    assert se3_nees(est, cov, "rotvec_left", true) == pytest.approx(e @ np.linalg.inv(cov) @ e,
                                                                    rel=1e-6)
     # no covariance -> NaN
-    assert np.isnan(S.nees(est, np.full((6, 6), np.nan), "rotvec_left", true))
+    assert np.isnan(se3_nees(est, np.full((6, 6), np.nan), "rotvec_left", true))
 
 
 def test_summary_aggregation_on_a_hand_table():
@@ -163,7 +164,7 @@ def test_summary_aggregation_on_a_hand_table():
     assert a5["trans_err_mean_pct"] == pytest.approx(6.0) and a5["failure_rate"] == 0.0
     assert a5["nees_frac_below_95"] == 1.0 and a5["nees_mean"] == pytest.approx(7.0)
     assert s[1]["nees_frac_below_95"] == 0.0              # 13 > 12.59
-    assert S.CHI2_6DOF_95 == pytest.approx(12.5916, abs=1e-4)
+    assert CHI2_6_95 == pytest.approx(12.5916, abs=1e-4)
 
 
 # --- config -----------------------------------------------------------------------------------

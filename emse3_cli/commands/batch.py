@@ -66,7 +66,7 @@ def _print_table(rows, avg) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from ..leaderboard import TABLE, table_cells
+    from ..metrics.leaderboard import TABLE, table_cells
     t = Table(title="emse3 batch leaderboard")
     for h, _, f in TABLE:
         t.add_column(h, justify="left" if not f and h in ("sequence", "status") else "right")
@@ -100,8 +100,8 @@ def execute_batch(od, items, launch: dict, err: Console) -> list:
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
     from ..io.output import atomic_write_text
-    from ..leaderboard import average, csv_text, markdown_text, row_from_result
-    from ..plots_devkit import DEVKIT_FIGURES, devkit_figures
+    from ..metrics.leaderboard import average, csv_text, markdown_text, row_from_result
+    from ..plots.devkit import DEVKIT_FIGURES, devkit_figures
     run_dirs = {it.name: od.subdir(it.name) for it in items}
     od.claim(*BATCH_FILES)
     atomic_write_text(od.file("README.md"), README_TEXT)

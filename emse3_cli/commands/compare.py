@@ -130,8 +130,8 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
     """
     from ..io.output import prepare_output_dir
     from ..io.sequences import open_sequence
-    from ..comparison import So3Capture
-    from ..compare_report import REPORT_FILES
+    from ..compare.tables import So3Capture
+    from ..compare.report import REPORT_FILES
     from ..io.checkpoint import CHECKPOINT_NAME
     load_run_config(config_path, None, fast)        # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
@@ -167,11 +167,11 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, err: Conso
                      resume=None) -> dict:
     """The shared pass (checkpointed into ``od``; ``resume``: continue one) and the comparison's
     files; see :func:`execute_compare`."""
-    from ..compare_report import csv_value
+    from ..compare.tables import csv_value
     from ..io.output import atomic_open, atomic_write_text
     from ..io.results import json_clean
-    from ..plots_compare import compare_top_view
-    from ..compare_report import write_compare_report
+    from ..plots.compare import compare_top_view
+    from ..compare.report import write_compare_report
     from ..io.run_folder import read_run_folder
     outdir = od.path
     has_gt = seq.gt_poses is not None
@@ -367,7 +367,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
                      "--" + k.replace("_", "-") for k in cli_names(source_dict(**source))]
         if given:
             raise UserError(f"{given[0]}: applies to a sequence, not to synth folders (drop it)")
-        from ..compare_synth import execute_compare_synth
+        from ..compare.synth import execute_compare_synth
         res = execute_compare_synth(paths, out, overwrite, err)
         out_console.print(res["table"])
         err.print(f"wrote {res['out']}", markup=False, highlight=False)

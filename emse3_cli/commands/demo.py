@@ -82,7 +82,7 @@ def execute_demo(out: Path, preset_name: str, frames: int | None, err: Console,
     from .render import execute_render, resolve_render_config
     t0 = time.perf_counter()
     cfg = resolve_render_config(preset_name, None, frames, None, None)
-    from ..compare_report import REPORT_FILES
+    from ..compare.report import REPORT_FILES
     od = prepare_output_dir(out, "demo", [], overwrite,
                             writes=DEMO_FILES + REPORT_FILES + tuple(selectors))
     seq_dir = od.subdir("sequence")

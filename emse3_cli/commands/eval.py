@@ -15,7 +15,7 @@ if TYPE_CHECKING:        # annotations only: imported where they are used (start
 
 def evaluate(gt, est) -> dict:
     """:func:`emse3_cli.evaluation.evaluate`, imported on first use (start-up time)."""
-    from ..evaluation import evaluate as _evaluate
+    from ..metrics.evaluate import evaluate as _evaluate
     return _evaluate(gt, est)
 
 
@@ -72,7 +72,7 @@ def check_json_target(json_path: str, inputs: list[str], overwrite: bool) -> Non
 
 def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read both files and pair their poses; returns (gt (N,4,4), est (N,4,4), extra info)."""
-    from ..evaluation import associate_tum
+    from ..metrics.trajectory import associate_tum
     from ..io.trajectory import read_kitti, read_tum
     if fmt == "kitti":
         G = read_kitti(gt)
@@ -129,7 +129,7 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
         od = None
         if plots_dir is not None:
             from ..io.output import prepare_output_dir
-            from ..plots_devkit import DEVKIT_FIGURES
+            from ..plots.devkit import DEVKIT_FIGURES
             od = prepare_output_dir(plots_dir, "eval", [gt, est], overwrite,
                                     writes=tuple(DEVKIT_FIGURES))
     except ValueError as e:  # shapes the readers let through (kept one-line for the user)
@@ -147,8 +147,8 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     Console(width=100).print(table)
 
     if od is not None:
-        from ..evaluation import kitti_segment_errors, segment_speeds
-        from ..plots_devkit import DEVKIT_FIGURES, devkit_figures
+        from ..metrics.kitti import kitti_segment_errors, segment_speeds
+        from ..plots.devkit import DEVKIT_FIGURES, devkit_figures
         seg = kitti_segment_errors(G, E)
         devkit_figures(seg["length_m"], seg["t_err"], seg["r_err"], segment_speeds(seg, 0.1),
                        {n: od.file(n) for n in DEVKIT_FIGURES}, title=Path(est).name)

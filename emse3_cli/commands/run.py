@@ -481,7 +481,7 @@ def _finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = 
     """The final files of one run folder (poses, covariances, top view, report.json ``status``)."""
     import numpy as np
     from ..pipeline import build_report
-    from ..plots_run import trajectory_top_view
+    from ..plots.run import trajectory_top_view
     od.claim("poses.txt", "trajectory_tum.txt", "covariances.npz", "trajectory_top.png")
     rep = build_report(result, seq)
     share = rep["bridged_frames"] / max(rep["frames"] - 1, 1)   # frame 0: not estimated

@@ -93,8 +93,8 @@ def _write_csv(path: Path, rows: Sequence[dict], columns: Sequence[str]) -> None
 
 
 def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: bool) -> str:
-    from .. import synth as S
     from ..geometry import FILE_CONVENTION_TEXT
+    from ..metrics.motion import CHI2_6_95
     figs = dict(_FIGURES)
     if timing:
         figs["fig3_timing.png"] = "Fig. 3 pair: median selector time vs hypotheses and vs landmarks"
@@ -131,7 +131,7 @@ def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: 
         "## summary.csv (one row per selector, outlier_ratio)",
         "- *_mean_pct, *_median_pct over trials; failure_rate: share of failed trials",
         f"- nees_mean, nees_median over finite NEES; nees_frac_below_95: share of all trials with "
-        f"NEES < {S.CHI2_6DOF_95:.4f} (chi2 6 dof 95 %); time_ms_median, time_ms_mean",
+        f"NEES < {CHI2_6_95:.4f} (chi2 6 dof 95 %); time_ms_median, time_ms_mean",
         "",
         "## figures",
         *[f"- {k}: {v}" for k, v in figs.items()],
@@ -353,7 +353,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
         raise
     summary = write_tables()
 
-    from .. import plots
+    from ..plots import synth as plots
     plots.synth_errors(summary, od.file("fig2_errors.png"), default=default)
     plots.synth_failure_rate(summary, od.file("failure_rate.png"), default=default,
                              failure_pct=cfg.failure_pct)

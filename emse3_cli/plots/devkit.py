@@ -1,19 +1,18 @@
 """The KITTI devkit's error plots (matplotlib, Agg): translation and rotation error against
 path length and against speed, for one trajectory pair (``emse3 eval --plots``) or every
-segment of a dataset (``emse3 batch``). The curves are :func:`emse3_cli.evaluation.devkit_curves`
+segment of a dataset (``emse3 batch``). The curves are :func:`emse3_cli.metrics.kitti.devkit_curves`
 (the devkit's ``saveErrorPlots``): means over segments, a point needs 3 segments.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..io.output import atomic_savefig
+from . import agg_pyplot
 
-from .io.output import atomic_savefig  # noqa: E402
+plt = agg_pyplot()
 
 __all__ = ["devkit_figures", "DEVKIT_FIGURES"]
 
@@ -58,7 +57,7 @@ def devkit_figures(length_m, t_err, r_err, speed_mps, paths: dict[str, Path],
     paths : dict   file name (:data:`DEVKIT_FIGURES`) -> where to write it
     title : str   e.g. the dataset's name
     """
-    from .evaluation import devkit_curves
+    from ..metrics.kitti import devkit_curves
     c = devkit_curves(length_m, t_err, r_err, speed_mps)
     n = int(np.asarray(length_m).size)
     pre = f"{title}: " if title else ""

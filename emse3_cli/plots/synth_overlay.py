@@ -2,21 +2,21 @@
 selector, line style per sweep; the format follows the file suffix (PNG, or vector PDF).
 
 Each function takes ``series``: a list of (tag, folder) with folder the dict of
-:func:`emse3_cli.compare_synth.read_synth_folder` (``summary`` rows with float columns,
+:func:`emse3_cli.compare.synth.read_synth_folder` (``summary`` rows with float columns,
 ``timing`` rows).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.lines import Line2D
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+from ..io.output import atomic_savefig
+from ..metrics.motion import CHI2_6_95
+from . import agg_pyplot
 
-from .io.output import atomic_savefig  # noqa: E402
+plt = agg_pyplot()
 
 __all__ = ["overlay_errors", "overlay_failure_nees", "overlay_timing"]
 
@@ -24,7 +24,6 @@ _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:
            "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 _LS = ("-", "--", ":", "-.")
 _MARK = ("o", "s", "^", "D")
-_CHI2_6_95 = 12.591587243743977
 
 
 def _colors(series) -> dict:
@@ -107,7 +106,7 @@ def overlay_failure_nees(series, path, title: str = "") -> None:
     _plot(axes[2], series, colors, "nees_frac_below_95")
     axes[2].axhline(0.95, color="k", lw=1)
     axes[2].set_ylim(-0.03, 1.03)
-    axes[2].set_ylabel(f"share of trials, NEES < {_CHI2_6_95:.2f}")
+    axes[2].set_ylabel(f"share of trials, NEES < {CHI2_6_95:.2f}")
     axes[2].set_title("share within the chi2(6) 95 % quantile (line: 0.95)", fontsize=9)
     for ax in axes:
         ax.set_xlabel("outliers (%)")

@@ -22,9 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare_report import csv_value
-from .comparison import markdown_table
-from .errors import UserError, shown
+from ..errors import UserError, shown
+from .tables import markdown_table, write_csv
 
 __all__ = ["SYNTH_COMPARE_FILES", "execute_compare_synth", "read_synth_folder"]
 
@@ -60,7 +59,7 @@ def read_synth_folder(path: Path) -> dict:
     """``summary`` rows (numbers as floats), ``timing`` rows or None, ``config`` (dict)."""
     import yaml
 
-    from .config import safe_load_yaml
+    from ..config import safe_load_yaml
     cfg_path = path / "config_resolved.yaml"
     try:
         summary = _read_csv(path / "summary.csv")
@@ -100,8 +99,8 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
     ``rows`` (the table's dicts), ``files`` and ``table`` (a rich Table for the terminal)."""
     from rich.table import Table
 
-    from . import plots_synth as PS
-    from .io.output import atomic_open, atomic_write_text, prepare_output_dir
+    from ..io.output import atomic_write_text, prepare_output_dir
+    from ..plots import synth_overlay as PS
     folders = [read_synth_folder(p) for p in paths]
     tags = _tags(folders)
     outdir = Path(out) if out is not None else Path("emse3_compare") / "synth"
@@ -132,11 +131,7 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
                          "failure_pct": 100 * r["failure_rate"], "nees_mean": r["nees_mean"],
                          "nees_frac_below_95": r["nees_frac_below_95"],
                          "time_ms_median": r["time_ms_median"]})
-    with atomic_open(od.file("synth_summary.csv"), newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(_TABLE_COLUMNS)
-        for r in rows:
-            w.writerow([csv_value(r[c]) for c in _TABLE_COLUMNS])
+    write_csv(od.file("synth_summary.csv"), _TABLE_COLUMNS, rows)
     files.append("synth_summary.csv")
     fmts = {"outliers_pct": ".0f", "failure_pct": ".1f", "nees_frac_below_95": ".2f",
             "time_ms_median": ".2f"}

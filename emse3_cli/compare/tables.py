@@ -1,28 +1,34 @@
-"""The numbers of ``emse3 compare`` (pure: numpy, no files, no printing).
+"""The numbers and tables of ``emse3 compare`` (numpy; no printing; files only through
+:func:`write_csv`).
 
 - :func:`summary_rows`: one row per selector from its ``report.json`` (numbers copied, never
   recomputed, so the tables equal the reports).
 - :func:`table_std_rows`: the paper's Table I: σ of pitch, heading, roll (deg) and X, Y, Z (mm)
-  of EM-SE(3)'s motion covariance per segment labelled by :mod:`emse3_cli.segments`.
+  of EM-SE(3)'s motion covariance per segment labelled by :mod:`emse3_cli.metrics.segments`.
 - :class:`So3Capture`: the hook (:func:`emse3_cli.pipeline.run_trackers` ``on_estimate``) that
   keeps one frame's rotation hypotheses and EM weights in the same pass (the paper's Fig. 5).
 - :func:`markdown_table`: rows as a GitHub Markdown table.
+- :func:`write_csv`: rows as a CSV file, the one CSV writer (cells by :func:`csv_value`, or
+  :func:`csv_value_g10` for the synthetic experiment's files).
 """
 from __future__ import annotations
 
+import csv
 import math
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .geometry import convert_cov
-from .geometry import quaternion as Q
-from .segments import (LABELS, SIGMA_COLUMNS, Segment, SegmentRule, label_frames,
-                       motion_profile, segment_sigmas, segments_from_labels)
+from ..geometry import convert_cov
+from ..geometry import quaternion as Q
+from ..io.output import atomic_open
+from ..metrics.segments import (LABELS, SIGMA_COLUMNS, Segment, SegmentRule, label_frames,
+                                motion_profile, segment_sigmas, segments_from_labels)
 
 __all__ = ["SUMMARY_COLUMNS", "SUMMARY_GT_COLUMNS", "summary_rows", "TABLE_STD_COLUMNS",
            "table_std_source", "table_std_rows", "So3Capture", "so3_chart", "markdown_table",
-           "fmt_cell"]
+           "fmt_cell", "csv_value", "csv_value_g10", "write_csv"]
 
 #: summary.csv columns without ground truth (times in ms per frame)
 SUMMARY_COLUMNS = ("selector", "frames", "bridged_frames", "fallback_frames", "distance_m",
@@ -156,7 +162,7 @@ class So3Capture:
         if est.method == "em" and len(est.weights) == len(hyps):
             em, source = est, "own"
         else:
-            from .select import select_em
+            from ..select import select_em
             em, source = select_em(hyps, lms, config=self.select_config, prior=prior,
                                    rng=np.random.default_rng(k)), "rerun"
         cov = convert_cov(em.cov, em.motion.quat_wxyz, em.cov_convention, "half_angle_right")
@@ -215,3 +221,29 @@ def markdown_table(columns: Sequence[str], rows: Sequence[dict],
                                        for c in columns) + " |")
     return "\n".join(lines) + "\n"
 
+
+def csv_value(v) -> str:
+    """A CSV cell: "" for None / non-finite, floats by repr (round-trips exactly)."""
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return ""
+    return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
+
+
+def csv_value_g10(v) -> Any:
+    """A CSV cell of the synthetic experiment's files: floats with 10 significant digits
+    (``nan`` written as such), None as "", anything else as it is."""
+    if isinstance(v, float):
+        return f"{v:.10g}"
+    return v
+
+
+def write_csv(path: str | Path, columns: Sequence[str], rows: Sequence[dict],
+              cell: Callable[[Any], Any] = csv_value) -> None:
+    """Write ``rows`` (dicts; other keys ignored, a missing one is None) in ``columns`` order
+    under a header row, atomically (``\\r\\n`` line ends, the csv module's default); each value
+    through ``cell`` (:func:`csv_value`: exact floats; :func:`csv_value_g10`: 10 digits)."""
+    with atomic_open(path, newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([cell(r.get(c)) for c in columns])

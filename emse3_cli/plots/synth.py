@@ -8,17 +8,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..io.output import atomic_savefig
+from ..metrics.motion import CHI2_6_95
+from . import agg_pyplot
 
-from .io.output import atomic_savefig  # noqa: E402
+plt = agg_pyplot()
 
 __all__ = ["synth_errors", "synth_failure_rate", "synth_nees", "synth_timing"]
-
-_CHI2_6_95 = 12.591587243743977
 
 
 def _by_selector(summary: Iterable[dict[str, Any]], key: str):
@@ -103,7 +101,7 @@ def synth_nees(summary: Sequence[dict[str, Any]], path: str | Path, *,
         axes[1].plot(x, y, label=_label(sel, default), **_style(sel, default))
     axes[1].axhline(0.95, color="k", lw=1, label="0.95")
     axes[1].set_ylim(-0.02, 1.02)
-    axes[1].set_ylabel(f"share of trials with NEES < {_CHI2_6_95:.2f}")
+    axes[1].set_ylabel(f"share of trials with NEES < {CHI2_6_95:.2f}")
     for ax in axes:
         ax.set_xlabel("outliers [%]")
         ax.grid(True, which="both", alpha=0.3)

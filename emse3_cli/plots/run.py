@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.output import atomic_write_bytes
+from ..io.output import atomic_write_bytes
 
 __all__ = ["trajectory_top_view", "finish_top_view"]
 
@@ -164,9 +164,9 @@ def trajectory_top_view(poses: np.ndarray, path: str | Path, gt: np.ndarray | No
 def finish_top_view(fig, ax, path, title: str | None) -> None:
     """Axes, grid, legend and title of a matplotlib top view (x right, z forward); save to
     ``path`` (atomically) and close."""
-    import matplotlib.pyplot as plt
-
-    from .io.output import atomic_savefig
+    from ..io.output import atomic_savefig
+    from . import agg_pyplot
+    plt = agg_pyplot()
     ax.set_xlabel("x (m, right)")
     ax.set_ylabel("z (m, forward)")
     ax.set_aspect("equal", adjustable="datalim")

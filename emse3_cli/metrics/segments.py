@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import quaternion as Q
+from ..geometry import quaternion as Q
 
 __all__ = ["LABELS", "SegmentRule", "Segment", "MotionProfile", "motion_profile", "label_frames",
            "segments_from_labels", "segment_sigmas", "SIGMA_COLUMNS"]

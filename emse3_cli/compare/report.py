@@ -9,9 +9,9 @@
   the position drift;
 - ``timing.png``: time per frame per selector and per stage;
 - ``so3_ellipsoid.png`` + ``so3_frame.npz``: Fig. 5 for one frame
-  (:class:`~emse3_cli.comparison.So3Capture`);
+  (:class:`~emse3_cli.compare.tables.So3Capture`);
 - ``covariance_vs_error.png`` (ground truth only): estimated σ against the actual error per axis;
-- ``table_std.csv`` / ``.md``: Table I per segment (:mod:`emse3_cli.segments`);
+- ``table_std.csv`` / ``.md``: Table I per segment (:mod:`emse3_cli.metrics.segments`);
 - ``summary.csv`` / ``.md``: per selector, the numbers of its report.json;
 - ``README.md``: what each file shows.
 
@@ -19,18 +19,15 @@ Without ground truth the ground-truth figures and columns are left out and a not
 """
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import numpy as np
 
-from .comparison import (SUMMARY_COLUMNS, SUMMARY_GT_COLUMNS, TABLE_STD_COLUMNS, markdown_table,
-                         so3_chart, summary_rows, table_std_rows, table_std_source)
-from .io.output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text
-from .io.run_folder import RunFolder
-from .segments import SegmentRule
+from ..io.output import OutputDir, atomic_save_npz, atomic_write_text
+from ..io.run_folder import RunFolder
+from ..metrics.segments import SegmentRule
+from .tables import (SUMMARY_COLUMNS, SUMMARY_GT_COLUMNS, TABLE_STD_COLUMNS, markdown_table,
+                     so3_chart, summary_rows, table_std_rows, table_std_source, write_csv)
 
-__all__ = ["REPORT_FILES", "write_compare_report", "NO_GT_NOTE", "csv_value"]
+__all__ = ["REPORT_FILES", "write_compare_report", "NO_GT_NOTE"]
 
 #: every file the report may write (for the up-front name check of prepare_output_dir)
 REPORT_FILES = ("trajectories.png", "errors_per_frame.png", "timing.png", "so3_ellipsoid.png",
@@ -61,21 +58,6 @@ _STD_FMT = {"duration_s": ".1f", "mean_speed_mps": ".2f", "pitch_deg": ".4f",
             "heading_deg": ".4f", "roll_deg": ".4f", "x_mm": ".2f", "y_mm": ".2f", "z_mm": ".2f"}
 
 
-def csv_value(v) -> str:
-    """A CSV cell: "" for None / non-finite, floats by repr (round-trips exactly)."""
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return ""
-    return repr(float(v)) if isinstance(v, float) else str(v)   # repr: round-trips exactly
-
-
-def _write_csv(path: Path, columns, rows) -> None:
-    with atomic_open(path, newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([csv_value(r.get(c)) for c in columns])
-
-
 def _cov_meaning(selector: str) -> str:
     if selector == "em":
         return ("EM-SE(3)'s Σ_m (eq. 13): the spread of the inlier 6-point hypotheses, as in the "
@@ -96,7 +78,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
     runs : dict selector -> RunFolder   in the comparison's order
     gt : array, shape (N, 4, 4), optional   ground truth (world = camera 0)
     name, detector : str   the sequence's name and the feature detector (titles)
-    so3 : dict, optional   :attr:`emse3_cli.comparison.So3Capture.data`
+    so3 : dict, optional   :attr:`emse3_cli.compare.tables.So3Capture.data`
     pass_wall_s : float, optional   wall time of the whole shared pass, s
     rule : SegmentRule
 
@@ -106,7 +88,8 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
         ``table_std_labels`` (label rows), ``table_std_source``, ``notes`` (list of str),
         ``files`` (names written)
     """
-    from . import plots_compare as PC
+    from ..plots import compare as PC
+    from ..plots import covariance as PCOV
     has_gt = gt is not None
     notes: list[str] = []
     files: list[str] = []
@@ -124,7 +107,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
                                    title=f"{label}: errors against the ground truth")
         files.append("errors_per_frame.png")
         used = {s: (r.poses, r.motion_covs, r.status == "ok") for s, r in runs.items()}
-        PC.covariance_vs_error_figure(
+        PCOV.covariance_vs_error_figure(
             used, gt, od.file("covariance_vs_error.png"),
             title=f"{label}: estimated σ against actual error, per frame and axis",
             note="each selector's own covariance (em: Σ_m, the spread of the inlier hypotheses; "
@@ -147,7 +130,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
         k = so3["frame"]
         how = ("EM-SE(3) of the em run" if so3["em_source"] == "own" else
                f"EM-SE(3) run on {so3['selector']}'s hypotheses of this frame")
-        PC.so3_ellipsoid_figure(
+        PCOV.so3_ellipsoid_figure(
             d, C, so3["weights"], od.file("so3_ellipsoid.png"),
             title=f"{label}: frame {k}, rotation hypotheses in so(3) (paper Fig. 5)",
             note=f"{how}; frame rotation {so3['angle_deg']:.2f} deg; δ = 2 log(q̄* q_i) "
@@ -163,7 +146,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
     if src is not None:
         r = runs[src]
         seg_rows, lab_rows = table_std_rows(r.motions, r.motion_covs, r.timestamps, r.status, rule)
-        _write_csv(od.file("table_std.csv"), ("kind",) + TABLE_STD_COLUMNS,
+        write_csv(od.file("table_std.csv"), ("kind",) + TABLE_STD_COLUMNS,
                    [{"kind": "segment", **x} for x in seg_rows]
                    + [{"kind": "label", **x} for x in lab_rows])
         md = [f"# Table I: standard deviations per segment, {label}", "",
@@ -185,7 +168,7 @@ def write_compare_report(od: OutputDir, runs: dict[str, RunFolder], gt: np.ndarr
     reports = [r.report for r in runs.values()]
     rows = summary_rows(reports, has_gt)
     cols = SUMMARY_COLUMNS + (SUMMARY_GT_COLUMNS if has_gt else ())
-    _write_csv(od.file("summary.csv"), cols, rows)
+    write_csv(od.file("summary.csv"), cols, rows)
     md = [f"# emse3 compare: {label}", "",
           "One row per selector; every number is copied from that selector's `report.json` "
           "(`<selector>/report.json`). mean ms/frame = wall_s / frames, median ms/frame = "
