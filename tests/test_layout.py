@@ -14,9 +14,9 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "emse3_cli"
 
-#: the core: pure, batched math on typed data (pipeline stages 2-5 and the evaluation)
+#: the core: pure, batched math on typed data (pipeline stages 2-5 and the metrics)
 CORE = ["types.py", "checks.py", "errors.py", "geometry", "stereo.py", "hypotheses.py", "select",
-        "offset.py", "trajectory.py", "evaluation.py"]
+        "offset.py", "trajectory.py", "metrics"]
 #: third-party packages the core may import
 CORE_THIRD_PARTY = {"numpy", "scipy"}
 
