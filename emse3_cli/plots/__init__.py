@@ -21,10 +21,11 @@ def agg_pyplot():
     return plt
 
 
-def save_and_close(fig, path, dpi: int = 110) -> None:
-    """Save ``fig`` to ``path`` atomically (the format follows the suffix) and close it."""
+def save_and_close(fig, path, **savefig_kwargs) -> None:
+    """Save ``fig`` to ``path`` atomically (the format follows the suffix; ``savefig_kwargs``
+    such as ``dpi`` go to ``Figure.savefig``) and close it, also when saving fails."""
     from ..io.output import atomic_savefig
     try:
-        atomic_savefig(fig, path, dpi=dpi)
+        atomic_savefig(fig, path, **savefig_kwargs)
     finally:
         agg_pyplot().close(fig)

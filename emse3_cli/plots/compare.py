@@ -15,7 +15,6 @@ import numpy as np
 from matplotlib.patches import Rectangle
 
 from . import agg_pyplot, save_and_close
-from .run import finish_top_view
 
 plt = agg_pyplot()
 
@@ -61,6 +60,20 @@ def _rolling_median(y: np.ndarray, w: int) -> np.ndarray:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             return np.nanmedian(y[idx], axis=1)
+
+
+def finish_top_view(fig, ax, path, title: str | None) -> None:
+    """Axes, grid, legend and title of a matplotlib top view (x right, z forward); save to
+    ``path`` (atomically) and close."""
+    ax.set_xlabel("x (m, right)")
+    ax.set_ylabel("z (m, forward)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    save_and_close(fig, path)
 
 
 def compare_top_view(trajectories: dict[str, np.ndarray], path: str | Path,
@@ -179,7 +192,7 @@ def trajectories_figure(trajectories: dict[str, np.ndarray], path: str | Path,
                frameon=False)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0.03 + 0.03 * -(-len(labels) // 4), 1, 0.97))
-    save_and_close(fig, path)
+    save_and_close(fig, path, dpi=110)
 
 
 def _relative_errors(P: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -242,7 +255,7 @@ def errors_per_frame_figure(trajectories: dict[str, np.ndarray], gt: np.ndarray,
         a.legend(fontsize=7.5, loc="upper left", ncol=2)
     fig.suptitle(title, fontsize=11)
     fig.subplots_adjust(left=0.075, right=0.985, bottom=0.06, top=0.93, hspace=0.22)
-    save_and_close(fig, path)
+    save_and_close(fig, path, dpi=110)
 
 
 def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
@@ -311,4 +324,4 @@ def timing_figure(timings: dict[str, dict], path: str | Path, title: str = "",
     ab.grid(True, axis="x", alpha=0.3)
     fig.suptitle(title, fontsize=11)
     fig.subplots_adjust(left=0.05, right=0.985, bottom=0.1, top=0.84, wspace=0.28)
-    save_and_close(fig, path)
+    save_and_close(fig, path, dpi=110)

@@ -85,7 +85,7 @@ def so3_ellipsoid_figure(delta_deg: np.ndarray, cov_deg2: np.ndarray, weights: n
     fig.text(0.01, 0.01, foot + ("\n" + note if note else ""), fontsize=8.5, va="bottom")
     fig.suptitle(title, fontsize=11)
     fig.subplots_adjust(left=0.05, right=0.91, bottom=0.17, top=0.84, wspace=0.25)
-    save_and_close(fig, path)
+    save_and_close(fig, path, dpi=110)
 
 
 def covariance_vs_error_figure(runs: dict[str, tuple], gt: np.ndarray, path: str | Path,
@@ -158,4 +158,4 @@ def covariance_vs_error_figure(runs: dict[str, tuple], gt: np.ndarray, path: str
     fig.suptitle(title, fontsize=11, y=0.995)
     # fixed margins: tight_layout costs a second on six log-log panels
     fig.subplots_adjust(left=0.06, right=0.985, bottom=0.18, top=0.89, hspace=0.34, wspace=0.24)
-    save_and_close(fig, path)
+    save_and_close(fig, path, dpi=110)

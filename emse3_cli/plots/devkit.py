@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.output import atomic_savefig
-from . import agg_pyplot
+from . import agg_pyplot, save_and_close
 
 plt = agg_pyplot()
 
@@ -40,10 +39,7 @@ def _figure(x, t, r, xlabel: str, title: str, path: Path, n_segments: int) -> No
         ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    try:
-        atomic_savefig(fig, path, dpi=110)
-    finally:
-        plt.close(fig)
+    save_and_close(fig, path, dpi=110)
 
 
 def devkit_figures(length_m, t_err, r_err, speed_mps, paths: dict[str, Path],

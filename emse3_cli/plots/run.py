@@ -3,8 +3,6 @@
 :func:`trajectory_top_view` draws with OpenCV (already loaded by the front end): importing
 matplotlib and drawing one figure costs 0.7-1.4 s of wall and CPU time, more than the whole frame
 loop of a short clip in the fast mode (issue 11), and ``run`` writes this figure every time.
-:func:`finish_top_view` is the matplotlib finish the comparison's top views share (imported
-where it is used).
 """
 from __future__ import annotations
 
@@ -15,7 +13,7 @@ import numpy as np
 
 from ..io.output import atomic_write_bytes
 
-__all__ = ["trajectory_top_view", "finish_top_view"]
+__all__ = ["trajectory_top_view"]
 
 # BGR colours of the matplotlib defaults used elsewhere (tab: blue, green, red, orange)
 _BLUE, _GREEN, _RED, _ORANGE = (180, 119, 31), (44, 160, 44), (40, 39, 214), (14, 127, 255)
@@ -159,23 +157,3 @@ def trajectory_top_view(poses: np.ndarray, path: str | Path, gt: np.ndarray | No
     if not ok:
         raise OSError(f"{path}: the top view could not be encoded as PNG")
     atomic_write_bytes(path, png.tobytes())
-
-
-def finish_top_view(fig, ax, path, title: str | None) -> None:
-    """Axes, grid, legend and title of a matplotlib top view (x right, z forward); save to
-    ``path`` (atomically) and close."""
-    from ..io.output import atomic_savefig
-    from . import agg_pyplot
-    plt = agg_pyplot()
-    ax.set_xlabel("x (m, right)")
-    ax.set_ylabel("z (m, forward)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    try:
-        atomic_savefig(fig, path)
-    finally:
-        plt.close(fig)

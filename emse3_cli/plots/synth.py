@@ -10,9 +10,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from ..io.output import atomic_savefig
 from ..metrics.motion import CHI2_6_95
-from . import agg_pyplot
+from . import agg_pyplot, save_and_close
 
 plt = agg_pyplot()
 
@@ -49,10 +48,7 @@ def _save(fig, path: str | Path, legend_from=None) -> Path:
         fig.tight_layout(rect=(0, 0.035 + 0.045 * rows, 1, 1))
     else:
         fig.tight_layout()
-    try:
-        atomic_savefig(fig, p, dpi=120)
-    finally:
-        plt.close(fig)
+    save_and_close(fig, p, dpi=120)
     return p
 
 

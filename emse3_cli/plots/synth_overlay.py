@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.lines import Line2D
 
-from ..io.output import atomic_savefig
 from ..metrics.motion import CHI2_6_95
-from . import agg_pyplot
+from . import agg_pyplot, save_and_close
 
 plt = agg_pyplot()
 
@@ -57,10 +56,7 @@ def _legend(fig, series, colors, present=None):
 
 def _save(fig, path, bottom) -> None:
     fig.tight_layout(rect=(0, bottom, 1, 0.95))
-    try:
-        atomic_savefig(fig, Path(path), dpi=130)
-    finally:
-        plt.close(fig)
+    save_and_close(fig, Path(path), dpi=130)
 
 
 def _plot(ax, series, colors, key, scale=1.0, positive=False):
