@@ -159,9 +159,11 @@ def test_bad_input_one_line_error(args, needle, kitti_clip, tmp_path):
     cfg.write_text("hypothesis: 10\n")
     args = [a.format(clip=kitti_clip, badcalib=bad, badcfg=cfg) for a in args]
     res = CliRunner().invoke(main, args + ["--out", str(tmp_path / "o")])
-    assert res.exit_code != 0
-    assert "Traceback" not in res.output and not isinstance(res.exception, Exception) or \
-        isinstance(res.exception, SystemExit)
+    assert res.exit_code == 2, res.output        # an input error (an unexpected one exits 1)
+    # a clean error exits through SystemExit (click's usage errors and emse3's own one-line
+    # errors alike); any other exception escaping the command is a crash, whatever it printed
+    assert isinstance(res.exception, SystemExit), res.exc_info
+    assert "Traceback" not in res.output, res.output
     msg = [ln for ln in res.output.splitlines() if ln.startswith("emse3: error:")]
     assert len(msg) == 1 and needle in msg[0], res.output
 
