@@ -2,6 +2,7 @@
 points are exact, flagged failures instead of exceptions, determinism."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -67,10 +68,30 @@ def test_failures_are_flagged_not_raised():
     few = pnp_estimate(np.array([[0, 0, 10.0]] * 4), np.zeros((4, 2)), CALIB)
     assert not few.converged and few.diagnostics["failed"] and np.isnan(few.cov).all()
     assert few.inliers.shape == (4,)
+    # 30 random points against 30 random pixels: OpenCV's own solvePnPRansac (same seed and
+    # parameters) finds no pose with 6 inliers, and the peer says so instead of a motion
     rng = np.random.default_rng(0)
-    junk = pnp_estimate(rng.uniform([-5, -2, 5], [5, 2, 40], (30, 3)),
-                        rng.uniform(0, 300, (30, 2)), CALIB, method="default")
-    assert isinstance(junk.converged, bool)
+    pts, uv = rng.uniform([-5, -2, 5], [5, 2, 40], (30, 3)), rng.uniform(0, 300, (30, 2))
+    junk = pnp_estimate(pts, uv, CALIB, method="default", seed=0)
+    K = np.array([[CALIB.f, 0, CALIB.cx], [0, CALIB.f, CALIB.cy], [0, 0, 1.0]])
+    cv2.setRNGSeed(0)
+    ok, _, _, inl = cv2.solvePnPRansac(pts, uv, K, None, iterationsCount=2000,
+                                       reprojectionError=2.0, confidence=0.999,
+                                       flags=cv2.SOLVEPNP_ITERATIVE)
+    assert not (ok and inl is not None and len(inl) >= 6)
+    assert junk.converged is False and junk.diagnostics["failed"]
+    assert np.isnan(junk.cov).all() and not junk.inliers.any()
+    # the same points with 20 of the 30 pixels made true projections under a known motion:
+    # not flagged, that motion recovered and exactly those 20 taken as inliers
+    T = S.true_motion(CFG.motion, 40, 50)
+    uv[:20] = project(T.inverse() @ pts[:20], CALIB)[:, :2]
+    half = pnp_estimate(pts, uv, CALIB, method="default", seed=0)
+    assert half.converged and not half.diagnostics.get("failed")
+    assert np.abs(half.motion.trans - T.trans).max() < 1e-6
+    assert float((half.motion.inverse() @ T).angle()) < 1e-6
+    want = np.arange(30) < 20
+    reproj = np.linalg.norm(project(T.inverse() @ pts, CALIB)[:, :2] - uv, axis=1)
+    assert np.array_equal(half.inliers, want | (reproj < 2.0))
     nan = pnp_estimate(np.full((10, 3), np.nan), np.zeros((10, 2)), CALIB)
     assert nan.diagnostics["failed"]
     with pytest.raises(ValueError, match="unknown"):
