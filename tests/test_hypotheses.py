@@ -12,12 +12,30 @@ from scene import scene
 
 
 def test_hypothesis_count_eq19():
+    """Eq. 19's count is the smallest M with P(at least one outlier-free k-set in M) >= p: M
+    sets reach p and M - 1 do not (the property, not the closed form again); the paper's 293."""
     assert hypothesis_count(0.99, 0.5, 6) == 293
-    # direct evaluation of eq. 19
-    for p, eps in [(0.95, 0.3), (0.999, 0.6)]:
-        n = np.log(1 - p) / np.log(1 - (1 - eps) ** 6)
-        assert hypothesis_count(p, eps) == int(np.ceil(n))
+    for p in (0.9, 0.95, 0.99, 0.999):
+        for eps in (0.05, 0.3, 0.5, 0.6, 0.75):
+            for k in (3, 6):
+                m = hypothesis_count(p, eps, k)
+                clean = (1 - eps) ** k             # P(one set of k is outlier-free)
+                assert 1 - (1 - clean) ** m >= p, (p, eps, k, m)
+                assert m == 1 or 1 - (1 - clean) ** (m - 1) < p, (p, eps, k, m)
     assert hypothesis_count(0.99, 0.0) == 1
+
+
+def test_hypothesis_count_reaches_p_in_monte_carlo():
+    """The sampler itself: 293 sets of 6 drawn from 10 000 landmarks, half of them outliers,
+    hold an outlier-free set in >= 99 % of 3000 draws (binomial 3-sigma allowance 0.55 %; drawing
+    without replacement makes a set a shade less likely clean than 0.5^6, P = 0.98996)."""
+    rng = np.random.default_rng(11)
+    m, trials = hypothesis_count(0.99, 0.5, 6), 3000
+    sets = sample_minimal_sets(10_000, m * trials, 6, rng).reshape(trials, m, 6)
+    hit = np.mean(np.any(np.all(sets < 5_000, axis=2), axis=1))
+    assert hit >= 0.99 - 3 * np.sqrt(0.99 * 0.01 / trials), hit
+    few = sample_minimal_sets(10_000, m // 2 * trials, 6, rng).reshape(trials, m // 2, 6)
+    assert np.mean(np.any(np.all(few < 5_000, axis=2), axis=1)) < 0.95   # half the count: 0.90
 
 
 def test_samples_are_distinct_and_in_range():

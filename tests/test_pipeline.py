@@ -55,12 +55,17 @@ def test_run_records_every_frame_and_chains(run5):
                                atol=1e-12)
     for arr in (res.poses, res.pose_covs, res.motion_covs):
         assert np.all(np.isfinite(arr))
+    # the paper's 293 (eq. 19: one outlier-free 6-set with p = 0.99 at eps = 0.5; 292 fall short)
+    clean = 0.5 ** 6
+    assert 1 - (1 - clean) ** 293 >= 0.99 > 1 - (1 - clean) ** 292
     for prev, f in zip(res.frames, res.frames[1:]):
         assert f.n_landmarks >= f.n_inliers >= 12
-        # the paper's 293 first, then eq. 19 for the last inlier share (the refit may add more)
-        w = prev.n_inliers / max(prev.n_landmarks, 1)
-        want = 293 if prev.status == "first" else int(np.clip(np.ceil(32 / w ** 6), 64, 293))
-        assert f.n_hypotheses >= want and f.iterations >= 1
+        assert f.iterations >= 1 and 64 <= f.n_hypotheses
+        if prev.status == "first":      # nothing known yet: the paper's count
+            assert f.n_hypotheses >= 293
+        else:   # enough for 32 clean sets expected at the last inlier share w, or the cap 293
+            w = prev.n_inliers / prev.n_landmarks
+            assert f.n_hypotheses * w ** 6 >= 32 or f.n_hypotheses >= 293, (f.n_hypotheses, w)
         assert 0 < f.p_inlier <= 1
         assert set(P.STAGES) | {"total"} <= set(f.timings_ms)
         assert np.linalg.eigvalsh(f.motion_cov).min() > 0
@@ -294,9 +299,8 @@ def test_adaptive_hypothesis_count_expects_32_clean_sets_at_the_last_inlier_shar
     assert cfg.selector == "em-refine" and cfg.adaptive_hypotheses and cfg.clean_hypotheses == 32
     assert _tracker_after(cfg, None).hypothesis_count() == 293
     assert _tracker_after(cfg, 100).hypothesis_count() == 293        # w = 0.5: the paper's ε
-    w = 0.8
-    want = int(np.ceil(32 / w ** 6))
-    assert want == 123 and _tracker_after(cfg, 160).hypothesis_count() == want
+    n = _tracker_after(cfg, 160).hypothesis_count()                  # w = 0.8
+    assert n * 0.8 ** 6 >= 32 > (n - 1) * 0.8 ** 6                     # the fewest: 123
     assert _tracker_after(cfg, 180).hypothesis_count() == cfg.min_hypotheses == 64  # w = 0.9
     assert _tracker_after(cfg, 200).hypothesis_count() == 64           # w = 1
     assert _tracker_after(cfg, 0).hypothesis_count() == 293            # w = 0: capped
