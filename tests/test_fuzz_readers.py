@@ -110,20 +110,51 @@ def test_calibration_yaml_with_wild_values(tmp_path, doc):
         _check_calib(got.calib)
 
 
+FINITE = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+#: a valid EuRoC camera sensor.yaml (pinhole, radial-tangential), as (document, its values)
+VALID_SENSOR = st.fixed_dictionaries({
+    "intrinsics": st.lists(FINITE, min_size=4, max_size=4),
+    "distortion_coefficients": st.lists(FINITE, min_size=4, max_size=5),
+    "T_BS": st.fixed_dictionaries({"cols": st.just(4), "rows": st.just(4),
+                                   "data": st.lists(FINITE, min_size=16, max_size=16)}),
+    "resolution": st.lists(st.integers(1, 10 ** 5), min_size=2, max_size=2),
+}, optional={"camera_model": st.just("pinhole"),
+             "distortion_model": st.sampled_from(["radial-tangential", "radtan"]),
+             "rate_hz": FINITE, "sensor_type": st.just("camera")})
+
+
+def _check_valid_sensor(got, doc) -> None:
+    """A valid sensor.yaml read back with its own values."""
+    assert got is not None, doc
+    fx, fy, cx, cy = doc["intrinsics"]
+    assert np.array_equal(got.K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    assert np.array_equal(got.D, doc["distortion_coefficients"])
+    assert np.array_equal(got.T_BS, np.reshape(doc["T_BS"]["data"], (4, 4)))
+    assert tuple(got.size) == tuple(doc["resolution"])
+    assert got.rate_hz == doc.get("rate_hz")
+
+
 @FUZZ
-@given(doc=st.fixed_dictionaries({}, optional={
+@given(case=st.one_of(st.fixed_dictionaries({}, optional={
     "intrinsics": st.lists(NUMBER, max_size=5), "distortion_coefficients": st.lists(NUMBER, max_size=6),
     "T_BS": st.one_of(WILD, st.fixed_dictionaries({"data": st.lists(NUMBER, max_size=17)})),
     "resolution": st.lists(NUMBER, max_size=3), "camera_model": st.text(max_size=8),
-    "rate_hz": NUMBER}))
-def test_euroc_sensor_yaml(tmp_path, doc):
-    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", yaml.safe_dump(doc)))
+    "rate_hz": NUMBER}).map(lambda d: (d, False)), VALID_SENSOR.map(lambda d: (d, True))))
+def test_euroc_sensor_yaml(tmp_path, case):
+    doc, valid = case
+    got = _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", yaml.safe_dump(doc)))
+    if valid:
+        _check_valid_sensor(got, doc)
 
 
 @FUZZ
-@given(data=st.binary(max_size=200))
+@given(data=st.one_of(st.binary(max_size=200).map(lambda b: (b, None)),
+                      VALID_SENSOR.map(lambda d: ("%YAML:1.0\n" + yaml.safe_dump(d), d))))
 def test_euroc_sensor_yaml_from_bytes(tmp_path, data):
-    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", data))
+    data, doc = data           # doc: the valid document these bytes hold (None: random bytes)
+    got = _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", data))
+    if doc is not None:
+        _check_valid_sensor(got, doc)
 
 
 # ---------------------------------------------------------------------------------------------
