@@ -171,26 +171,53 @@ def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
     return float(np.mean(quads.obj[np.maximum(qid[iy, ix], 0)] >= 0))
 
 
-def test_moving_objects_with_a_third_of_the_landmarks_do_not_pull_the_motion():
-    """A lorry (printed sides and back) drives with the vehicle, 16 m ahead in the next lane:
-    it holds 30-50 % of the landmarks the estimator sees (every landmark kept), all agreeing
-    with a near-zero motion; em-refine still follows the exact ground truth (at 50 % and more
-    it is the majority and every selector follows it, PnP included). With the old 40-baseline
-    cut em-refine locks on the lorry at this gap (RPE rotation 1.05 deg a frame, the lorry's
-    own motion); at 17.5 m the far-point model has 0.05-0.06 deg, the cut 0.15-0.24."""
+def _lorry_runs(gap_m: float, seeds) -> tuple[list, list, RenderedSequence]:
+    """A printed lorry (sides and back) driving with the vehicle ``gap_m`` ahead in the next
+    lane, 14 frames: the moving share of the landmarks at frames 5, 9 and 13, and the
+    default run (em-refine, every landmark kept) with each seed, all in one pass."""
     traffic = TrafficConfig(lead_car=False, oncoming_cars=0, crossing_pedestrians=0, extra=(
-        MovingObject("truck", follow_gap_m=16.0, lateral_m=3.5),))
+        MovingObject("truck", follow_gap_m=gap_m, lateral_m=3.5),))
     seq = RenderedSequence(replace(preset("demo"), frames=14, traffic=traffic))
     cfg = RunConfig()
     shares = [_moving_share(seq, k, cfg) for k in (5, 9, 13)]
-    assert 0.3 <= np.mean(shares) <= 0.5, shares
+    return shares, run_trackers(seq, [replace(cfg, seed=s) for s in seeds]), seq
+
+
+def _follows_the_ground_truth(res, seq) -> bool:
+    """The run stays on the exact ground truth: locked on the lorry the errors are the motion
+    itself (RPE translation ~0.4 m, rotation 0.6-0.9 deg a frame, end point 2-3x the path)."""
+    ev = evaluate(seq.gt_poses, res.poses)
     moved = np.linalg.norm(seq.gt_poses[-1, :3, 3])
-    # three random streams in one pass (RPE rotation 0.15-0.31 deg, all far from the lorry's
-    # motion). This gap is at the edge: of seeds 0-5, seed 4 locks on the lorry from frame 9,
-    # where the wrong motion has more inliers than the true one (README, "Row test")
-    for res in run_trackers(seq, [replace(cfg, seed=s) for s in (0, 1, 2)]):
-        ev = evaluate(seq.gt_poses, res.poses)
-        assert res.n_bridged == 0
-        # locked on the lorry the errors would be the motion itself (~0.1-0.2 m, ~1 deg a frame)
-        assert ev["rpe_trans_rmse_m"] < 0.04 and ev["rpe_rot_rmse_deg"] < 0.45, ev
-        assert ev["end_point_error_m"] < 0.2 * moved, ev
+    return bool(res.n_bridged == 0 and ev["rpe_trans_rmse_m"] < 0.04
+                and ev["rpe_rot_rmse_deg"] < 0.45 and ev["end_point_error_m"] < 0.2 * moved)
+
+
+#: seeds of the lorry tests: every one must hold (not a chosen few); 0-15 all follow the
+#: ground truth at 18 m, and at 16 m 16 of 40 seeds lock on the lorry
+LORRY_SEEDS = tuple(range(6))
+
+
+def test_moving_objects_with_a_fifth_of_the_landmarks_do_not_pull_the_motion():
+    """The lorry 18 m ahead holds 15-30 % of the landmarks the estimator sees, all agreeing
+    with a near-zero motion: em-refine follows the exact ground truth with every seed."""
+    shares, runs, seq = _lorry_runs(18.0, LORRY_SEEDS)
+    assert 0.15 <= np.mean(shares) <= 0.3, shares
+    follows = [_follows_the_ground_truth(r, seq) for r in runs]
+    assert all(follows), [s for s, ok in zip(LORRY_SEEDS, follows) if not ok]
+
+
+def test_moving_objects_with_a_third_of_the_landmarks_can_pull_em_refine():
+    """A known weakness, kept visible: the lorry 16 m ahead holds 30-50 % of the landmarks (at
+    50 % and more it is the majority and every selector follows it, PnP included), and
+    em-refine locks on it with some seeds, where the wrong motion has more inliers than the
+    true one (README, "Row test"; 16 of seeds 0-39 lock, 3 and 4 of 0-5). The test
+    xfails while that holds and fails once every seed follows, so a fix is noticed."""
+    shares, runs, seq = _lorry_runs(16.0, LORRY_SEEDS)
+    assert 0.3 <= np.mean(shares) <= 0.5, shares
+    follows = [_follows_the_ground_truth(r, seq) for r in runs]
+    locked = [s for s, ok in zip(LORRY_SEEDS, follows) if not ok]
+    assert len(locked) < len(LORRY_SEEDS), "every seed locks on the lorry"
+    if locked:
+        pytest.xfail(f"em-refine locks on the lorry with seeds {locked} of {list(LORRY_SEEDS)}")
+    pytest.fail("every seed follows the ground truth at 16 m: the weakness is fixed; make this "
+                "test assert it")
