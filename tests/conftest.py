@@ -86,6 +86,28 @@ def assert_one_line_error(result, *words) -> str:
     return lines[0]
 
 
+def render_moving_clip(tmp_path_factory, frames: int = 8) -> Path:
+    """``frames`` frames of the built-in demo world driven off at once (no standing start, 5 Hz,
+    5 m/s^2): 0.1 m to 1.4 m between frames, as KITTI's first frames move, with exact ground
+    truth, as the folder `emse3 run` reads."""
+    from dataclasses import replace
+
+    from emse3_cli.render import preset, render_sequence
+    cfg = preset("demo")
+    cfg = replace(cfg, frames=frames, drive=replace(cfg.drive, rate_hz=5.0, start_standing_s=0.0,
+                                                    accel_mps2=5.0))
+    out = tmp_path_factory.mktemp("moving_clip") / "clip"
+    render_sequence(cfg, out, workers=2)
+    return out
+
+
+@pytest.fixture(scope="session")
+def moving_clip(tmp_path_factory) -> Path:
+    """:func:`render_moving_clip`'s 8 frames, rendered once per session for the pipeline and
+    matcher tests (the built-in world in place of KITTI where the claim is not about KITTI)."""
+    return render_moving_clip(tmp_path_factory)
+
+
 @pytest.fixture(scope="session")
 def demo_clip12(tmp_path_factory) -> Path:
     """The first 12 frames of the demo loop, rendered once for the batch and chunk tests."""

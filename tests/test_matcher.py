@@ -2,6 +2,8 @@
 
 * Stereo disparities on KITTI 06 against OpenCV's semi-global block matcher (a different method).
 * Quad matches on KITTI 06 frames 0 -> 1 against the ground-truth motion T_prev_curr = inv(P0) P1.
+  (These real-image claims read ../shared; every other check runs on two rendered frames of the
+  built-in world, conftest.render_moving_clip, frames 5 -> 6: 1.1 m apart, exact ground truth.)
 * Sub-pixel disparity against a synthetic pair with a known fractional shift.
 * Eq. 18 covariances against their definition, a synthetic edge and the full-image reference.
 """
@@ -50,11 +52,37 @@ def kitti_frames(request, kitti):
 
 
 # ---------------------------------------------------------------------------------------------
+# rendered fixtures (the built-in world, for the checks whose claim is not about KITTI)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def rendered(moving_clip):
+    """Frames 5 and 6 of the session's rendered clip (1.1 m apart), read as `emse3 run` reads
+    them: calibration and the (left, right) image pairs, as :func:`kitti` holds them."""
+    seq = open_sequence(moving_clip)
+    return {"calib": seq.calib, "imgs": [seq.load(i) for i in (5, 6)]}
+
+
+@pytest.fixture(scope="module", params=sorted(DESCRIPTOR_CONFIGS))
+def rendered_frames(request, rendered):
+    cfg = MatcherConfig(**DESCRIPTOR_CONFIGS[request.param])
+    return cfg, [extract_frame(left, right, rendered["calib"], cfg)
+                 for left, right in rendered["imgs"]]
+
+
+@pytest.fixture(scope="module")
+def rendered_klt_frames(rendered):
+    cfg = MatcherConfig(detector="klt")
+    return cfg, [extract_frame(left, right, rendered["calib"], cfg)
+                 for left, right in rendered["imgs"]]
+
+
+# ---------------------------------------------------------------------------------------------
 # stereo matches on real data
 # ---------------------------------------------------------------------------------------------
 
-def test_kitti_stereo_matches_obey_the_constraints(kitti_frames):
-    cfg, (f0, _) = kitti_frames
+def test_stereo_matches_obey_the_constraints(rendered_frames):
+    cfg, (f0, _) = rendered_frames
     assert isinstance(f0, FrameFeatures)
     assert len(f0) >= 300, f"only {len(f0)} stereo matches"
     assert f0.n_left >= len(f0) and f0.n_right >= len(f0)
@@ -133,8 +161,8 @@ def test_the_ground_truth_check_has_teeth(kitti, kitti_frames):
     assert np.mean(_gt_mahalanobis(shuffled, kitti["calib"], kitti["T_prev_curr"]) < 11.345) < 0.2
 
 
-def test_temporal_matching_is_symmetric(kitti_frames):
-    cfg, (f0, f1) = kitti_frames
+def test_temporal_matching_is_symmetric(rendered_frames):
+    cfg, (f0, f1) = rendered_frames
     fwd = match_frames(f0, f1, cfg)
     bwd = match_frames(f1, f0, cfg)
     key = lambda a, b: {tuple(r) for r in np.round(np.concatenate([a, b], 1), 6)}
@@ -142,8 +170,8 @@ def test_temporal_matching_is_symmetric(kitti_frames):
     assert key(fwd.prev, fwd.curr) == key(bwd.curr, bwd.prev)
 
 
-def test_quads_are_unique_and_take_the_frames_rows(kitti_frames):
-    cfg, (f0, f1) = kitti_frames
+def test_quads_are_unique_and_take_the_frames_rows(rendered_frames):
+    cfg, (f0, f1) = rendered_frames
     m = match_frames(f0, f1, cfg)
     assert len(np.unique(np.round(m.prev[:, :2], 3), axis=0)) == len(m)
     assert len(np.unique(np.round(m.curr[:, :2], 3), axis=0)) == len(m)
@@ -151,16 +179,16 @@ def test_quads_are_unique_and_take_the_frames_rows(kitti_frames):
     assert all(tuple(r) in rows0 for r in m.prev)
 
 
-def test_temporal_gate_limits_the_displacement(kitti_frames):
-    cfg, (f0, f1) = kitti_frames
+def test_temporal_gate_limits_the_displacement(rendered_frames):
+    cfg, (f0, f1) = rendered_frames
     gated = MatcherConfig(detector=cfg.detector, max_temporal_motion_px=20.0)
     m = match_frames(f0, f1, gated)
     assert len(m) > 0
     assert np.all(np.hypot(*(m.prev[:, :2] - m.curr[:, :2]).T) <= 20.0 + 1e-9)
 
 
-def test_match_frames_rejects_descriptors_of_another_detector(kitti_frames):
-    cfg, (f0, f1) = kitti_frames
+def test_match_frames_rejects_descriptors_of_another_detector(rendered_frames):
+    cfg, (f0, f1) = rendered_frames
     other = MatcherConfig(detector="orb" if cfg.detector == "sift" else "sift")
     with pytest.raises(ValueError, match="desc"):
         match_frames(f0, f1, other)
@@ -325,8 +353,8 @@ def test_grammian_at_matches_the_full_image_reference():
         assert np.all(np.isfinite(fast)) and np.all(fast[:, [0, 1], [0, 1]] >= 0)
 
 
-def test_kitti_covariances_are_normalised_per_frame(kitti_frames):
-    cfg, (f0, _) = kitti_frames
+def test_covariances_are_normalised_per_frame(rendered_frames):
+    cfg, (f0, _) = rendered_frames
     sig = np.sqrt(f0.cov[:, :, [0, 1], [0, 1]])              # (K, 2, 2) σ_x, σ_y per image
     med = np.median(sig)
     assert 0.5 * cfg.feature_sigma_px < med < 2.0 * cfg.feature_sigma_px
@@ -352,28 +380,28 @@ def test_blank_and_tiny_images_give_no_matches(detector, shape):
     assert len(match_frames(f2, f, cfg)) == 0
 
 
-def test_black_frame_against_a_real_frame(kitti_frames, kitti):
-    cfg, (f0, _) = kitti_frames
-    black = np.zeros_like(kitti["imgs"][0][0])
-    fb = extract_frame(black, black, kitti["calib"], cfg)
+def test_black_frame_against_a_textured_frame(rendered_frames, rendered):
+    cfg, (f0, _) = rendered_frames
+    black = np.zeros_like(rendered["imgs"][0][0])
+    fb = extract_frame(black, black, rendered["calib"], cfg)
     assert len(fb) == 0
     assert len(match_frames(f0, fb, cfg)) == 0 and len(match_frames(fb, f0, cfg)) == 0
 
 
-def test_klt_black_frame_against_a_real_frame(kitti, klt_frames):
-    cfg, (f0, _) = klt_frames
-    black = np.zeros_like(kitti["imgs"][0][0])
-    fb = extract_frame(black, black, kitti["calib"], cfg)
+def test_klt_black_frame_against_a_textured_frame(rendered, rendered_klt_frames):
+    cfg, (f0, _) = rendered_klt_frames
+    black = np.zeros_like(rendered["imgs"][0][0])
+    fb = extract_frame(black, black, rendered["calib"], cfg)
     assert len(fb) == 0 and fb.desc.shape == (0, 0)
     assert len(match_frames(f0, fb, cfg)) == 0 and len(match_frames(fb, f0, cfg)) == 0
 
 
-def test_image_size_must_match_the_calibration(kitti):
-    left, right = kitti["imgs"][0]
+def test_image_size_must_match_the_calibration(rendered):
+    left, right = rendered["imgs"][0]
     with pytest.raises(UserError, match="calibration"):
-        extract_frame(left[:100], right[:100], kitti["calib"])
+        extract_frame(left[:100], right[:100], rendered["calib"])
     with pytest.raises(UserError, match="differ"):
-        extract_frame(left, right[:, :100], kitti["calib"])
+        extract_frame(left, right[:, :100], rendered["calib"])
 
 
 @pytest.mark.parametrize("bad", [{"detector": "akaze"}, {"ratio": 0.0},
@@ -453,13 +481,14 @@ def _tile_shuffled(img: np.ndarray, tile: int, seed: int) -> np.ndarray:
     return out
 
 
-def test_klt_forward_backward_check_rejects_a_shuffled_pair(kitti, klt_frames):
-    """Frame 1 with its 32 px tiles shuffled (same shuffle left and right, so it still has
-    stereo matches): tracks from frame 0 mostly fail the round trip; without it they pass."""
-    cfg, (f0, f1) = klt_frames
-    left, right = kitti["imgs"][1]
-    fs = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1), kitti["calib"],
-                       cfg)
+def test_klt_forward_backward_check_rejects_a_shuffled_pair(rendered, rendered_klt_frames):
+    """The second frame with its 32 px tiles shuffled (same shuffle left and right, so it still
+    has stereo matches): tracks from the first mostly fail the round trip; without it they
+    pass."""
+    cfg, (f0, f1) = rendered_klt_frames
+    left, right = rendered["imgs"][1]
+    fs = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1),
+                       rendered["calib"], cfg)
     # the frame itself has stereo matches (86 with the default buckets of 64 px x 8 corners,
     # 107 without buckets): the check below is on tracks, not on an empty frame
     assert len(fs) > 50
@@ -467,15 +496,15 @@ def test_klt_forward_backward_check_rejects_a_shuffled_pair(kitti, klt_frames):
     fooled = len(match_frames(f0, fs, cfg))
     assert fooled < 0.1 * real, (fooled, real)
     no_check = MatcherConfig(detector="klt", klt_max_roundtrip_px=1e6, subpixel=False)
-    f0n = extract_frame(*kitti["imgs"][0], kitti["calib"], no_check)
+    f0n = extract_frame(*rendered["imgs"][0], rendered["calib"], no_check)
     fsn = extract_frame(_tile_shuffled(left, 32, 1), _tile_shuffled(right, 32, 1),
-                        kitti["calib"], no_check)
+                        rendered["calib"], no_check)
     assert len(match_frames(f0n, fsn, no_check)) > 3 * max(fooled, 1)
 
 
-def test_klt_and_descriptor_frames_do_not_mix(kitti_frames, klt_frames):
-    cfg, (f0, f1) = kitti_frames
-    kcfg, (k0, k1) = klt_frames
+def test_klt_and_descriptor_frames_do_not_mix(rendered_frames, rendered_klt_frames):
+    cfg, (f0, f1) = rendered_frames
+    kcfg, (k0, k1) = rendered_klt_frames
     with pytest.raises(ValueError, match="desc"):
         match_frames(f0, f1, kcfg)
     with pytest.raises(ValueError, match="desc"):
@@ -508,16 +537,16 @@ def test_match_gain_gives_the_left_moments():
 
 
 @pytest.mark.parametrize("kind", [{"detector": "klt"}, {"stereo_search": "lk"}])
-def test_lk_stereo_survives_another_exposure(kitti, kind):
+def test_lk_stereo_survives_another_exposure(rendered, kind):
     """The right camera at 0.6x gain and -10 levels (EuRoC's cameras differ by ~16 levels):
     with the gain match LK keeps >= 90 % of the stereo matches, with the same (ZNCC-refined)
     disparities; without it LK loses most of them."""
-    left, right = kitti["imgs"][0]
+    left, right = rendered["imgs"][0]
     dark = np.clip(0.6 * right.astype(float) - 10, 0, 255).astype(np.uint8)
     cfg = MatcherConfig(**kind, klt_row_refine=True)
-    ref = extract_frame(left, right, kitti["calib"], cfg)
-    got = extract_frame(left, dark, kitti["calib"], cfg)
-    off = extract_frame(left, dark, kitti["calib"],
+    ref = extract_frame(left, right, rendered["calib"], cfg)
+    got = extract_frame(left, dark, rendered["calib"], cfg)
+    off = extract_frame(left, dark, rendered["calib"],
                         MatcherConfig(**kind, klt_row_refine=True, stereo_gain_match=False))
     assert len(got) >= 0.9 * len(ref) >= 250, (len(got), len(ref))
     assert len(off) < 0.5 * len(got), (len(off), len(got))

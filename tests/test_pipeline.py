@@ -1,4 +1,5 @@
-"""emse3_cli.pipeline on a few real KITTI 06 frames: chaining, bridging, pnp, the report."""
+"""emse3_cli.pipeline on a few rendered frames of the built-in world (exact ground truth, no
+../shared needed): chaining, bridging, pnp, the report, the offset estimator, hypothesis counts."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -34,14 +35,15 @@ class SubSequence:
 
 
 @pytest.fixture(scope="module")
-def kitti06(shared_data):
-    return open_sequence(shared_data / "kitti_odometry" / "sequences" / "06")
+def clip(moving_clip):
+    """8 rendered frames driving off (0.1-1.4 m a frame; conftest.render_moving_clip)."""
+    return open_sequence(moving_clip)
 
 
 @pytest.fixture(scope="module")
-def run5(kitti06):
+def run5(clip):
     seen = []
-    res = P.run_sequence(SubSequence(kitti06, 5), RunConfig(), on_frame=seen.append)
+    res = P.run_sequence(SubSequence(clip, 5), RunConfig(), on_frame=seen.append)
     return res, seen
 
 
@@ -71,23 +73,28 @@ def test_run_records_every_frame_and_chains(run5):
         assert np.linalg.eigvalsh(f.motion_cov).min() > 0
 
 
-def test_run_follows_ground_truth(run5, kitti06):
+def _rel_gt(seq, k):
+    """Ground truth of frame k relative to frame 0 (the pipeline starts at the identity)."""
+    return np.linalg.inv(seq.gt_poses[0]) @ seq.gt_poses[k]
+
+
+def test_run_follows_ground_truth(run5, clip):
     res, _ = run5
-    gt = kitti06.gt_poses[:5]
-    err = np.linalg.norm(res.poses[-1, :3, 3] - gt[-1, :3, 3])
-    assert err < 0.03 * np.linalg.norm(gt[-1, :3, 3])   # 4 frames, ~4.7 m travelled
+    gt = _rel_gt(clip, 4)
+    err = np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3])
+    assert err < 0.03 * np.linalg.norm(gt[:3, 3])   # 4 frames, 1.6 m travelled (0.9 %)
 
 
-def test_pnp_selector_runs_on_same_matches(kitti06):
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(selector="pnp"))
+def test_pnp_selector_runs_on_same_matches(clip):
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig(selector="pnp"))
     assert [f.status for f in res.frames] == ["first", "ok", "ok"]
     assert all(f.method == "pnp-magsac" and f.n_hypotheses == 0 for f in res.frames[1:])
-    gt = kitti06.gt_poses[2]
-    assert np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3]) < 0.1
+    gt = _rel_gt(clip, 2)                  # 0.4 m travelled; 5 mm off
+    assert np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3]) < 0.02
 
 
-def test_black_frame_is_bridged_without_nan(kitti06):
-    res = P.run_sequence(SubSequence(kitti06, 5, black={2}), RunConfig())
+def test_black_frame_is_bridged_without_nan(clip):
+    res = P.run_sequence(SubSequence(clip, 5, black={2}), RunConfig())
     st = [f.status for f in res.frames]
     # frame 2 has no features; frame 3 cannot match against it: both bridged, then recovery
     assert st == ["first", "ok", "bridged", "bridged", "ok"]
@@ -102,7 +109,7 @@ def test_black_frame_is_bridged_without_nan(kitti06):
     assert rep["bridged_frames"] == 2 and rep["bridged"][0]["frame"] == 2
 
 
-def test_estimator_failure_is_bridged(kitti06, monkeypatch):
+def test_estimator_failure_is_bridged(clip, monkeypatch):
     from emse3_cli.geometry import SE3
     from emse3_cli.types import MotionEstimate
 
@@ -111,12 +118,12 @@ def test_estimator_failure_is_bridged(kitti06, monkeypatch):
                               np.zeros(len(hyps)), np.ones(len(lms), bool), 1, False, "nan")
 
     monkeypatch.setattr(P, "run_selector", nan_selector)
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(fallback_selector=None))
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig(fallback_selector=None))
     assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
     assert "non-finite" in res.frames[1].reason
     assert np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.pose_covs))
     # with the default fallback (pnp on the same landmarks) the frames are estimated
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig())
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig())
     assert [f.status for f in res.frames] == ["first", "ok", "ok"]
     assert res.frames[1].method == "pnp-magsac"
     assert res.frames[1].reason.startswith("fallback after: nan: non-finite")
@@ -132,9 +139,9 @@ def test_disparity_offset_shifts_right_x_and_drops_small():
     assert P.apply_disparity_offset(m, 0.0, 0.5) is m
 
 
-def test_report_has_required_keys(run5, kitti06):
+def test_report_has_required_keys(run5, clip):
     res, _ = run5
-    rep = P.build_report(res, SubSequence(kitti06, 5))
+    rep = P.build_report(res, SubSequence(clip, 5))
     for k in ("frames", "distance_m", "loop_closure_error_m", "loop_closure_error_pct", "fps",
               "selector"):
         assert k in rep
@@ -142,7 +149,9 @@ def test_report_has_required_keys(run5, kitti06):
               "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m"):
         assert k in rep["gt"]
     assert rep["gt"]["kitti_t_err_pct"] is None        # < 100 m
-    assert rep["frames"] == 5 and rep["distance_m"] > 3
+    g = rep["gt"]
+    assert rep["frames"] == 5 and g["gt_distance_m"] > 1.5
+    assert abs(rep["distance_m"] - g["gt_distance_m"]) < 0.03 * g["gt_distance_m"]
 
 
 def test_config_rejects_unknown_selector():
@@ -311,14 +320,14 @@ def test_adaptive_hypothesis_count_expects_32_clean_sets_at_the_last_inlier_shar
         assert _tracker_after(other, 180).hypothesis_count() == 293
 
 
-def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(kitti06):
+def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(clip):
     """The hypothesis stream always yields the full count's sets, and HEIV of each set is
     independent of the batch: the hypotheses of 64 are exactly the first 64 of 293, and the
     stream ends in the same state (so a tracker's later frames do not depend on its counts)."""
     from emse3_cli.features import extract_frame, match_frames
     from emse3_cli.hypotheses import draw_minimal_sets, fit_hypotheses, generate_hypotheses
     from emse3_cli.stereo import landmarks_from_matches
-    seq = kitti06
+    seq = clip
     mc = RunConfig().matcher
     f0, f1 = (extract_frame(*seq.load(i), seq.calib, mc) for i in (0, 1))
     lms = landmarks_from_matches(match_frames(f0, f1, mc), seq.calib)
