@@ -1,7 +1,8 @@
 """End to end on short rendered sequences (made here, seconds each): the trajectory follows the
-exact ground truth, an injected disparity bias is self-calibrated without ground truth, moving
-objects carrying a third of the features do not pull the motion, and a selector in the shared
-pass of `compare` equals `emse3 run --selector`."""
+exact ground truth, an injected disparity bias is self-calibrated without ground truth, a moving
+lorry carrying a fifth of the landmarks does not pull the motion (at a third it does, with some
+seeds: a known weakness, tested as such), and a selector in the shared pass of `compare` equals
+`emse3 run --selector`."""
 from __future__ import annotations
 
 import csv
@@ -206,12 +207,14 @@ def test_moving_objects_with_a_fifth_of_the_landmarks_do_not_pull_the_motion():
     assert all(follows), [s for s, ok in zip(LORRY_SEEDS, follows) if not ok]
 
 
+@pytest.mark.slow
 def test_moving_objects_with_a_third_of_the_landmarks_can_pull_em_refine():
     """A known weakness, kept visible: the lorry 16 m ahead holds 30-50 % of the landmarks (at
     50 % and more it is the majority and every selector follows it, PnP included), and
     em-refine locks on it with some seeds, where the wrong motion has more inliers than the
     true one (README, "Row test"; 16 of seeds 0-39 lock, 3 and 4 of 0-5). The test
-    xfails while that holds and fails once every seed follows, so a fix is noticed."""
+    xfails while that holds and fails once every seed follows, so a fix is noticed. Slow
+    (`-m slow`: a second 14-frame render, ~20 s of CPU), to keep the suite in its budget."""
     shares, runs, seq = _lorry_runs(16.0, LORRY_SEEDS)
     assert 0.3 <= np.mean(shares) <= 0.5, shares
     follows = [_follows_the_ground_truth(r, seq) for r in runs]
