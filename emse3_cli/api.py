@@ -77,7 +77,7 @@ def load_config(config=None, *, selector: str | None = None, fast: bool = False)
     fast : bool   tracked corners (KLT) instead of SIFT, as ``--fast``
     """
     from .config import from_dict
-    from .run_config import RunConfig, load_run_config, with_mode
+    from .pipeline.config import RunConfig, load_run_config, with_mode
     if config is None or isinstance(config, (str, Path)):
         return load_run_config(None if config is None else str(config), selector, fast)
     if isinstance(config, dict):

@@ -242,7 +242,7 @@ def item_config(item: BatchItem):
     ``selector``, then the overrides (validated as a config file's keys)."""
     from .commands.run import load_run_config
     from .config import from_dict, merge_mapping, to_dict
-    from .run_config import RunConfig
+    from .pipeline.config import RunConfig
     cfg = load_run_config(item.config, item.selector, item.fast)
     if item.overrides:
         cfg = from_dict(RunConfig, merge_mapping(to_dict(cfg), item.overrides),

@@ -40,7 +40,7 @@ from emse3_cli.evaluation import evaluate, loop_closure_error, path_length, rela
 from emse3_cli.geometry import SE3
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import run_trackers
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.trajectory import chain
 
 REPO = Path(__file__).resolve().parents[1]

@@ -22,7 +22,7 @@ from scene import scene  # noqa: E402
 
 from emse3_cli.allocator import retain_freed_memory  # noqa: E402
 from emse3_cli.hypotheses import generate_hypotheses  # noqa: E402
-from emse3_cli.select import run_selector  # noqa: E402
+from emse3_cli.select import Evidence, run_selector  # noqa: E402
 
 
 def median_ms(fn, repeats: int) -> float:
@@ -53,9 +53,9 @@ def main() -> None:
         lms, *_ = scene(rng, n, args.eps)
         t_h = median_ms(lambda: generate_hypotheses(lms, 293, np.random.default_rng(1)), args.repeats)
         H = generate_hypotheses(lms, 293, np.random.default_rng(1))
-        t_em = median_ms(lambda: run_selector("em", H, lms), args.repeats)
-        t_rs = median_ms(lambda: run_selector("ransac", H, lms), max(3, args.repeats // 3))
-        t_er = median_ms(lambda: run_selector("em-refine", H, lms, rng=np.random.default_rng(2)),
+        t_em = median_ms(lambda: run_selector("em", Evidence(lms, H)), args.repeats)
+        t_rs = median_ms(lambda: run_selector("ransac", Evidence(lms, H)), max(3, args.repeats // 3))
+        t_er = median_ms(lambda: run_selector("em-refine", Evidence(lms, H), rng=np.random.default_rng(2)),
                          max(3, args.repeats // 3))
         rows.append((n, t_h, t_em, t_rs, t_er))
         print(f"{n:>9} {t_h:>13.2f} {t_em:>8.2f} {t_rs:>10.2f} {t_er:>13.2f} {t_em / t_rs:>10.3f}")

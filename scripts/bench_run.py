@@ -27,7 +27,7 @@ from emse3_cli.config import load_yaml
 from emse3_cli.evaluation import evaluate
 from emse3_cli.io.sequences import open_sequence
 from emse3_cli.pipeline import STAGES, run_sequence
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from emse3_cli.features import extract_frame, match_frames
 from emse3_cli.io.sequences import open_sequence
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from emse3_cli.hypotheses import generate_hypotheses
-from emse3_cli.select import EMConfig, run_selector
+from emse3_cli.select import EMConfig, Evidence, run_selector
 from emse3_cli.select.em import em_se3
 from emse3_cli.select.selectors import chi2_quantile
 from emse3_cli.synth import SynthConfig, generate_trial, trial_seed, true_motion
@@ -40,7 +40,7 @@ def work(args):
     d = generate_trial(cfg.camera.calib(), T, cfg.landmarks, ratio, np.random.default_rng(ss_data),
                        volume=cfg.volume, motion_cfg=cfg.motion, sigma_px=cfg.pixel_sigma_px)
     H = generate_hypotheses(d.landmarks, cfg.hypotheses, np.random.default_rng(ss_hyp))
-    out = {"ransac": _errors(run_selector("ransac", H, d.landmarks).motion, T) + (np.nan,)}
+    out = {"ransac": _errors(run_selector("ransac", Evidence(d.landmarks, H)).motion, T) + (np.nan,)}
     ok = H.cost < chi2_quantile(0.999, 3 * cfg.sample_size - 6)  # the default seed candidates
     for dens, c in VARIANTS:
         r = em_se3(H.motions, EMConfig(outlier_density=dens, box_sigmas=c), seed_candidates=ok)

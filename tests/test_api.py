@@ -83,7 +83,7 @@ def test_api_run_equals_emse3_run(example, tmp_path):
 def test_configs_selectors_and_bags_through_the_api(example, tmp_path):
     import emse3_cli as emse3
     from emse3_cli.errors import UserError
-    from emse3_cli.run_config import RunConfig
+    from emse3_cli.pipeline.config import RunConfig
     where, ns, _ = example
     cfg = emse3.load_config({"hypotheses": 100}, selector="ransac")
     assert cfg.hypotheses == 100 and cfg.selector == "ransac"

@@ -7,7 +7,7 @@ from scipy.optimize import least_squares
 
 from emse3_cli.geometry import SE3
 from emse3_cli.hypotheses import generate_hypotheses, heiv_fit
-from emse3_cli.select import SelectConfig, run_selector
+from emse3_cli.select import Evidence, SelectConfig, run_selector
 from emse3_cli.select.bundle import stereo_bundle_adjust
 from emse3_cli.select.config import RefineConfig
 from emse3_cli.stereo import covariances_at_fused_points, landmarks_from_observations, project
@@ -192,21 +192,21 @@ def test_refine_selectors_end_with_the_bundle_adjustment():
     """em-refine's motion and covariance are the image-space refit of its own inlier quads when
     the landmarks carry their observations, and the HEIV refit with ``bundle_adjust: false``."""
     d, lms, hyps, calib = _scene(1, 200, 0.2, 11)
-    est = run_selector("em-refine", hyps, lms, rng=np.random.default_rng(1))
+    est = run_selector("em-refine", Evidence(lms, hyps), rng=np.random.default_rng(1))
     inl = est.inliers
     ba = stereo_bundle_adjust(d.obs_prev[inl], d.obs_curr[inl], d.obs_cov[inl], d.obs_cov[inl],
                               est.motion, calib)
     np.testing.assert_allclose(est.motion.trans, ba.motion.trans, atol=1e-7)
     np.testing.assert_allclose(est.cov, ba.cov, rtol=1e-4)
     off = SelectConfig(refine=RefineConfig(bundle_adjust=False))
-    heiv = run_selector("em-refine", hyps, lms, config=off, rng=np.random.default_rng(1))
+    heiv = run_selector("em-refine", Evidence(lms, hyps), config=off, rng=np.random.default_rng(1))
     assert np.array_equal(heiv.inliers, inl)
     assert np.linalg.norm(heiv.motion.trans - est.motion.trans) > 1e-5
     # the landmarks without their observations (an API user's own) keep the HEIV refit
     bare = type(lms)(lms.prev, lms.curr, lms.cov_prev, lms.cov_curr,
                      type(lms.noise)(lms.noise.cov_prev, lms.noise.cov_curr, calib))
     np.testing.assert_array_equal(
-        run_selector("em-refine", hyps, bare, rng=np.random.default_rng(1)).motion.trans,
+        run_selector("em-refine", Evidence(bare, hyps), rng=np.random.default_rng(1)).motion.trans,
         heiv.motion.trans)
 
 
@@ -220,9 +220,9 @@ def test_refine_keeps_the_heiv_refit_when_the_bundle_adjustment_disagrees_with_i
     moved = type(lms)(lms.prev, lms.curr, lms.cov_prev, lms.cov_curr,
                       type(lms.noise)(lms.noise.cov_prev, lms.noise.cov_curr, calib,
                                       d.obs_prev, shifted))
-    est = run_selector("em-refine", hyps, moved, rng=np.random.default_rng(1))
+    est = run_selector("em-refine", Evidence(moved, hyps), rng=np.random.default_rng(1))
     off = SelectConfig(refine=RefineConfig(bundle_adjust=False))
-    heiv = run_selector("em-refine", hyps, lms, config=off, rng=np.random.default_rng(1))
+    heiv = run_selector("em-refine", Evidence(lms, hyps), config=off, rng=np.random.default_rng(1))
     np.testing.assert_array_equal(est.motion.trans, heiv.motion.trans)
     np.testing.assert_array_equal(est.cov, heiv.cov)
     inl = est.inliers
@@ -271,8 +271,8 @@ def test_em_refine_stops_em_early_for_the_same_refit():
     fewer = 0
     for k, outliers in enumerate((0.0, 0.2, 0.4)):
         d, lms, hyps, calib = _scene(k, 200, outliers, 20 + k)
-        est = run_selector("em-refine", hyps, lms, rng=np.random.default_rng(1))
-        ref = run_selector("em-refine", hyps, lms, config=tight, rng=np.random.default_rng(1))
+        est = run_selector("em-refine", Evidence(lms, hyps), rng=np.random.default_rng(1))
+        ref = run_selector("em-refine", Evidence(lms, hyps), config=tight, rng=np.random.default_rng(1))
         assert np.array_equal(est.inliers, ref.inliers)
         np.testing.assert_allclose(est.motion.trans, ref.motion.trans, atol=1e-9)
         np.testing.assert_allclose(est.motion.rotation, ref.motion.rotation, atol=1e-10)

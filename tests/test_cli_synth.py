@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from emse3_cli import synth as S
 from emse3_cli.cli import main
-from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY
+from emse3_cli.select import DEFAULT_SELECTOR, SYNTH_SELECTORS
 
 TINY = ["--trials", "2", "--ratios", "0,0.3", "--hypotheses", "50", "--landmarks", "60",
         "--workers", "1"]
@@ -45,7 +45,7 @@ def test_tiny_run_writes_a_self_describing_folder(tiny_run):
               "fig2_errors.png", "failure_rate.png", "nees.png"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     assert not (out / "timing.csv").exists()
-    names = [*REGISTRY, *S.REFERENCES]
+    names = list(SYNTH_SELECTORS)
     trials = _csv(out / "trials.csv")
     assert TRIAL_REQUIRED <= set(trials[0])
     assert len(trials) == len(names) * 2 * 2

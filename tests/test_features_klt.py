@@ -7,7 +7,7 @@ import pytest
 
 from emse3_cli.features.klt import bucket, predict_left
 from emse3_cli.io.sequences import open_sequence
-from emse3_cli.matcher import MatcherConfig, Prediction, extract_frame, match_frames
+from emse3_cli.features import MatcherConfig, Prediction, extract_frame, match_frames
 from emse3_cli.types import StereoCalib
 
 

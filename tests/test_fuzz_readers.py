@@ -26,7 +26,7 @@ from emse3_cli.errors import UserError
 from emse3_cli.io import trajectory as traj_io
 from emse3_cli.io.calibration import read_calibration, read_euroc_sensor
 from emse3_cli.io.sequences import open_sequence, read_kitti_poses, read_tum
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.synth import SynthConfig
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,

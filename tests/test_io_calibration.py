@@ -181,7 +181,7 @@ def test_fast_yaml_dumper_writes_what_pyyaml_writes(fast):
 
     from emse3_cli import __version__
     from emse3_cli.config import safe_dump_yaml, to_dict
-    from emse3_cli.run_config import load_run_config
+    from emse3_cli.pipeline.config import load_run_config
     d = {"emse3_version": __version__, **to_dict(load_run_config(None, None, fast))}
     assert safe_dump_yaml(d, sort_keys=False) == yaml.safe_dump(d, sort_keys=False)
 
@@ -190,7 +190,7 @@ def test_exponent_floats_without_a_dot_are_numbers(tmp_path):
     """``1e-7`` is a float in YAML 1.2 but a string to PyYAML's YAML 1.1 resolver; emse3 reads
     it as the number: in a run config and in a calibration file."""
     from emse3_cli.config import load_yaml
-    from emse3_cli.run_config import RunConfig
+    from emse3_cli.pipeline.config import RunConfig
     p = tmp_path / "run.yaml"
     p.write_text("select:\n  em:\n    tol: 1e-7\nmax_trans_m: 5E0\n")
     cfg = load_yaml(RunConfig, p)

@@ -13,7 +13,7 @@ import pytest
 
 from emse3_cli.errors import UserError
 from emse3_cli.io.sequences import open_sequence
-from emse3_cli.matcher import (FrameFeatures, MatcherConfig, extract_frame, grammian_at,
+from emse3_cli.features import (FrameFeatures, MatcherConfig, extract_frame, grammian_at,
                                grammian_covariance, match_frames, refine_disparity,
                                sample_grammian, structure_tensor)
 from emse3_cli.stereo import triangulate
@@ -224,7 +224,7 @@ def test_sift_detect_scale_keeps_feature_positions_and_sizes(scale):
     at the same size at every ``sift_detect_scale`` (the image resized before SIFT, points
     mapped back)."""
     from emse3_cli.features.descriptors import _detect        # the per-image detector itself
-    from emse3_cli.matcher import DETECTORS as DET
+    from emse3_cli.features import DETECTORS as DET
     h, w, sigma = 240, 320, 4.0
     yy, xx = np.mgrid[0:h, 0:w].astype(float)
     rng = np.random.default_rng(1)

@@ -7,7 +7,7 @@ import pytest
 
 from emse3_cli import synth as S
 from emse3_cli.geometry import SE3
-from emse3_cli.peers import pnp_covariance, pnp_estimate
+from emse3_cli.select.pnp import pnp_covariance, pnp_estimate
 from emse3_cli.stereo import project
 
 CFG = S.SynthConfig()

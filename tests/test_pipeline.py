@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 
 from emse3_cli import pipeline as P
+from emse3_cli.offset import OffsetEstimator, apply_disparity_offset
+from emse3_cli.pipeline import frontend, tracker
+from emse3_cli.stereo import landmarks_from_matches
 from emse3_cli.io.sequences import open_sequence
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.trajectory import chain
 from emse3_cli.types import Matches
 
@@ -101,11 +104,16 @@ def test_estimator_failure_is_bridged(kitti06, monkeypatch):
     from emse3_cli.geometry import SE3
     from emse3_cli.types import MotionEstimate
 
-    def nan_selector(name, hyps, lms, **kw):
-        return MotionEstimate(SE3.identity(), np.full((6, 6), np.nan), "rotvec_left",
-                              np.zeros(len(hyps)), np.ones(len(lms), bool), 1, False, "nan")
+    real = tracker.run_selector
 
-    monkeypatch.setattr(P, "run_selector", nan_selector)
+    def nan_selector(name, ev, **kw):    # every hypothesis selector fails, pnp works
+        if name == "pnp":
+            return real(name, ev, **kw)
+        return MotionEstimate(SE3.identity(), np.full((6, 6), np.nan), "rotvec_left",
+                              np.zeros(len(ev.hypotheses)), np.ones(len(ev.landmarks), bool), 1,
+                              False, "nan")
+
+    monkeypatch.setattr(tracker, "run_selector", nan_selector)
     res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(fallback_selector=None))
     assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
     assert "non-finite" in res.frames[1].reason
@@ -120,11 +128,11 @@ def test_estimator_failure_is_bridged(kitti06, monkeypatch):
 def test_disparity_offset_shifts_right_x_and_drops_small():
     prev = np.array([[100.0, 50, 90, 50], [100, 50, 99.8, 50]])
     m = Matches(prev, prev + 1, np.tile(np.eye(2), (2, 2, 1, 1)), np.tile(np.eye(2), (2, 2, 1, 1)))
-    out = P.apply_disparity_offset(m, 0.25, 0.5)
+    out = apply_disparity_offset(m, 0.25, 0.5)
     assert len(out) == 1
     np.testing.assert_allclose(out.prev[0], [100, 50, 89.75, 50])
-    assert P.apply_disparity_offset(m, -0.3, 0.5).prev.shape == (1, 4)
-    assert P.apply_disparity_offset(m, 0.0, 0.5) is m
+    assert apply_disparity_offset(m, -0.3, 0.5).prev.shape == (1, 4)
+    assert apply_disparity_offset(m, 0.0, 0.5) is m
 
 
 def test_report_has_required_keys(run5, kitti06):
@@ -169,11 +177,11 @@ def test_offset_estimator_recovers_a_disparity_bias(bias):
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(5)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     for k in range(8):
         motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
         m = _synthetic_quads(rng, calib, motion, bias_px=bias)
-        lms = P.landmarks_from_matches(P.apply_disparity_offset(m, est.value, 0.0), calib)
+        lms = landmarks_from_matches(apply_disparity_offset(m, est.value, 0.0), calib)
         fit = heiv_fit(lms, start=motion)
         est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
     assert abs(est.value - bias) < 0.05, est.value
@@ -186,10 +194,10 @@ def test_offset_estimator_skips_frames_beyond_the_noise_model():
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(9)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 1.0)
     motion = SE3.from_rotvec([0.0, 0.01, 0.0], [0.0, 0.0, 1.0])
     m = _synthetic_quads(rng, calib, motion, noise_px=0.3, bias_px=0.3, model_px=0.15)
-    fit = heiv_fit(P.landmarks_from_matches(m, calib), start=motion)
+    fit = heiv_fit(landmarks_from_matches(m, calib), start=motion)
     est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
     assert est.value == 0.0 and est.skipped == 1
 
@@ -199,7 +207,7 @@ def test_offset_estimator_ignores_a_still_camera():
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(2)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 1.0)
     m = _synthetic_quads(rng, calib, SE3.identity(), noise_px=0.05)
     est.update(m, np.ones(len(m), bool), SE3.identity(), calib, False, 0.5)
     assert abs(est.value) < 0.1
@@ -218,7 +226,7 @@ def test_offset_estimate_shrugs_off_frames_that_disagree():
     rng = np.random.default_rng(4)
     d = np.concatenate([0.3 + rng.normal(0, 0.03, 40), [3.0, 3.1, 2.9]])
     a = np.full(len(d), 1 / 0.03 ** 2)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(est, d, a)
     plain = (est.w0 * 0.0 + np.sum(a * d)) / (est.w0 + np.sum(a))
     assert abs(est.value - 0.3) < 0.02 and plain > 0.45, (est.value, plain)
@@ -236,7 +244,7 @@ def test_offset_sigma_covers_the_error_when_frames_share_their_evidence():
         e[0] = rng.normal(0, 0.05)
         for k in range(1, 120):
             e[k] = 0.8 * e[k - 1] + rng.normal(0, 0.05 * np.sqrt(1 - 0.64))
-        est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+        est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
         _feed(est, 0.4 + e, np.full(120, 1 / 0.02 ** 2))
         z.append((est.value - 0.4) / est.sigma)
         z_naive.append((est.value - 0.4) * np.sqrt(est.w0 + np.sum(est.a_k)))
@@ -248,11 +256,11 @@ def test_offset_sigma_covers_the_error_when_frames_share_their_evidence():
 def test_offset_estimator_state_round_trip_continues_identically():
     rng = np.random.default_rng(1)
     d, a = 0.2 + rng.normal(0, 0.05, 60), rng.uniform(200, 2000, 60)
-    one = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    one = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(one, d, a)
-    two = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    two = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(two, d[:25], a[:25])
-    three = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    three = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     three.restore(two.state())
     _feed(three, d[25:], a[25:])
     assert three.value == one.value and three.sigma == one.sigma
@@ -334,15 +342,15 @@ def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch)
     """predict_tracks: from frame 2 on the matcher gets the previous frame's estimated motion
     (constant velocity), none before; the run stays on the rendered ground truth, as the run
     whose tracks start at the t-1 positions does."""
-    from emse3_cli.matcher import MatcherConfig
+    from emse3_cli.features import MatcherConfig
     seen = []
-    real = P.match_frames
+    real = frontend.match_frames
 
     def spy(prev, curr, config, prediction=None):
         seen.append(None if prediction is None else prediction.T_prev_curr.copy())
         return real(prev, curr, config, prediction)
 
-    monkeypatch.setattr(P, "match_frames", spy)
+    monkeypatch.setattr(frontend, "match_frames", spy)
     seq = open_sequence(clip8)
     cfg = RunConfig(matcher=MatcherConfig(detector="klt"))
     res = P.run_sequence(seq, cfg)
@@ -365,7 +373,7 @@ def test_prefetch_equals_the_sequential_order(clip8):
     estimated: every record equals that of the plain sequential order (prefetch off), KLT
     tracks from the prediction and the disparity offset included, for one tracker and for a
     shared-offset pass of two (compare's)."""
-    from emse3_cli.matcher import MatcherConfig
+    from emse3_cli.features import MatcherConfig
     seq = open_sequence(clip8)
     base = RunConfig(matcher=MatcherConfig(detector="klt"))
     assert base.estimate_disparity_offset and base.predict_tracks and base.prefetch

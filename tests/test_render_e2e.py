@@ -14,11 +14,11 @@ from click.testing import CliRunner
 
 from emse3_cli.cli import main
 from emse3_cli.evaluation import evaluate
-from emse3_cli.matcher import extract_frame
+from emse3_cli.features import extract_frame
 from emse3_cli.pipeline import run_sequence, run_trackers
 from emse3_cli.render import RenderedSequence, preset, render_sequence
 from emse3_cli.render.config import MovingObject, TrafficConfig
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 
 
 @pytest.fixture(scope="module")
@@ -155,8 +155,8 @@ def test_a_vertical_rectification_error_is_measured_and_warned_about(tmp_path, v
 def _moving_share(seq: RenderedSequence, k: int, cfg: RunConfig) -> float:
     """Share of the landmarks the estimator gets at frame k (quads k-1 -> k after the run's
     depth gate) that lie on moving objects, from the renderer's z-buffer."""
-    from emse3_cli.matcher import match_frames
-    from emse3_cli.pipeline import _depth_gate
+    from emse3_cli.features import match_frames
+    from emse3_cli.pipeline.frontend import depth_gate as _depth_gate
     mc = cfg.matcher
     feats = [extract_frame(*seq.load(i), seq.calib, mc) for i in (k - 1, k)]
     limit = (None if cfg.max_depth_baselines is None

@@ -4,7 +4,7 @@ import pytest
 
 from emse3_cli.geometry import SE3
 from emse3_cli.hypotheses import generate_hypotheses, heiv_fit
-from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY, EMConfig, Prior, run_selector
+from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY, EMConfig, Evidence, Prior, run_selector
 from emse3_cli.select.em import em_se3
 from emse3_cli.select.scoring import bhattacharyya, bhattacharyya_reference, mahalanobis2
 from emse3_cli.select.selectors import chi2_quantile
@@ -62,13 +62,13 @@ BOUNDS = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("name", sorted(n for n, s in REGISTRY.items() if "hypotheses" in s.needs))
 def test_selector_recovers_motion(name, data):
     assert name in BOUNDS, f"selector {name} needs a stated bound in this test"
     for eps, bound in BOUNDS[name].items():
         errs = []
         for lms, T, inl, H in data[eps]:
-            est = run_selector(name, H, lms, rng=np.random.default_rng(1))
+            est = run_selector(name, Evidence(lms, H), rng=np.random.default_rng(1))
             assert est.cov.shape == (6, 6) and np.all(np.isfinite(est.cov))
             assert est.cov_convention in ("half_angle_right", "rotvec_left")
             assert est.inliers.shape == (len(lms),)
@@ -78,15 +78,15 @@ def test_selector_recovers_motion(name, data):
 
 def test_em_beats_ransac_below_half_outliers(data):
     for eps in (0.0, 0.3):
-        e_em = np.mean([_terr(run_selector("em", H, L), T) for L, T, _, H in data[eps]])
-        e_rs = np.mean([_terr(run_selector("ransac", H, L), T) for L, T, _, H in data[eps]])
+        e_em = np.mean([_terr(run_selector("em", Evidence(L, H)), T) for L, T, _, H in data[eps]])
+        e_rs = np.mean([_terr(run_selector("ransac", Evidence(L, H)), T) for L, T, _, H in data[eps]])
         assert e_em < e_rs, (eps, e_em, e_rs)
 
 
 def test_default_refits_come_close_to_the_oracle(data):
     assert DEFAULT_SELECTOR in REGISTRY and DEFAULT_SELECTOR.startswith("em")
     for eps in (0.0, 0.3, 0.5):
-        e_def = [_terr(run_selector(DEFAULT_SELECTOR, H, L), T) for L, T, _, H in data[eps]]
+        e_def = [_terr(run_selector(DEFAULT_SELECTOR, Evidence(L, H)), T) for L, T, _, H in data[eps]]
         e_orc = [np.linalg.norm(heiv_fit(L.subset(inl)).motion.trans - T.trans)
                  / np.linalg.norm(T.trans) for L, T, inl, H in data[eps]]
         assert np.mean(e_def) < 1.15 * np.mean(e_orc) + 1e-4, (eps, np.mean(e_def), np.mean(e_orc))
@@ -96,7 +96,7 @@ def test_em_refine_adapts_hypotheses_at_high_outlier_ratio():
     rng = np.random.default_rng(7)
     lms, T, inl, *_ = scene(rng, 200, 0.65)
     H = generate_hypotheses(lms, 293, rng)
-    est = run_selector("em-refine", H, lms, rng=rng)
+    est = run_selector("em-refine", Evidence(lms, H), rng=rng)
     assert est.diagnostics["n_hypotheses"] > 293
     assert _terr(est, T) < 0.02
     # the inliers it found are the true inliers, almost exactly
@@ -126,7 +126,7 @@ def test_config_validation():
     with pytest.raises(ValueError):
         EMConfig(outlier_density="sphere")
     with pytest.raises(KeyError, match="known"):
-        run_selector("nope", None, None)
+        run_selector("nope", Evidence(None, None))
 
 
 def test_em_fast_chart_matches_the_reference():

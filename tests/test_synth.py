@@ -12,6 +12,7 @@ from emse3_cli import synth as S
 from emse3_cli.config import load_yaml
 from emse3_cli.errors import UserError
 from emse3_cli.geometry import SE3
+from emse3_cli.select import SYNTH_SELECTORS
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = S.SynthConfig()
@@ -193,7 +194,7 @@ def _strip_time(rows):
 def test_sweep_rows_and_worker_count_independence():
     cfg = dataclasses.replace(S.SynthConfig(), ratios=(0.0, 0.4), trials=3, landmarks=60,
                               hypotheses=40)
-    names = S.selector_names()
+    names = SYNTH_SELECTORS
     sel = [n for n in ("em", "oracle", "pnp-magsac") if n in names]
     one = S.run_sweep(cfg, sel, workers=1)
     two = S.run_sweep(cfg, sel, workers=2)

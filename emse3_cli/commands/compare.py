@@ -66,8 +66,8 @@ _TABLE = (
 
 def parse_selectors(text: str) -> list[str]:
     """``a,b,c`` -> names, checked against the selector registry (plus ``pnp``), duplicates dropped."""
-    from ..select import REGISTRY
-    known = list(REGISTRY) + ["pnp"]
+    from ..select import RUN_SELECTORS
+    known = list(RUN_SELECTORS)
     names: list[str] = []
     for s in (p.strip() for p in text.split(",")):
         if s and s not in names:

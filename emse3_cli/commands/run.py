@@ -44,7 +44,7 @@ def checkpoint_interval_s() -> float:
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``
     (:func:`emse3_cli.run_config.load_run_config`, imported here on use: start-up time)."""
-    from ..run_config import load_run_config as _load
+    from ..pipeline.config import load_run_config as _load
     return _load(config_path, selector, fast)
 
 
@@ -135,7 +135,7 @@ def print_rectification_warning(rep: dict, seq, err: Console) -> None:
 
 def effective_config_path(config_path: str | None, fast: bool) -> str | None:
     """The YAML a run reads (:func:`emse3_cli.run_config.effective_config_path`)."""
-    from ..run_config import effective_config_path as _effective
+    from ..pipeline.config import effective_config_path as _effective
     return _effective(config_path, fast)
 
 
@@ -298,7 +298,7 @@ def reopen_sequence(launch: dict, where: Path):
     """
     from ..config import from_dict
     from ..io.sequences import open_sequence
-    from ..run_config import RunConfig
+    from ..pipeline.config import RunConfig
     seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"],
                         **launch.get("source", {}))
     if (len(seq) != launch["frames"] or _calib_values(seq.calib) != list(launch["calib_values"])

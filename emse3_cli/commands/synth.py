@@ -209,6 +209,7 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
     `emse3 synth --resume OUT` finishes the sweep.
     """
     from .. import synth as S
+    from ..select import DEFAULT_SELECTOR, SYNTH_SELECTORS
     from ..config import override
     from ..io.output import prepare_output_dir
     from rich.console import Console
@@ -227,8 +228,8 @@ def synth_cmd(out: str | None, config_path: str | None, ratios, trials, hypothes
     cfg = override(cfg, "command-line flags", ratios=ratios, trials=trials,
                    hypotheses=hypotheses, landmarks=landmarks, selectors=selectors,
                    workers=workers, seed=seed)
-    known = S.selector_names()
-    default = S.default_selector()
+    known = list(SYNTH_SELECTORS)
+    default = DEFAULT_SELECTOR
     chosen = tuple(cfg.selectors) or tuple(known)
     unknown = [s for s in chosen if s not in known]
     if unknown:
@@ -285,6 +286,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
     trials done; exit 130 / 143)."""
     import yaml
     from .. import synth as S
+    from ..select import REFERENCES, SYNTH_SELECTORS
     from ..io.output import atomic_write_text
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -360,7 +362,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
     plots.synth_nees(summary, od.file("nees.png"), default=default)
 
     if timing:
-        registry = [s for s in S.selector_names() if s not in S.REFERENCES]
+        registry = [s for s in SYNTH_SELECTORS if s not in REFERENCES]
         tsel = [s for s in dict.fromkeys(["em", "ransac", default]) if s in registry]
         tc = cfg.timing
         with Progress(TextColumn("[bold]timing[/]"), BarColumn(), MofNCompleteColumn(),
@@ -388,6 +390,7 @@ def execute_synth(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, tim
 def resume_synth(out: str, err: Console) -> None:
     """``emse3 synth --resume OUT``: finish an interrupted sweep, keeping its finished trials."""
     from .. import synth as S
+    from ..select import DEFAULT_SELECTOR, SYNTH_SELECTORS
     from ..config import from_dict, read_yaml_mapping
     from ..io.output import reopen_output_dir
     from ..io.results import config_hash
@@ -404,9 +407,9 @@ def resume_synth(out: str, err: Console) -> None:
         return
     cfg_path = folder / "config_resolved.yaml"
     data = read_yaml_mapping(cfg_path)
-    default = data.pop("default_selector", S.default_selector())
+    default = data.pop("default_selector", DEFAULT_SELECTOR)
     scheduler = data.pop("scheduler", None)
-    chosen = tuple(data.get("selectors") or S.selector_names())
+    chosen = tuple(data.get("selectors") or SYNTH_SELECTORS)
     cfg = from_dict(S.SynthConfig, data, where=str(cfg_path))
     n_proc = int(data.get("workers") or S.n_workers(cfg.workers))
     resolved = _resolved(cfg, chosen, default, n_proc, scheduler)

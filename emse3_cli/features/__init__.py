@@ -15,7 +15,8 @@ One module per feature kind behind this one interface (:data:`KINDS`: detector n
 * :mod:`.klt`          tracked corners (the fast mode): corners on the left image, Lucas-Kanade;
 * :mod:`.subpixel`     the ZNCC sub-pixel disparity every kind uses;
 * :mod:`.covariance`   eq. 18 (gradient Grammian -> image covariance) every kind uses;
-* :mod:`.common`       :class:`MatcherConfig`, :class:`FrameFeatures`, the descriptor table.
+* :mod:`.common`       :class:`MatcherConfig`, the descriptor table, grey conversion;
+* :mod:`.types`        :class:`FrameFeatures`, :class:`KltTrack`, :class:`Prediction` (numpy only).
 
 These are the only core modules that import cv2.
 """
@@ -28,11 +29,12 @@ import numpy as np
 
 from ..errors import UserError
 from ..types import Matches, StereoCalib
-from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _grey
+from .common import DETECTORS, MatcherConfig, _grey
 from .covariance import grammian_at, grammian_covariance, sample_grammian, structure_tensor
 from .descriptors import extract_descriptors, match_descriptors
-from .klt import KltTrack, continue_tracks, extract_klt, match_klt
+from .klt import continue_tracks, extract_klt, match_klt
 from .subpixel import refine_disparity
+from .types import FrameFeatures, KltTrack, Prediction
 
 __all__ = ["MatcherConfig", "FrameFeatures", "extract_frame", "match_frames", "carry_forward",
            "structure_tensor", "sample_grammian", "grammian_at", "grammian_covariance", "refine_disparity",

@@ -1,25 +1,22 @@
-"""What every feature kind shares: the configuration, the frame type, grey conversion (METHOD.md section 1).
+"""What every feature kind shares: the configuration, the descriptor table, grey conversion (METHOD.md section 1).
 
 :class:`MatcherConfig` holds the parameters of all kinds (one config block, ``matcher:``);
 :data:`DETECTORS` the descriptor table of each kind (OpenCV factory, norm, dtype, default
-threshold); :class:`FrameFeatures` is what :func:`emse3_cli.features.extract_frame` returns and
-:func:`emse3_cli.features.match_frames` consumes, for every kind.
+threshold). The data types every kind returns (:class:`~.types.FrameFeatures`,
+:class:`~.types.KltTrack`, :class:`~.types.Prediction`) are in :mod:`.types`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, NamedTuple
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import cv2
 import numpy as np
 
 from ..checks import at_least, optional_positive, positive, require
-from ..types import StereoCalib
+from .types import FrameFeatures
 
-if TYPE_CHECKING:
-    from .klt import KltTrack
-
-__all__ = ["MatcherConfig", "FrameFeatures", "DETECTORS", "Prediction"]
+__all__ = ["MatcherConfig", "DETECTORS"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -184,57 +181,6 @@ DETECTORS: dict[str, _Detector] = {
 }
 
 
-# ---------------------------------------------------------------------------------------------
-# data
-# ---------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class FrameFeatures:
-    """The stereo matches of one rectified frame; reused as ``prev`` for the next pair.
-
-    Attributes
-    ----------
-    obs : array, shape (K, 4)
-        (x_l, y_l, x_r, y_r) absolute px; x_r is sub-pixel refined when ``config.subpixel``
-        (y_r stays the right keypoint's y). A SIFT location detected with two orientations can
-        appear twice, with different descriptors; :func:`match_frames` makes quads unique.
-    cov : array, shape (K, 2, 2, 2)
-        2x2 image covariances in px^2, [:, 0] left and [:, 1] right feature (eq. 18).
-    desc : array, shape (K, D)
-        Left descriptors of the stereo matches (float32, D = 128 for SIFT; uint8, D = 32 for ORB;
-        float32, D = 0 for KLT).
-    n_left, n_right : int
-        Raw feature counts detected in the left and right image (KLT: left corners, and the
-        corners tracked into the right image that passed the stereo checks).
-    timings_ms : dict of str to float
-        Wall time per stage: ``detect``, ``stereo``, ``subpixel``, ``covariance``, ``total``.
-    tracking : KltTrack or None
-        Only for ``detector="klt"``: what the next frame's temporal tracking needs (the LK
-        pyramids of both images and the eq. 18 normalisation of this frame). None otherwise.
-    """
-
-    obs: np.ndarray
-    cov: np.ndarray
-    desc: np.ndarray
-    n_left: int
-    n_right: int
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    tracking: "KltTrack | None" = None
-
-    def __post_init__(self) -> None:
-        for name in ("obs", "cov", "desc"):
-            a = np.array(getattr(self, name))
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        k = self.obs.shape[0]
-        if self.obs.shape != (k, 4) or self.cov.shape != (k, 2, 2, 2) or self.desc.shape[0] != k:
-            raise ValueError(f"FrameFeatures: obs (K,4), cov (K,2,2,2), desc (K,D) expected, got "
-                             f"{self.obs.shape}, {self.cov.shape}, {self.desc.shape}")
-
-    def __len__(self) -> int:
-        return self.obs.shape[0]
-
-
 def _grey(image: np.ndarray, name: str) -> np.ndarray:
     a = np.asarray(image)
     if a.ndim == 3 and a.shape[2] in (3, 4):
@@ -256,17 +202,3 @@ def _grey(image: np.ndarray, name: str) -> np.ndarray:
 def _empty_frame(det: _Detector, n_left: int, n_right: int, timings: dict) -> FrameFeatures:
     return FrameFeatures(np.zeros((0, 4)), np.zeros((0, 2, 2, 2)),
                          np.zeros((0, det.desc_dim), det.desc_dtype), n_left, n_right, timings)
-
-
-
-class Prediction(NamedTuple):
-    """A motion prediction for :func:`emse3_cli.features.match_frames` (e.g. the constant-velocity
-    prior: the previous frame's motion).
-
-    T_prev_curr : array, shape (4, 4)   predicted pose of the camera at t in the camera frame at
-                                        t-1 (rectified left camera), metres
-    calib : StereoCalib                 to triangulate the t-1 points and project them into t
-    """
-
-    T_prev_curr: np.ndarray
-    calib: StereoCalib

@@ -28,7 +28,8 @@ import cv2
 import numpy as np
 
 from ..types import Matches
-from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _Detector, _empty_frame
+from .common import DETECTORS, MatcherConfig, _Detector, _empty_frame
+from .types import FrameFeatures, Prediction
 from .covariance import grammian_at, grammian_covariance
 from .klt import lk_stereo, track_images
 from .subpixel import refine_disparity

@@ -19,39 +19,19 @@ use frame t's).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import cv2
 import numpy as np
 
 from ..types import Matches
-from .common import DETECTORS, FrameFeatures, MatcherConfig, Prediction, _empty_frame
+from .common import DETECTORS, MatcherConfig, _empty_frame
 from .covariance import grammian_at, grammian_covariance
 from .subpixel import refine_disparity
+from .types import FrameFeatures, KltTrack, Prediction
 
-__all__ = ["KltTrack", "extract_klt", "match_klt", "bucket", "predict_left", "lk_stereo",
+__all__ = ["extract_klt", "match_klt", "bucket", "predict_left", "lk_stereo",
            "match_gain", "track_images", "continue_tracks"]
-
-
-@dataclass(frozen=True, eq=False)
-class KltTrack:
-    """What frame t+1 needs of frame t in the ``klt`` mode (:attr:`FrameFeatures.tracking`).
-
-    left, right : array of uint8, shape (H, W)   the grey images
-    left_f, right_f : array of float32, shape (H, W) or None   for the row refinement of x_r
-    right_lk : array of uint8, shape (H, W) or None   the right image with the left's gain and
-        offset (:func:`match_gain`), which the left -> right LK tracks into; None = ``right``
-    size_ref, strength_ref : float   the eq. 18 normalisation of this frame (px, levels^2/px^2)
-    """
-
-    left: np.ndarray
-    right: np.ndarray
-    left_f: np.ndarray | None
-    right_f: np.ndarray | None
-    size_ref: float
-    strength_ref: float
-    right_lk: np.ndarray | None = None   # uint8 (H, W): the right image LK tracks into
-                                         # (:func:`match_gain`), None = ``right``
 
 
 _GUIDED_LEVELS = 2   # LK levels of the stereo track started at the t-1 disparity (it moves little)

@@ -1,39 +1,16 @@
-"""Selectors: one registry ``name -> selector``; each takes the same hypotheses and landmarks.
+"""Selectors: one registry ``name -> Selector`` (:mod:`.registry`), every selector behind one call.
 
-``run_selector(name, hyps, lms, config=..., prior=..., rng=...) -> MotionEstimate``.
+``run_selector(name, Evidence(landmarks, hypotheses, ...), config=..., prior=..., rng=...,
+pnp=...) -> MotionEstimate``. The hypothesis selectors (em, ransac, the refits) are in
+:mod:`.selectors`, OpenCV's PnP in :mod:`.pnp`, the synthetic references in :mod:`.registry`.
 """
 from __future__ import annotations
 
-from typing import Callable
-
-import numpy as np
-
-from ..types import Hypotheses, Landmarks, MotionEstimate
 from .config import EMConfig, Prior, RansacConfig, RefineConfig, SelectConfig
-from .selectors import select_em, select_em_refine, select_ransac, select_ransac_refine
+from .pnp import PnpSettings
+from .registry import (DEFAULT_SELECTOR, REFERENCES, REGISTRY, RUN_SELECTORS, SYNTH_SELECTORS,
+                       Evidence, Selector, get_selector, run_selector)
 
-__all__ = ["REGISTRY", "DEFAULT_SELECTOR", "run_selector", "SelectConfig", "EMConfig",
-           "RansacConfig", "RefineConfig", "Prior"]
-
-Selector = Callable[..., MotionEstimate]
-
-REGISTRY: dict[str, Selector] = {
-    "em": select_em,
-    "ransac": select_ransac,
-    "em-refine": select_em_refine,
-    "ransac-refine": select_ransac_refine,
-}
-
-#: The selector `emse3 run` uses unless told otherwise (EM-SE(3)-based).
-DEFAULT_SELECTOR = "em-refine"
-
-
-def run_selector(name: str, hyps: Hypotheses, lms: Landmarks, *,
-                 config: SelectConfig = SelectConfig(), prior: Prior | None = None,
-                 rng: np.random.Generator | None = None) -> MotionEstimate:
-    """Run the selector registered as ``name``; unknown names raise KeyError listing the known."""
-    try:
-        fn = REGISTRY[name]
-    except KeyError:
-        raise KeyError(f"unknown selector {name!r}; known: {', '.join(REGISTRY)}") from None
-    return fn(hyps, lms, config=config, prior=prior, rng=rng)
+__all__ = ["REGISTRY", "DEFAULT_SELECTOR", "RUN_SELECTORS", "SYNTH_SELECTORS", "REFERENCES",
+           "Evidence", "Selector", "get_selector", "run_selector", "SelectConfig", "EMConfig",
+           "RansacConfig", "RefineConfig", "Prior", "PnpSettings"]

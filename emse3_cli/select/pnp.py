@@ -1,4 +1,4 @@
-"""Peer estimators from other libraries, for comparisons: OpenCV ``solvePnPRansac``.
+"""The ``pnp`` selectors: OpenCV ``solvePnPRansac``, the peer estimator most pipelines use.
 
 The peer most users would reach for: 3D points triangulated at t-1 and their left image points at
 t, a robust PnP (``cv2.USAC_MAGSAC`` or OpenCV's default RANSAC), then a Levenberg-Marquardt
@@ -9,23 +9,59 @@ Its covariance is first order from the reprojection Jacobian on the inliers with
 pixel noise σ: ``Σ = σ² (Σ_i J_i^T J_i)^-1`` in the ``rotvec_left`` convention of ``T_prev_curr``.
 It treats the 3D points as exact, so at stereo ranges it is overconfident (their depth error is
 large); that is the covariance such a pipeline would report.
+
+OpenCV is imported on first use (the rest of :mod:`emse3_cli.select` is numpy only). The
+registry entries (:mod:`.registry`) call :func:`pnp_estimate` with a :class:`PnpSettings`.
 """
 from __future__ import annotations
 
-import cv2
+from dataclasses import dataclass
+
 import numpy as np
 
-from .geometry import SE3
-from .geometry import quaternion as Q
-from .types import MotionEstimate, StereoCalib
+from ..checks import at_least, in_open_unit, positive, require
+from ..geometry import SE3
+from ..geometry import quaternion as Q
+from ..types import MotionEstimate, StereoCalib
 
-__all__ = ["PNP_METHODS", "pnp_estimate", "pnp_covariance"]
+__all__ = ["PNP_METHODS", "PnpSettings", "pnp_estimate", "pnp_covariance"]
 
-#: method name -> solvePnPRansac ``flags`` (named constants: their values moved in OpenCV 5)
-PNP_METHODS = {
-    "magsac": cv2.USAC_MAGSAC,
-    "default": cv2.SOLVEPNP_ITERATIVE,
-}
+#: the robust methods, each a solvePnPRansac ``flags`` constant (:func:`_flags`)
+PNP_METHODS = ("magsac", "default")
+
+
+def _flags(method: str) -> int:
+    """solvePnPRansac ``flags`` of ``method`` (named constants: their values moved in OpenCV 5)."""
+    import cv2
+    return {"magsac": cv2.USAC_MAGSAC, "default": cv2.SOLVEPNP_ITERATIVE}[method]
+
+
+@dataclass(frozen=True)
+class PnpSettings:
+    """The parameters of one :func:`pnp_estimate` call, as a pnp selector gets them (the run's
+    ``pnp:`` block and synth's ``pnp:`` block with its ``pixel_sigma_px`` both map onto it).
+
+    method : {"magsac", "default"}   used by the ``pnp`` entry; ``pnp-magsac`` / ``pnp-default``
+        fix their own
+    threshold_px : float   reprojection threshold at t, px
+    iterations : int   robust-estimator iterations at most
+    confidence : float   RANSAC confidence
+    sigma_px : float   image noise σ for the first-order covariance, px
+    refine_lm : bool   Levenberg-Marquardt refine on the inliers
+    """
+
+    method: str = "magsac"
+    threshold_px: float = 2.0
+    iterations: int = 2000
+    confidence: float = 0.999
+    sigma_px: float = 0.5
+    refine_lm: bool = True
+
+    def __post_init__(self) -> None:
+        require(self.method in PNP_METHODS, "method", self.method, "'magsac' or 'default'")
+        positive(self, "threshold_px", "sigma_px")
+        at_least(self, 1, "iterations")
+        in_open_unit(self, "confidence")
 
 _MIN_POINTS = 6
 
@@ -112,6 +148,7 @@ def pnp_estimate(points_prev: np.ndarray, image_left_curr: np.ndarray, calib: St
     finite = np.isfinite(obj).all(1) & np.isfinite(img).all(1) & (obj[:, 2] > 0)
     if finite.sum() < _MIN_POINTS:
         return _failed(method, f"{int(finite.sum())} usable points, need {_MIN_POINTS}", n)
+    import cv2
     K = np.array([[calib.f, 0.0, calib.cx], [0.0, calib.f, calib.cy], [0.0, 0.0, 1.0]])
     idx = np.flatnonzero(finite)
     cv2.setRNGSeed(int(seed))
@@ -119,7 +156,7 @@ def pnp_estimate(points_prev: np.ndarray, image_left_curr: np.ndarray, calib: St
         ok, rvec, tvec, inl = cv2.solvePnPRansac(
             obj[idx], img[idx], K, None, iterationsCount=int(iterations),
             reprojectionError=float(threshold_px), confidence=float(confidence),
-            flags=PNP_METHODS[method])
+            flags=_flags(method))
     except cv2.error as e:
         return _failed(method, f"OpenCV: {str(e).strip().splitlines()[-1]}", n)
     if not ok or inl is None or len(inl) < _MIN_POINTS:

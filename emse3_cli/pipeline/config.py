@@ -7,9 +7,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .checks import at_least, in_open_unit, non_negative, optional_positive, positive, require
-from .matcher import MatcherConfig
-from .select import DEFAULT_SELECTOR, SelectConfig
+from ..checks import at_least, in_open_unit, non_negative, optional_positive, positive, require
+from ..features import MatcherConfig
+from ..select import DEFAULT_SELECTOR, RUN_SELECTORS, PnpSettings, SelectConfig
 
 __all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "with_mode",
            "effective_config_path",
@@ -18,7 +18,7 @@ __all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "with_mo
 
 @dataclass(frozen=True)
 class PnpConfig:
-    """The ``pnp`` selector: OpenCV solvePnPRansac on the same quad matches (peers.pnp_estimate)."""
+    """The ``pnp`` selector: OpenCV solvePnPRansac on the same quad matches (select.pnp)."""
 
     method: str = "magsac"            # "magsac" (cv2.USAC_MAGSAC) | "default" (RANSAC + EPnP)
     threshold_px: float = 2.0         # px, reprojection threshold at t
@@ -33,12 +33,17 @@ class PnpConfig:
         at_least(self, 1, "iterations")
         in_open_unit(self, "confidence")
 
+    def settings(self) -> PnpSettings:
+        """What the ``pnp`` selector gets (:class:`emse3_cli.select.PnpSettings`)."""
+        return PnpSettings(self.method, self.threshold_px, self.iterations, self.confidence,
+                           self.sigma_px)
+
 
 @dataclass(frozen=True)
 class RunConfig:
     """Parameters of :func:`emse3_cli.pipeline.run_sequence`."""
 
-    selector: str = DEFAULT_SELECTOR  # name in emse3_cli.select.REGISTRY, or "pnp"
+    selector: str = DEFAULT_SELECTOR  # a name of emse3_cli.select.RUN_SELECTORS
     fallback_selector: str | None = "pnp"  # tried on the same landmarks when the
     #                                   selector fails its checks (None: bridge at once)
     hypotheses: int = 293             # 1, 6-point hypotheses per frame (eq. 19: p 0.99, ε 0.5)
@@ -108,8 +113,7 @@ class RunConfig:
     pnp: PnpConfig = field(default_factory=PnpConfig)
 
     def __post_init__(self) -> None:
-        from .select import REGISTRY
-        known = list(REGISTRY) + ["pnp"]
+        known = RUN_SELECTORS
         for name in (self.selector, self.fallback_selector):
             if name is not None and name not in known:
                 raise ValueError(f"selector {name!r} unknown; known: {', '.join(known)}")
@@ -139,14 +143,14 @@ def fast_matcher(m: MatcherConfig) -> MatcherConfig:
 
 
 #: The configs shipped in the repository.
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 DEFAULT_CONFIG = CONFIGS / "run.yaml"
 FAST_CONFIG = CONFIGS / "run_fast.yaml"
 
 
 def load_run_config(config_path: str | None, selector: str | None, fast: bool):
     """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
-    from .config import from_dict, read_yaml_mapping
+    from ..config import from_dict, read_yaml_mapping
     config_path = effective_config_path(config_path, fast)
     if config_path is not None:
         data = read_yaml_mapping(config_path)
@@ -163,9 +167,8 @@ def with_mode(cfg: RunConfig, selector: str | None, fast: bool) -> RunConfig:
     if fast and cfg.matcher.detector == "sift":
         cfg = replace(cfg, matcher=fast_matcher(cfg.matcher))
     if selector is not None:
-        from .errors import UserError
-        from .select import REGISTRY
-        known = list(REGISTRY) + ["pnp"]
+        from ..errors import UserError
+        known = RUN_SELECTORS
         if selector not in known:
             raise UserError(f"--selector {selector!r} unknown; known: {', '.join(known)}")
         cfg = replace(cfg, selector=selector)

@@ -1,0 +1,225 @@
+"""The pass: one walk over a sequence for one or several trackers sharing the front end.
+
+:func:`run_trackers` loads, extracts and matches each frame once (:mod:`.frontend`; frame k+1
+is prefetched in a worker thread while frame k is estimated), then every :class:`~.tracker.Tracker`
+estimates its own motion from the same raw quads. :class:`PassState` is where a pass stands
+after a finished frame, what ``--resume`` restores; :func:`results_from_state` the partial
+results it holds. :func:`run_sequence` is the one-tracker pass ``emse3 run`` makes.
+No printing and no files here: progress goes through the ``on_frame`` callback.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable
+
+from ..features import FrameFeatures, carry_forward
+from .config import RunConfig
+from .frontend import frame_counts, load_and_extract, match_pair
+from .report import FrameRecord, RunResult
+from .tracker import Tracker
+
+__all__ = ["PassState", "run_trackers", "run_sequence", "results_from_state"]
+
+
+@dataclass(frozen=True, eq=False)
+class PassState:
+    """Where a pass over a sequence stands after a finished frame: what ``--resume`` restores.
+
+    Attributes
+    ----------
+    next_frame : int   the first frame still to do (frames 0 .. next_frame-1 are done)
+    prev_feat : FrameFeatures   frame next_frame-1's features (matched against the next frame)
+    trackers : list of dict   :meth:`Tracker.state` of each tracker, in config order
+    front_ms : float   shared front-end time so far, ms
+    wall_s : float   wall time of the pass so far, s
+    """
+
+    next_frame: int
+    prev_feat: FrameFeatures
+    trackers: list
+    front_ms: float
+    wall_s: float
+
+
+_OFFSET_KEYS = ("estimate_disparity_offset", "disparity_offset_px", "disparity_offset_step_px",
+                "disparity_offset_prior_sigma_px", "disparity_offset_max_px",
+                "disparity_offset_min_disparity_px", "disparity_offset_max_depth_baselines",
+                "disparity_offset_max_chi2_dof")
+
+
+def _same_offset_settings(a: RunConfig, b: RunConfig) -> bool:
+    return all(getattr(a, k) == getattr(b, k) for k in _OFFSET_KEYS)
+
+
+def run_trackers(seq, configs: list[RunConfig],
+                 on_frame: Callable[[int, FrameRecord], None] | None = None,
+                 resume: PassState | None = None,
+                 on_boundary: Callable[[int, Callable[[], PassState]], None] | None = None,
+                 on_estimate: Callable | None = None,
+                 shared_offset: bool = False) -> list[RunResult]:
+    """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
+
+    Each frame is loaded, its features extracted and matched to frame k-1 once (with the
+    matcher of ``configs[0]``; all configs must have the same ``matcher``), then every tracker
+    (:class:`Tracker`) estimates its own motion from the same raw quad matches. A tracker's
+    records equal those of ``run_sequence`` with its config alone, but for one thing: a matcher
+    that starts its temporal tracks from a prediction (KLT, ``predict_tracks``) takes it from the
+    first tracker's motion, so the others' records can differ slightly from their runs alone.
+
+    Parameters
+    ----------
+    seq : Sequence   (or any object with ``calib``, ``timestamps`` (N,), ``__len__`` and
+        ``load(i) -> (left, right)`` uint8 (H, W))
+    configs : list of RunConfig
+    on_frame : callable(tracker index, FrameRecord), optional   called as each record is done
+    resume : PassState, optional   continue after ``resume.next_frame - 1`` (a checkpoint of the
+        same configs over the same sequence): the results equal those of an uninterrupted pass
+    on_boundary : callable(k, state), optional   called after every tracker finished frame k,
+        with a function returning the :class:`PassState` to continue from (for checkpoints);
+        an exception it raises (an interrupt) ends the pass there
+    on_estimate : callable(tracker index, k, estimate, hypotheses, landmarks, prior), optional
+        read-only hook on every accepted estimate (:class:`Tracker`); results do not change
+    shared_offset : bool   the first tracker's disparity-offset estimate (from its inliers) is
+        the offset of every tracker whose offset settings equal its own; with it all of them
+        triangulate the same landmarks and the hypothesis-based ones draw the same hypotheses,
+        computed once per frame (the paper's comparison). Without it each tracker estimates
+        its own offset, and landmarks and hypotheses are still computed once wherever the
+        offsets agree (always, when the offset is fixed).
+
+    Returns
+    -------
+    list of RunResult, one per config. With one config ``wall_s`` is the pass's wall time; with
+    several it is the shared front end's time plus the tracker's own (what a run of that tracker
+    alone would have taken, without the other trackers).
+    """
+    if not configs:
+        raise ValueError("run_trackers needs at least one config")
+    mc = configs[0].matcher
+    if any(c.matcher != mc for c in configs[1:]):
+        raise ValueError("trackers sharing a front end need the same matcher config")
+    calib = seq.calib
+    n = len(seq)
+    trackers = [Tracker(c, calib, n, None if on_estimate is None else
+                        (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
+    follows = [shared_offset and i > 0 and _same_offset_settings(c, configs[0])
+               for i, c in enumerate(configs)]
+    prefetch = configs[0].prefetch
+    prev_feat: FrameFeatures | None = None
+    front_ms = 0.0
+    start, wall0 = 0, 0.0
+    if resume is not None:
+        if len(resume.trackers) != len(trackers):
+            raise ValueError(f"checkpoint of {len(resume.trackers)} trackers, {len(trackers)} given")
+        for tr, st in zip(trackers, resume.trackers):
+            tr.restore(st)
+        start, prev_feat = resume.next_frame, resume.prev_feat
+        front_ms, wall0 = resume.front_ms, resume.wall_s
+
+    def front(i: int):
+        """Load and extract frame i: (features, load ms, extract ms)."""
+        return load_and_extract(seq, i, mc)
+
+    # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
+    # releases the GIL); results are identical to the sequential order
+    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n - start > 1 else None
+    nxt = pool.submit(front, start) if pool is not None and start < n else None
+    run_t0 = time.perf_counter()
+    tk = run_t0
+
+    def boundary(k: int, feat: FrameFeatures) -> None:
+        if on_boundary is not None:
+            on_boundary(k, lambda: PassState(k + 1, feat, [tr.state() for tr in trackers],
+                                             front_ms, wall0 + time.perf_counter() - run_t0))
+
+    try:
+        for k in range(start, n):  # a loop over frames
+            t: dict[str, float] = {}
+            if pool is not None:
+                feat, t["load"], t["extract"] = nxt.result()
+                if k + 1 < n:
+                    nxt = pool.submit(front, k + 1)
+            else:
+                feat, t["load"], t["extract"] = front(k)
+            counts = frame_counts(feat)
+            ts = float(seq.timestamps[k])
+            if k == 0:
+                now = time.perf_counter()
+                t["total"] = (now - tk) * 1e3
+                front_ms += t["total"]
+                tk = now
+                for i, tr in enumerate(trackers):
+                    rec = tr.first(ts, counts, dict(t))
+                    if on_frame is not None:
+                        on_frame(i, rec)
+                prev_feat = feat
+                boundary(k, feat)
+                continue
+            t2 = time.perf_counter()
+            # the matcher's prediction is the first tracker's (predict_tracks)
+            raw_matches, n_off_row = match_pair(prev_feat, feat, mc,
+                                                trackers[0].matcher_prediction())
+            if n_off_row is not None:
+                counts["n_epipolar_rejected"] = n_off_row
+            now = time.perf_counter()
+            t["match"] = (now - t2) * 1e3
+            t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
+            front_ms += t["front"]
+            cache: dict = {}                     # landmarks and hypotheses of this frame
+            lead = trackers[0]                   # its offset as it stands before frame k
+            lead_offset = lead.offset_in_use() if any(follows) else None
+            for i, tr in enumerate(trackers):
+                rec = tr.step(k, ts, raw_matches, counts, dict(t), shared=cache,
+                              offset=lead_offset if follows[i] else None)
+                if on_frame is not None:
+                    on_frame(i, rec)
+            tk = time.perf_counter()
+            prev_feat = carry_forward(feat, raw_matches, mc)   # feat, or tracks going on
+            boundary(k, prev_feat)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+
+
+def _results(trackers: list, timestamps, wall_s: float, front_ms: float) -> list[RunResult]:
+    """Each tracker's RunResult; with one tracker ``wall_s`` is its wall time, with several the
+    shared front end's time plus its own (what a run of that tracker alone would have taken)."""
+    if len(trackers) == 1:
+        return [trackers[0].result(timestamps, wall_s)]
+    return [tr.result(timestamps, (front_ms + tr.own_ms) * 1e-3) for tr in trackers]
+
+
+def run_sequence(seq, config: RunConfig = RunConfig(),
+                 on_frame: Callable[[FrameRecord], None] | None = None) -> RunResult:
+    """Estimate the trajectory of a stereo sequence (module docstring): :func:`run_trackers`
+    with one tracker.
+
+    Parameters
+    ----------
+    seq : emse3_cli.io.sequences.Sequence   (or any object with ``calib``, ``timestamps`` (N,),
+        ``__len__`` and ``load(i) -> (left, right)`` uint8 (H, W))
+    config : RunConfig
+    on_frame : callable, optional   called with each :class:`FrameRecord` as soon as it is done
+        (for writing results as they go and for progress)
+
+    Returns
+    -------
+    RunResult   one record per frame; poses and covariances finite everywhere.
+
+    Raises
+    ------
+    UserError   from loading (a missing or unreadable image) or the matcher (size mismatch).
+    """
+    cb = None if on_frame is None else (lambda i, rec: on_frame(rec))
+    return run_trackers(seq, [config], cb)[0]
+
+
+def results_from_state(seq, configs: list[RunConfig], state: PassState) -> list[RunResult]:
+    """The (partial) results a checkpointed pass holds: frames 0 .. next_frame-1 of each tracker."""
+    trackers = []
+    for cfg, st in zip(configs, state.trackers):
+        trackers.append(Tracker(cfg, seq.calib, len(seq)))
+        trackers[-1].restore(st)
+    return _results(trackers, seq.timestamps, state.wall_s, state.front_ms)
