@@ -156,7 +156,7 @@ class So3Capture:
         if est.method == "em" and len(est.weights) == len(hyps):
             em, source = est, "own"
         else:
-            from .select import select_em
+            from .select.selectors import select_em
             em, source = select_em(hyps, lms, config=self.select_config, prior=prior,
                                    rng=np.random.default_rng(k)), "rerun"
         cov = convert_cov(em.cov, em.motion.quat_wxyz, em.cov_convention, "half_angle_right")
