@@ -1,6 +1,8 @@
-"""The selectors: hypotheses + landmarks -> one motion estimate with a covariance.
+"""The hypothesis selectors: hypotheses + landmarks -> one motion estimate with a covariance.
 
-Every selector has the signature ``(hyps, lms, *, config, prior, rng) -> MotionEstimate``:
+The kernels of the registry entries of the same names (:mod:`.registry`, which hands them the
+hypotheses and landmarks of an :class:`~.registry.Evidence`); each has the signature
+``(hyps, lms, *, config, prior, rng) -> MotionEstimate``:
 
 - ``em``: EM-SE(3) exactly as the paper (section 3): the robust mean of the hypotheses; its
   covariance is Σ_m, the spread of the inlier hypotheses (``half_angle_right``), which is what
