@@ -266,9 +266,6 @@ def render_loop(out: str | Path, frames: int | None = None, *, preset: str = "de
     -------
     Path   ``out``
     """
-    from rich.console import Console
-    from .commands.render import execute_render, resolve_render_config
+    from .jobs.render import execute_render, resolve_render_config
     cfg = resolve_render_config(preset, None, frames, None, None)
-    execute_render(cfg, Path(out), Console(stderr=True, quiet=True), workers=workers,
-                   reuse=True, overwrite=overwrite)
-    return Path(out)
+    return execute_render(cfg, Path(out), workers=workers, reuse=True, overwrite=overwrite).out

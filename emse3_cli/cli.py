@@ -14,60 +14,14 @@ One handler (:class:`Emse3Group`) turns every user mistake into one line on stde
 """
 from __future__ import annotations
 
-import errno
 import sys
 import traceback
 
 import click
 
 from . import __version__
-from .errors import Interrupted, UserError, shown
-
-#: errno -> (exit code, what to do) for OSError; others: exit 2, check the path.
-_OS_HINTS = {
-    errno.ENOSPC: (1, "free some space or write the results to another disk"),
-    errno.EDQUOT: (1, "free some space or write the results to another disk"),
-    errno.EIO: (1, "check the disk, then run again"),
-    errno.EFBIG: (1, "write the results to another file system"),
-    errno.EACCES: (2, "check its permissions or use another path"),
-    errno.EPERM: (2, "check its permissions or use another path"),
-    errno.EROFS: (2, "the file system is read-only; write to another folder"),
-    errno.ENOENT: (2, "check the path"),
-    errno.ENOTDIR: (2, "a part of the path is a file, not a folder; check the path"),
-    errno.EISDIR: (2, "it is a folder; pass a file"),
-    errno.ENAMETOOLONG: (2, "use a shorter path"),
-}
-
-
-def _shown(text) -> str:
-    """One printable line: surrogate-escaped bytes as \\xNN, newlines as spaces."""
-    return " ".join(shown(text).split("\n")).strip()
-
-
-def describe_error(e: BaseException) -> tuple[str, int] | None:
-    """(one-line message without the ``emse3: error:`` prefix, exit code) for an exception a
-    user can act on; None for an unexpected one (a bug)."""
-    import yaml
-    if isinstance(e, UserError):
-        return _shown(e), e.exit_code
-    if isinstance(e, click.ClickException):        # a command's own one-line error
-        return _shown(e.format_message()), 2
-    if isinstance(e, OSError):
-        code, hint = _OS_HINTS.get(e.errno, (2, "check the path and try again"))
-        what = e.strerror or type(e).__name__
-        where = e.filename if e.filename is not None else "emse3"
-        if e.filename2 is not None:
-            where = f"{e.filename} -> {e.filename2}"
-        return _shown(f"{where}: {what.lower() if what[:1].isupper() else what} ({hint})"), code
-    if isinstance(e, UnicodeDecodeError):
-        return _shown(f"an input file is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset "
-                      f"{e.start}; pass a text file)"), 2
-    if isinstance(e, yaml.YAMLError):
-        mark = getattr(e, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark is not None else ""
-        return _shown(f"a YAML input does not parse{at} ({getattr(e, 'problem', None) or e}; "
-                      "fix its syntax)"), 2
-    return None
+from .errors import Interrupted
+from .jobs.failures import describe_error, one_line
 
 
 class Emse3Group(click.Group):
@@ -81,7 +35,7 @@ class Emse3Group(click.Group):
         except (click.exceptions.Exit, click.Abort, click.UsageError):
             raise
         except Interrupted as e:        # SIGINT / SIGTERM: the partial result is saved
-            click.echo(f"emse3: interrupted: {_shown(e)}", err=True)
+            click.echo(f"emse3: interrupted: {one_line(e)}", err=True)
             sys.stderr.flush()
             ctx.exit(e.exit_code)
         except KeyboardInterrupt:       # Ctrl-C in a command without checkpoints
@@ -93,11 +47,12 @@ class Emse3Group(click.Group):
             debug = bool(ctx.params.get("debug"))
             if debug:
                 click.echo("".join(traceback.format_exception(e)).rstrip(), err=True)
-            known = describe_error(e)
+            known = ((one_line(e.format_message()), 2) if isinstance(e, click.ClickException)
+                     else describe_error(e))      # a command's own one-line error: exit 2
             if known is not None:
                 msg, code = known
             else:
-                msg = _shown(f"{type(e).__name__}: {e}")
+                msg = one_line(f"{type(e).__name__}: {e}")
                 msg = (f"{msg[:300]}: this is a bug in emse3 {__version__}, please report it"
                        + ("" if debug else " (rerun with --debug for the traceback)"))
                 code = 1

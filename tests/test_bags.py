@@ -402,7 +402,7 @@ def test_an_interrupted_bag_run_resumes_to_the_same_poses(bagdir, folder, infos,
 
 
 def test_resume_refuses_a_bag_that_changed(bagdir, folder, infos, tmp_path):
-    from emse3_cli.commands.run import launch_record, reopen_sequence
+    from emse3_cli.jobs.resume import launch_record, reopen_sequence
     from emse3_cli.errors import UserError
     from emse3_cli.run_config import RunConfig
     bag = tmp_path / "b.bag"

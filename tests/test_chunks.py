@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from conftest import truncated_copy
-from emse3_cli.chunks import chunk_ranges
+from emse3_cli.jobs.chunked import chunk_ranges
 from emse3_cli.cli import main
 from emse3_cli.io.trajectory import read_kitti
 from emse3_cli.trajectory import chain_covariances

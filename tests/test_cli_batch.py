@@ -211,7 +211,7 @@ def test_bad_manifest_is_one_line(doc, what, dataset, tmp_path):
 
 
 def test_discover_finds_every_shared_sequence(shared_data):
-    from emse3_cli.batch import discover
+    from emse3_cli.jobs.manifest import discover
     items = discover(shared_data)
     assert [it.name for it in items] == ["V1_01_easy_first95", "06",
                                          "2011_09_26_drive_0001_sync"]
@@ -259,7 +259,7 @@ def test_average_weights_t_err_by_segments():
 
 
 def test_the_example_manifest_names_the_shared_clips(shared_data):
-    from emse3_cli.batch import item_config, read_manifest
+    from emse3_cli.jobs.manifest import item_config, read_manifest
     items = read_manifest(Path(__file__).resolve().parents[1] / "configs" / "batch_example.yaml")
     assert [it.name for it in items] == ["kitti_06", "kitti_raw_0001", "euroc_v1_01"]
     for it in items:

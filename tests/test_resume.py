@@ -117,14 +117,14 @@ def test_sigint_stops_at_a_frame_boundary_and_resume_gives_the_same_poses(
 
 def test_a_signal_during_the_final_writes_finishes_them_first(clip, reference, tmp_path,
                                                               monkeypatch):
-    from emse3_cli.commands import run as run_mod
-    real = run_mod._finish_run
+    from emse3_cli.jobs import run as run_mod
+    real = run_mod.finish_run
 
     def finish_with_a_signal(*a, **kw):
         os.kill(os.getpid(), signal.SIGTERM)
         return real(*a, **kw)
 
-    monkeypatch.setattr(run_mod, "_finish_run", finish_with_a_signal)
+    monkeypatch.setattr(run_mod, "finish_run", finish_with_a_signal)
     out = tmp_path / "run"
     res = invoke("run", clip, "--out", out)
     assert res.exit_code == 143, res.output

@@ -1,5 +1,7 @@
 """One long sequence over many workers: ``emse3 run --chunks K`` (and ``emse3 batch --chunks K``).
 
+The job is :func:`execute_chunked_run`; the pieces below it are pure apart from the Dask tasks.
+
 Frame-to-frame odometry is sequential only through the tracker's state: the constant-velocity
 prior and the disparity-offset estimate (and the previous frame's features, which the chunk
 extracts again). So the frames are split into K ranges that share one frame with the next
@@ -20,7 +22,8 @@ covariances equal chaining every motion covariance from frame 0 (tested). Chunk 
 the first ``b_1 + 1`` frames of the sequential run (same seed, same state): its poses are the
 sequential run's, byte for byte; every later frame differs only through the seams.
 
-Pure apart from the Dask task (no click, no printing).
+No click, no printing: what the job tells goes through a
+:class:`~emse3_cli.jobs.progress.Reporter`.
 """
 from __future__ import annotations
 
@@ -30,10 +33,12 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import UserError
+from .. import __version__
+from ..errors import UserError, shown
+from .progress import SILENT, ProgressSpec, Reporter
 
-__all__ = ["chunk_ranges", "sub_sequence", "stitch", "run_chunk", "run_chunked",
-           "chunks_record"]
+__all__ = ["execute_chunked_run", "chunk_ranges", "sub_sequence", "stitch", "run_chunk",
+           "run_chunked", "chunks_record"]
 
 
 def chunk_ranges(n: int, k: int) -> list[tuple[int, int]]:
@@ -60,7 +65,7 @@ def sub_sequence(seq, first: int, last: int):
     if seq.gt_poses is not None:
         g = np.asarray(seq.gt_poses)
         gt = np.linalg.inv(g[first]) @ g[first:last + 1]
-    from .io.frames import FrameRange, ImageFiles
+    from ..io.frames import FrameRange, ImageFiles
     frames = (ImageFiles(seq.left[first:last + 1], seq.right[first:last + 1])
               if isinstance(seq.frames, ImageFiles) else FrameRange(seq.frames, first, last + 1))
     return replace(seq, frames=frames, timestamps=np.asarray(seq.timestamps)[first:last + 1],
@@ -76,9 +81,9 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
     -------
     RunResult   of the slice: poses ``T_first_k``, its own chained covariances, wall time.
     """
-    from .allocator import configure_worker_process
-    from .io.sequences import open_sequence
-    from .pipeline import run_sequence
+    from ..allocator import configure_worker_process
+    from ..io.sequences import open_sequence
+    from ..pipeline import run_sequence
     configure_worker_process()       # one worker process per core already
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     return run_sequence(sub_sequence(seq, first, last), cfg)
@@ -99,8 +104,8 @@ def stitch(pieces: list, ranges: list[tuple[int, int]], timestamps, wall_s: floa
     RunResult   records re-indexed to the sequence, poses ``T_world_cam`` and covariances in
         the world (frame 0), motions and motion covariances as the chunks estimated them.
     """
-    from .pipeline import RunResult
-    from .trajectory import compose_cov
+    from ..pipeline import RunResult
+    from ..trajectory import compose_cov
     n = ranges[-1][1] + 1
     if len(pieces) != len(ranges) or ranges[0][0] != 0:
         raise ValueError("stitch: one piece per range, the first starting at frame 0")
@@ -171,3 +176,73 @@ def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n
         raise UserError("a chunk returned nothing (run again)")
     result = stitch(pieces, ranges, timestamps, time.perf_counter() - t0)
     return result, chunks_record(ranges, pieces)
+
+
+def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
+                        config_path: str | None = None, gt: str | None = None,
+                        out: str | None = None, selector: str | None = None, fast: bool = False,
+                        overwrite: bool = False, cfg=None, client=None,
+                        scheduler: str | None = None, workers: int | None = None,
+                        source: dict | None = None, reporter: Reporter = SILENT):
+    """``emse3 run --chunks K``: the sequence split into K overlapping frame ranges run as
+    parallel Dask tasks and chained (module docstring), written as the folder ``emse3 run``
+    writes (report.json adds ``chunks``: ranges, seams, each chunk's wall time).
+
+    The other arguments are :func:`emse3_cli.jobs.run.execute_run`'s. ``client``: a Dask
+    client to use (``batch`` passes its worker's); else one is made for ``scheduler`` or a
+    LocalCluster of ``workers`` (default: K, at most the cores). ``source``: the bag or video
+    options (the chunks reopen the input with them on the workers). Not resumable: an
+    interrupted chunked run is run again with ``--overwrite``.
+
+    Returns
+    -------
+    RunOutcome   the folder, written when it is returned, and its report
+    """
+    from contextlib import nullcontext
+    from pathlib import Path
+
+    from ..config import to_dict
+    from ..io.output import prepare_output_dir
+    from ..io.results import ResultWriter
+    from ..io.sequences import open_sequence
+    from ..run_config import effective_config_path, load_run_config
+    from ..cluster import dask_client, n_local_workers
+    from .resume import absolute
+    from .run import (RunOutcome, finish_run, report_bridged_share, report_rectification,
+                      report_sequence_notes, sequence_inputs)
+    if cfg is None:
+        cfg = load_run_config(config_path, selector, fast)
+    seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
+    if len(seq) < 2:
+        raise UserError(f"{shown(sequence)}: {len(seq)} frame; --chunks needs at least 2")
+    outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
+    inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
+    od = prepare_output_dir(outdir, "run", inputs, overwrite, writes=ResultWriter.FILES)
+    k = len(chunk_ranges(len(seq), chunks))
+    reporter.line(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} "
+                  f"frames) -> {shown(outdir)} in {k} chunks")
+    report_sequence_notes(seq, reporter)
+    meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
+                         "frames": len(seq)}}
+    writer = ResultWriter(od, to_dict(cfg), meta=meta)
+    paths = [absolute(p) for p in (sequence, calib, gt)]
+    try:
+        ctx = (nullcontext(client) if client is not None else
+               dask_client(scheduler, None if scheduler else
+                           n_local_workers(workers, min(k, n_local_workers(0)))))
+        with ctx as cl, reporter.progress(ProgressSpec("run", "chunks"), k) as task:
+            result, chunks_rec = run_chunked(cl, paths[0], paths[1], paths[2], cfg,
+                                             len(seq), k, seq.timestamps,
+                                             on_chunk=lambda d: task.update(completed=d),
+                                             source=dict(seq.source_options))
+        for rec in result.frames:
+            writer.frame(rec)
+        rep = finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+        report_bridged_share(cfg, rep, reporter)
+        report_rectification(rep, seq, reporter)
+    except BaseException as e:
+        writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        writer.close()
+    return RunOutcome(od.path, rep)

@@ -1,36 +1,23 @@
-"""``emse3 batch``: many sequences, each an ``emse3 run`` folder, on a Dask cluster.
+"""What a batch is made of (``emse3 batch``, :mod:`emse3_cli.jobs.batch`): its sequences.
 
-What a batch is made of:
-
-- :class:`BatchItem`: one sequence to run (its folder, calibration, ground truth, config and
-  config overrides), found by :func:`discover` in a dataset root or read from a manifest
-  (:func:`read_manifest`, schema in ``configs/batch_example.yaml`` and the README).
-- :func:`run_item`: the task a Dask worker runs for one item. It writes ``DIR/<name>/`` through
-  the very code path of ``emse3 run`` (:func:`emse3_cli.commands.run.execute_run`), so the
-  folder, and its poses byte for byte, equal a plain ``emse3 run`` of that sequence with the
-  same config. A finished folder (``report.json`` complete, same config hash, every frame) is
-  not run again. A failure is returned as the row's one-line error, never raised: the other
-  sequences go on.
-- :mod:`emse3_cli.leaderboard` turns the returned rows into the table.
+:class:`BatchItem` is one sequence to run (its folder, calibration, ground truth, config and
+config overrides), found by :func:`discover` in a dataset root or read from a manifest
+(:func:`read_manifest`, schema in ``configs/batch_example.yaml`` and the README);
+:func:`item_config` is its resolved run config.
 
 No click, no printing here; errors a user can fix are :class:`~emse3_cli.errors.UserError`.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import UserError, shown
+from ..errors import UserError, shown
 
-__all__ = ["BatchItem", "discover", "read_manifest", "item_config", "run_item",
-           "finished_report", "PROGRESS_TOPIC", "MANIFEST_KEYS", "ITEM_KEYS"]
+__all__ = ["BatchItem", "discover", "read_manifest", "item_config", "MANIFEST_KEYS",
+           "ITEM_KEYS"]
 
-#: Dask event topic of per-frame progress (``Worker.log_event``); the client subscribes to it.
-PROGRESS_TOPIC = "emse3-batch-progress"
-#: Least time between two progress events of one running sequence, s.
-PROGRESS_INTERVAL_S = 0.5
 #: How deep :func:`discover` looks below a dataset root for sequence folders.
 MAX_DEPTH = 4
 #: keys of a manifest's top level, of ``defaults`` and of a sequence entry
@@ -75,7 +62,7 @@ class BatchItem:
 # finding the sequences
 # ------------------------------------------------------------------------------------------
 def _is_sequence(p: Path) -> bool:
-    from .io.sequences import LAYOUTS
+    from ..io.sequences import LAYOUTS
     try:
         return any(detect(p) for detect, _ in LAYOUTS.values())
     except OSError:
@@ -192,7 +179,7 @@ def read_manifest(path: str | Path, config: str | None = None, fast: bool = Fals
     ``config``, ``fast`` and ``selector`` (the command line's) are the defaults under the
     manifest's own.
     """
-    from .config import merge_mapping, read_yaml_mapping
+    from ..config import merge_mapping, read_yaml_mapping
     p = Path(path).expanduser()
     data = read_yaml_mapping(p)
     where = shown(p)
@@ -234,144 +221,13 @@ def read_manifest(path: str | Path, config: str | None = None, fast: bool = Fals
     return _check_names(items, where)
 
 
-# ------------------------------------------------------------------------------------------
-# one sequence, on a worker
-# ------------------------------------------------------------------------------------------
 def item_config(item: BatchItem):
     """The resolved RunConfig of an item: its config YAML (or the defaults), ``fast``,
     ``selector``, then the overrides (validated as a config file's keys)."""
-    from .commands.run import load_run_config
-    from .config import from_dict, merge_mapping, to_dict
-    from .run_config import RunConfig
+    from ..config import from_dict, merge_mapping, to_dict
+    from ..run_config import RunConfig, load_run_config
     cfg = load_run_config(item.config, item.selector, item.fast)
     if item.overrides:
         cfg = from_dict(RunConfig, merge_mapping(to_dict(cfg), item.overrides),
                         where=f"{item.where}.overrides")
     return cfg
-
-
-def finished_report(run_dir: str | Path, cfg, frames: int) -> dict | None:
-    """The report of a finished run folder of this config (status complete, the config's hash,
-    ``frames`` frames), else None: what ``batch --resume`` does not run again."""
-    import json
-
-    from .config import to_dict
-    from .io.output import read_manifest as read_out_manifest
-    from .io.results import config_hash
-    d = Path(run_dir)
-    m = read_out_manifest(d)
-    if m is None or m.get("command") != "run":
-        return None
-    try:
-        rep = json.loads((d / "report.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if not (isinstance(rep, dict) and rep.get("status") == "complete"
-            and rep.get("config_sha256") == config_hash(to_dict(cfg))
-            and rep.get("frames") == frames and rep.get("frames_written") == frames
-            and (d / "poses.txt").is_file()):
-        return None
-    rep["out"] = str(d)
-    return rep
-
-
-def _progress_sender(name: str, total: int):
-    """on_progress for execute_run: a Dask event (name, frames done, total) at most every
-    PROGRESS_INTERVAL_S, and always for the last frame; nothing outside a Dask worker."""
-    try:
-        from distributed import get_worker
-        worker = get_worker()
-    except (ImportError, ValueError):
-        return None
-    last = [0.0]
-
-    def send(done: int) -> None:
-        now = time.monotonic()
-        if done < total and now - last[0] < PROGRESS_INTERVAL_S:
-            return
-        last[0] = now
-        try:
-            worker.log_event(PROGRESS_TOPIC, {"name": name, "frames": done, "total": total})
-        except Exception:     # progress is cosmetic: never fail a run over it
-            pass
-    return send
-
-
-def _segments(seq, poses) -> dict | None:
-    """The devkit's per-segment errors of a run (lists, JSON-able) with each segment's speed,
-    or None without ground truth."""
-    import numpy as np
-
-    from .evaluation import kitti_segment_errors, segment_speeds
-    if seq.gt_poses is None:
-        return None
-    seg = kitti_segment_errors(seq.gt_poses, poses)
-    dt = float(np.median(np.diff(seq.timestamps))) if len(seq) > 1 else 0.1
-    seg["speed_mps"] = segment_speeds(seg, dt)
-    return {k: np.asarray(v).tolist() for k, v in seg.items()}
-
-
-def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
-             chunks: int = 1) -> dict:
-    """Run one item into ``run_dir`` (a Dask task; also callable in-process).
-
-    ``chunks`` > 1: the sequence is run in that many chunks (:mod:`emse3_cli.chunks`) submitted
-    from this task to the same cluster (``distributed.worker_client``).
-
-    Returns
-    -------
-    dict   ``name``; ``status``: ``complete`` (run now), ``skipped`` (an earlier complete
-        folder of the same config was kept) or ``failed``; ``error`` (one line, failed only);
-        ``report`` (report.json's content, None when failed); ``segments`` (the devkit's
-        per-segment errors and speeds, None without ground truth); ``wall_s`` of the task.
-    """
-    import io
-
-    from rich.console import Console
-
-    from .allocator import configure_worker_process
-    configure_worker_process()   # one task per worker process and a worker per core
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
-                           "segments": None, "wall_s": 0.0}
-    try:
-        from .commands.run import execute_run
-        from .io.sequences import open_sequence
-        from .io.trajectory import read_kitti
-        cfg = item_config(item)
-        seq = open_sequence(item.path, calib_path=item.calib, gt_path=item.gt)
-        rep = finished_report(run_dir, cfg, len(seq))
-        if rep is not None:
-            row["status"] = "skipped"
-        else:
-            quiet = Console(file=io.StringIO(), quiet=True)
-            if chunks > 1 and len(seq) > 2:   # the chunks as tasks of this worker's cluster
-                from distributed import worker_client
-
-                from .commands.run import execute_chunked_run
-                with worker_client() as client:
-                    rep = execute_chunked_run(item.path, item.calib, item.config, item.gt,
-                                              run_dir, None, item.fast, quiet, overwrite=True,
-                                              chunks=chunks, cfg=cfg, client=client)
-            else:
-                rep = execute_run(item.path, item.calib, item.config, item.gt, run_dir,
-                                  None, item.fast, quiet, overwrite=True, cfg=cfg,
-                                  on_progress=_progress_sender(item.name, len(seq)))
-            row["status"] = "complete"
-        row["report"] = rep
-        row["segments"] = _segments(seq, read_kitti(Path(run_dir) / "poses.txt"))
-        if rep.get("bridged_share_exceeded") and not allow_bridged:
-            row["status"] = "failed"
-            row["error"] = (f"{shown(run_dir)}: {rep['bridged_frames']} of {rep['frames'] - 1} "
-                            f"frames ({100 * rep['bridged_share']:.0f} %) were bridged, more than "
-                            f"max_bridged_share {rep['max_bridged_share']:g} (check the images "
-                            "and the calibration; --allow-bridged accepts the result)")
-    except Exception as e:   # every failure becomes the row's one line; the batch goes on
-        from .cli import describe_error
-        known = describe_error(e)
-        row["status"] = "failed"
-        row["error"] = known[0] if known is not None else (
-            f"{type(e).__name__}: {shown(str(e))[:300]}: this is a bug in emse3, please report it")
-    row["wall_s"] = time.perf_counter() - t0
-    return row
-

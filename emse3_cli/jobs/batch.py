@@ -1,0 +1,386 @@
+"""The batch job (``emse3 batch``): many sequences, each an ``emse3 run`` folder, on a Dask
+cluster, and the leaderboard.
+
+- :func:`run_item`: the task a Dask worker runs for one item
+  (:class:`~emse3_cli.jobs.manifest.BatchItem`). It writes ``DIR/<name>/`` through the very
+  code path of ``emse3 run`` (:func:`emse3_cli.jobs.run.execute_run`), so the folder, and its
+  poses byte for byte, equal a plain ``emse3 run`` of that sequence with the same config. A
+  finished folder (``report.json`` complete, same config hash, every frame) is not run again.
+  A failure is returned as the row's one-line error, never raised: the other sequences go on.
+- :func:`execute_batch`: every item on the cluster, then :mod:`emse3_cli.leaderboard` turns
+  the returned rows into the table, written with the devkit's plots into the folder:
+  ``<name>/`` per sequence, ``leaderboard.csv`` / ``.md``, ``errors_vs_length.png`` /
+  ``errors_vs_speed.png``, ``batch.json`` (how it was started, status, each sequence's
+  outcome), ``README.md``.
+
+No click, no printing here; errors a user can fix are :class:`~emse3_cli.errors.UserError`.
+"""
+from __future__ import annotations
+
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..errors import RunFailed, UserError, shown
+from .failures import describe_error, write_status
+from .manifest import BatchItem, item_config
+from .progress import SILENT, ProgressSpec, Reporter
+
+__all__ = ["BatchOutcome", "execute_batch", "resume_batch", "batch_launch", "run_item",
+           "finished_report", "check_failed", "PROGRESS_TOPIC", "BATCH_FILES"]
+
+#: Dask event topic of per-frame progress (``Worker.log_event``); the client subscribes to it.
+PROGRESS_TOPIC = "emse3-batch-progress"
+#: Least time between two progress events of one running sequence, s.
+PROGRESS_INTERVAL_S = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class BatchOutcome:
+    """A batch folder the job has written (every run folder, the leaderboard, the devkit's
+    plots, batch.json complete): nothing is left to write.
+
+    Attributes
+    ----------
+    out : Path   the folder
+    rows : tuple of LeaderRow   one per sequence, in the batch's order
+    average : LeaderRow   the devkit-weighted average
+    wall_s : float   the batch's wall time, s
+    frames_done : int   frames run now (kept and failed sequences not counted)
+    counts : dict   status (complete, skipped, failed) -> number of sequences
+    """
+
+    out: Path
+    rows: tuple
+    average: Any
+    wall_s: float
+    frames_done: int
+    counts: dict
+
+
+# ------------------------------------------------------------------------------------------
+# one sequence, on a worker
+# ------------------------------------------------------------------------------------------
+def finished_report(run_dir: str | Path, cfg, frames: int) -> dict | None:
+    """The report of a finished run folder of this config (status complete, the config's hash,
+    ``frames`` frames), else None: what ``batch --resume`` does not run again."""
+    import json
+
+    from ..config import to_dict
+    from ..io.output import read_manifest as read_out_manifest
+    from ..io.results import config_hash
+    d = Path(run_dir)
+    m = read_out_manifest(d)
+    if m is None or m.get("command") != "run":
+        return None
+    try:
+        rep = json.loads((d / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not (isinstance(rep, dict) and rep.get("status") == "complete"
+            and rep.get("config_sha256") == config_hash(to_dict(cfg))
+            and rep.get("frames") == frames and rep.get("frames_written") == frames
+            and (d / "poses.txt").is_file()):
+        return None
+    rep["out"] = str(d)
+    return rep
+
+
+def _progress_sender(name: str, total: int):
+    """on_progress for execute_run: a Dask event (name, frames done, total) at most every
+    PROGRESS_INTERVAL_S, and always for the last frame; nothing outside a Dask worker."""
+    try:
+        from distributed import get_worker
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return None
+    last = [0.0]
+
+    def send(done: int) -> None:
+        now = time.monotonic()
+        if done < total and now - last[0] < PROGRESS_INTERVAL_S:
+            return
+        last[0] = now
+        try:
+            worker.log_event(PROGRESS_TOPIC, {"name": name, "frames": done, "total": total})
+        except Exception:     # progress is cosmetic: never fail a run over it
+            pass
+    return send
+
+
+def _segments(seq, poses) -> dict | None:
+    """The devkit's per-segment errors of a run (lists, JSON-able) with each segment's speed,
+    or None without ground truth."""
+    import numpy as np
+
+    from ..evaluation import kitti_segment_errors, segment_speeds
+    if seq.gt_poses is None:
+        return None
+    seg = kitti_segment_errors(seq.gt_poses, poses)
+    dt = float(np.median(np.diff(seq.timestamps))) if len(seq) > 1 else 0.1
+    seg["speed_mps"] = segment_speeds(seg, dt)
+    return {k: np.asarray(v).tolist() for k, v in seg.items()}
+
+
+def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
+             chunks: int = 1) -> dict:
+    """Run one item into ``run_dir`` (a Dask task; also callable in-process).
+
+    ``chunks`` > 1: the sequence is run in that many chunks (:mod:`emse3_cli.jobs.chunked`) submitted
+    from this task to the same cluster (``distributed.worker_client``).
+
+    Returns
+    -------
+    dict   ``name``; ``status``: ``complete`` (run now), ``skipped`` (an earlier complete
+        folder of the same config was kept) or ``failed``; ``error`` (one line, failed only);
+        ``report`` (report.json's content, None when failed); ``segments`` (the devkit's
+        per-segment errors and speeds, None without ground truth); ``wall_s`` of the task.
+    """
+    from ..allocator import configure_worker_process
+    configure_worker_process()   # one task per worker process and a worker per core
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
+                           "segments": None, "wall_s": 0.0}
+    try:
+        from ..io.sequences import open_sequence
+        from .run import execute_run
+        from ..io.trajectory import read_kitti
+        cfg = item_config(item)
+        seq = open_sequence(item.path, calib_path=item.calib, gt_path=item.gt)
+        rep = finished_report(run_dir, cfg, len(seq))
+        if rep is not None:
+            row["status"] = "skipped"
+        else:
+            if chunks > 1 and len(seq) > 2:   # the chunks as tasks of this worker's cluster
+                from distributed import worker_client
+
+                from .chunked import execute_chunked_run
+                with worker_client() as client:
+                    rep = execute_chunked_run(item.path, calib=item.calib,
+                                              config_path=item.config, gt=item.gt, out=run_dir,
+                                              fast=item.fast, overwrite=True, chunks=chunks,
+                                              cfg=cfg, client=client).report
+            else:
+                rep = execute_run(item.path, calib=item.calib, config_path=item.config,
+                                  gt=item.gt, out=run_dir, fast=item.fast, overwrite=True,
+                                  cfg=cfg,
+                                  on_progress=_progress_sender(item.name, len(seq))).report
+            row["status"] = "complete"
+        row["report"] = rep
+        row["segments"] = _segments(seq, read_kitti(Path(run_dir) / "poses.txt"))
+        if rep.get("bridged_share_exceeded") and not allow_bridged:
+            row["status"] = "failed"
+            row["error"] = (f"{shown(run_dir)}: {rep['bridged_frames']} of {rep['frames'] - 1} "
+                            f"frames ({100 * rep['bridged_share']:.0f} %) were bridged, more than "
+                            f"max_bridged_share {rep['max_bridged_share']:g} (check the images "
+                            "and the calibration; --allow-bridged accepts the result)")
+    except Exception as e:   # every failure becomes the row's one line; the batch goes on
+        known = describe_error(e)
+        row["status"] = "failed"
+        row["error"] = known[0] if known is not None else (
+            f"{type(e).__name__}: {shown(str(e))[:300]}: this is a bug in emse3, please report it")
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+# ------------------------------------------------------------------------------------------
+# the batch, on the client
+# ------------------------------------------------------------------------------------------
+#: every file a batch folder may hold besides the sequence folders
+BATCH_FILES = ("batch.json", "leaderboard.csv", "leaderboard.md", "errors_vs_length.png",
+               "errors_vs_speed.png", "README.md")
+STATUS_NAME = "batch.json"
+
+README_TEXT = """# emse3 batch results
+
+- `<sequence>/`: one folder per sequence, exactly what `emse3 run` writes (its own README.md
+  lists the files); `emse3 run --config <sequence>/config_resolved.yaml` reproduces it.
+- `leaderboard.csv`: per sequence (rows in the batch's order) and `average`: status (complete,
+  skipped = kept from an earlier run of the same config, failed), frames, distance_m (ground
+  truth's path, else the estimate's, m), fps (frames per wall second of that run), end_point_m /
+  end_point_pct, rpe_trans_m / rpe_rot_deg (frame-to-frame RMSE), ate_m (RMSE, no alignment),
+  t_err_pct / r_err_deg_100m (KITTI devkit, 100..800 m segments), segments, wall_s,
+  gt_distance_m, error (a failed sequence's one line; the average's: what it pools). Empty:
+  undefined (no ground truth, path shorter than 100 m).
+- The average weighs as the KITTI devkit: t_err, r_err over all segments of all sequences; end
+  point % = summed end-point errors / summed ground-truth paths; RPE, ATE pooled RMSE.
+- `leaderboard.md`: the same table; `errors_vs_length.png`, `errors_vs_speed.png`: the devkit's
+  plots (mean translation and rotation error against segment length and against speed, every
+  segment of every sequence pooled; a point needs 3 segments).
+- `batch.json`: status (partial while running or after an interrupt, complete), how the batch
+  was started (`emse3 batch --resume DIR` reads it) and each sequence's status and error.
+- `.emse3.json`: the manifest of the files and folders emse3 wrote.
+"""
+
+
+def _write_status(od, launch: dict, status: str, rows: dict, items) -> None:
+    seqs = [{"name": it.name, "path": it.path,
+             "status": rows[it.name]["status"] if it.name in rows else "pending",
+             "error": rows.get(it.name, {}).get("error", "")} for it in items]
+    write_status(od, STATUS_NAME, {"command": "batch", "status": status,
+                                   "emse3_version": __version__, "launch": launch,
+                                   "sequences": seqs})
+
+
+def execute_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutcome:
+    """Run ``items`` on the cluster ``launch`` (:func:`batch_launch`) names into the prepared
+    folder ``od`` (:func:`emse3_cli.io.output.prepare_output_dir`, command "batch"); write
+    the leaderboard and plots.
+
+    Each sequence is one Dask task (:func:`run_item`); finished folders of the
+    same config are kept (``skipped``). Progress (done / running / failed sequences, frames per
+    wall second over the cluster) and each failed sequence's error through ``reporter``. SIGINT / SIGTERM stop the batch (the running
+    sequences' folders stay partial) with :class:`~emse3_cli.errors.Interrupted`.
+    """
+    import threading
+
+    import numpy as np
+
+    from ..cluster import dask_client
+    from ..errors import Interrupted
+    from ..interrupts import StopRequest, signal_name
+    from ..io.output import atomic_write_text
+    from ..leaderboard import average, csv_text, markdown_text, row_from_result
+    from ..plots_devkit import DEVKIT_FIGURES, devkit_figures
+    run_dirs = {it.name: od.subdir(it.name) for it in items}
+    od.claim(*BATCH_FILES)
+    atomic_write_text(od.file("README.md"), README_TEXT)
+    rows: dict[str, dict] = {}
+    _write_status(od, launch, "partial", rows, items)
+    live: dict[str, int] = {}          # name -> frames done (running sequences)
+    lock = threading.Lock()
+
+    def on_event(event) -> None:
+        msg = event[1] if isinstance(event, tuple) and len(event) == 2 else event
+        if isinstance(msg, dict) and msg.get("name") in run_dirs:
+            with lock:
+                if msg["name"] not in rows:
+                    live[msg["name"]] = int(msg.get("frames", 0))
+
+    for it in items:       # a bad config or override fails its sequence here, not on a worker
+        try:
+            item_config(it)
+        except UserError as e:
+            rows[it.name] = {"name": it.name, "status": "failed", "report": None,
+                             "segments": None, "error": describe_error(e)[0]}
+            reporter.error(f"{it.name}: {rows[it.name]['error']}")
+    todo = [it for it in items if it.name not in rows]
+    where = launch.get("scheduler") or f"a LocalCluster of {launch['workers']} workers"
+    reporter.line(f"emse3 {__version__} batch: {len(items)} sequences on {where} -> "
+                  f"{shown(od.path)}")
+    stop = StopRequest()
+    t0 = time.perf_counter()
+    frames_done = 0
+    try:
+        with stop, (dask_client(launch.get("scheduler"), launch.get("workers")) if todo
+                    else nullcontext()) as client:
+            futs = {}
+            if todo:
+                client.subscribe_topic(PROGRESS_TOPIC, on_event)
+                # absolute paths: a remote worker's working folder is not ours
+                futs = {client.submit(run_item, it, str(run_dirs[it.name].resolve()),
+                                      bool(launch.get("allow_bridged")),
+                                      int(launch.get("chunks") or 1), pure=False,
+                                      key=f"emse3-batch-{i}-{it.name}"): it.name
+                        for i, it in enumerate(items) if it in todo}
+            pending = set(futs)
+            spec = ProgressSpec("batch", fields=("sequences, {running} running, {failed} failed, "
+                                                 "{fps} frames/s",))
+            with reporter.progress(spec, len(items), running=0, failed=0, fps="-") as task:
+                while pending:
+                    time.sleep(0.25)
+                    done = {f for f in pending if f.done()}
+                    pending -= done
+                    for f in done:
+                        name = futs[f]
+                        try:
+                            row = f.result()
+                        except Exception as e:     # the worker died (killed, out of memory)
+                            row = {"name": name, "status": "failed", "report": None,
+                                   "segments": None, "error": f"{shown(run_dirs[name])}: the "
+                                   f"Dask task failed ({type(e).__name__}: {e}; run it alone "
+                                   "with emse3 run to see why)"}
+                        with lock:
+                            rows[name] = row
+                            live.pop(name, None)
+                        if row["status"] == "complete":
+                            frames_done += int(row["report"]["frames"])
+                        _write_status(od, launch, "partial", rows, items)
+                        if row["status"] == "failed":
+                            reporter.error(f"{name}: {row['error']}")
+                    if stop.requested:
+                        raise Interrupted(stop.signum)
+                    with lock:
+                        running = len(live)
+                        n_frames = frames_done + sum(live.values())
+                    fps = n_frames / max(time.perf_counter() - t0, 1e-9)
+                    task.update(completed=len(rows), running=running,
+                                failed=sum(r["status"] == "failed" for r in rows.values()),
+                                fps=f"{fps:.1f}" if n_frames else "-")
+    except Interrupted as e:
+        _write_status(od, launch, "partial", rows, items)
+        hint = f"emse3 batch --resume {shown(od.path)}"
+        raise Interrupted(e.signum, f"{signal_name(e.signum)}: {len(rows)} of {len(items)} "
+                          f"sequences finished in {shown(od.path)} (batch.json partial); resume "
+                          f"with: {hint}") from None
+    wall = time.perf_counter() - t0
+    lrows = [row_from_result(it.name, rows[it.name]["status"], rows[it.name]["report"],
+                             rows[it.name].get("error", "")) for it in items]
+    avg = average(lrows)
+    atomic_write_text(od.file("leaderboard.csv"), csv_text(lrows, avg))
+    title = f"emse3 batch: {shown(launch.get('source', ''))}"
+    atomic_write_text(od.file("leaderboard.md"), markdown_text(lrows, avg, title))
+    segs = [rows[it.name]["segments"] for it in items if rows[it.name].get("segments")]
+    cat = {k: np.concatenate([np.asarray(s[k], float) for s in segs]) if segs else np.zeros(0)
+           for k in ("length_m", "t_err", "r_err", "speed_mps")}
+    devkit_figures(cat["length_m"], cat["t_err"], cat["r_err"], cat["speed_mps"],
+                   {n: od.file(n) for n in DEVKIT_FIGURES}, title=Path(launch["source"]).name)
+    _write_status(od, launch, "complete", rows, items)
+    counts = {s: sum(r["status"] == s for r in rows.values())
+              for s in ("complete", "skipped", "failed")}
+    return BatchOutcome(od.path, tuple(lrows), avg, wall, frames_done, counts)
+
+
+def batch_launch(source: str, config: str | None, fast: bool, selector: str | None,
+                 workers: int | None, scheduler: str | None, allow_bridged: bool,
+                 chunks: int = 1) -> dict:
+    """How a batch is started (batch.json's ``launch``; ``--resume`` reads it): absolute paths,
+    the cluster (a scheduler's address, or the local workers), the run options."""
+    from ..cluster import n_local_workers
+    return {"source": str(Path(source).expanduser().resolve()),
+            "config": None if config is None else str(Path(config).expanduser().resolve()),
+            "fast": fast, "selector": selector, "scheduler": scheduler,
+            "workers": None if scheduler else n_local_workers(workers),
+            "allow_bridged": allow_bridged, "chunks": chunks}
+
+
+def check_failed(lrows, folder) -> None:
+    """RunFailed (exit 1) naming the failed sequences, when any failed."""
+    bad = [r for r in lrows if r.status == "failed"]
+    if bad:
+        names = ", ".join(r.sequence for r in bad[:5]) + (", ..." if len(bad) > 5 else "")
+        raise RunFailed(f"{len(bad)} of {len(lrows)} sequences failed ({names}; their errors "
+                        "are in the table and leaderboard.md; fix them and run emse3 batch "
+                        f"--resume {shown(folder)})")
+
+
+def resume_batch(folder: str, reporter: Reporter = SILENT) -> BatchOutcome:
+    """``emse3 batch --resume DIR``: the batch as it was started; finished sequences are kept."""
+    import json
+
+    from .manifest import discover
+    from ..io.output import reopen_output_dir
+    od = reopen_output_dir(folder, "batch")
+    try:
+        doc = json.loads((od.path / STATUS_NAME).read_text(encoding="utf-8"))
+        launch = doc["launch"]
+        source = launch["source"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise UserError(f"{shown(od.path / STATUS_NAME)}: missing or unreadable, so the batch "
+                        "cannot be resumed (start it again with --overwrite)") from None
+    items = discover(source, launch.get("config"), bool(launch.get("fast")),
+                     launch.get("selector"))
+    return execute_batch(od, items, launch, reporter)
