@@ -12,7 +12,10 @@ Stable entry points (each also importable from here)::
     emse3.render_loop("street", frames=30)    # the built-in world with exact ground truth
 
 ``run`` is the pipeline ``emse3 run`` runs (same frames, config and seeds: the same poses and
-covariances as its poses.txt and covariances.npz), without writing a result folder.
+covariances as its poses.txt and covariances.npz), without writing a result folder. The folders
+the commands write are the jobs' (:mod:`emse3_cli.jobs`): ``jobs.run.execute_run(path,
+out=DIR)`` writes what ``emse3 run`` writes, ``jobs.compare.execute_compare`` what ``emse3
+compare`` writes, and so on, each returning what it wrote.
 
 Conventions (README "Conventions"): camera x right, y down, z forward; the left rectified camera
 is the reference; covariances are 6x6, translation first (m), then the rotation vector (rad),

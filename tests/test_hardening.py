@@ -396,7 +396,7 @@ def test_disk_full_is_a_run_failure_exit_1_and_keeps_the_old_file(tmp_path, monk
 
 
 def test_unexpected_exception_is_a_bug_line_and_debug_shows_the_traceback(tmp_path, monkeypatch):
-    from emse3_cli.commands import eval as eval_mod
+    from emse3_cli.jobs import eval as eval_mod
     gt, est = _eval_pair(tmp_path)
 
     def broken(*a, **k):

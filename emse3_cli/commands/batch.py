@@ -4,14 +4,12 @@ leaderboard (the job: :func:`emse3_cli.jobs.batch.execute_batch`; ``--resume``:
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
 
 from ..errors import shown
-from ..jobs.batch import (BATCH_FILES, BatchOutcome, batch_launch, check_failed, execute_batch,
-                          resume_batch)
+from ..jobs.batch import BatchOutcome, check_failed, execute_batch, resume_batch
 from .console import RichReporter, stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, dask_options, local_or_remote,
                       resume_alone)
@@ -67,21 +65,10 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     if out is None:
         raise click.UsageError("Missing option '--out' (or --resume OUT).")
     local_or_remote(scheduler, workers, "the batch")
-    from ..io.output import prepare_output_dir
-    from ..jobs.manifest import discover
-    if selector is not None:
-        from ..run_config import load_run_config
-        load_run_config(None, selector, False)          # an unknown selector: one line now
-    if config_path is not None:      # as the workers will see it, whatever their folder
-        config_path = str(Path(config_path).expanduser().resolve())
-    items = discover(source, config_path, fast, selector)
-    inputs = [source, config_path] + [p for it in items for p in it.inputs]
-    od = prepare_output_dir(out, "batch", inputs, overwrite,
-                            writes=BATCH_FILES + tuple(it.name for it in items))
-    launch = batch_launch(source, config_path, fast, selector, workers, scheduler,
-                          allow_bridged, chunks)
-    _finish(execute_batch(od, items, launch, rp), od.path, rp.console)
-
+    o = execute_batch(source, out, config=config_path, fast=fast, selector=selector,
+                      workers=workers, scheduler=scheduler, allow_bridged=allow_bridged,
+                      chunks=chunks, overwrite=overwrite, reporter=rp)
+    _finish(o, o.out, rp.console)
 
 def _finish(o: BatchOutcome, folder, err: Console) -> None:
     """The leaderboard on stdout and what was done on stderr; exit 1 when a sequence failed."""

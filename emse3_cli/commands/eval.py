@@ -1,22 +1,12 @@
-"""``emse3 eval``: compare an estimated trajectory with ground truth (thin over ``evaluation``)."""
+"""``emse3 eval``: compare an estimated trajectory with ground truth (the job:
+:func:`emse3_cli.jobs.eval.evaluate_files`); the table on stdout."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
-from .. import __version__
-from ..errors import UserError
-
-if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
-    import numpy as np
-
-def evaluate(gt, est) -> dict:
-    """:func:`emse3_cli.evaluation.evaluate`, imported on first use (start-up time)."""
-    from ..evaluation import evaluate as _evaluate
-    return _evaluate(gt, est)
+from ..jobs.eval import evaluate_files
 
 
 # label, unit, key (order of the printed table)
@@ -47,50 +37,6 @@ def _fmt(v) -> str:
     return f"{v:.6f}"
 
 
-#: the "command" field of the JSON emse3 eval writes: how it knows a file is its own.
-JSON_MARK = "emse3 eval"
-
-
-def check_json_target(json_path: str, inputs: list[str], overwrite: bool) -> None:
-    """Refuse a --json path that is an input, or an existing file emse3 eval did not write
-    (unless ``overwrite``)."""
-    from ..io.output import check_no_overlap, shown
-    check_no_overlap([json_path], inputs)
-    p = Path(json_path)
-    if not p.exists():
-        return
-    if p.is_dir():
-        raise UserError(f"{shown(p)}: is a folder (pass a file name for --json)")
-    try:
-        ours = json.loads(p.read_text(encoding="utf-8")).get("command") == JSON_MARK
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
-        ours = False
-    if not ours and not overwrite:
-        raise UserError(f"{shown(p)}: exists and was not written by emse3 eval (pass a new file "
-                        "name, or --overwrite to replace it)")
-
-
-def _load(gt: str, est: str, fmt: str, max_diff: float) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Read both files and pair their poses; returns (gt (N,4,4), est (N,4,4), extra info)."""
-    from ..evaluation import associate_tum
-    from ..io.trajectory import read_kitti, read_tum
-    if fmt == "kitti":
-        G = read_kitti(gt)
-        E = read_kitti(est)
-        if G.shape[0] != E.shape[0]:
-            raise UserError(f"{gt} has {G.shape[0]} poses but {est} has {E.shape[0]}: KITTI files "
-                            "are compared line by line (use --format tum to match by timestamp)")
-        return G, E, {}
-    t_g, G = read_tum(gt)
-    t_e, E = read_tum(est)
-    i_g, i_e = associate_tum(t_g, t_e, max_diff)
-    if i_g.size < 2:
-        raise UserError(f"only {i_g.size} timestamps of {est} match {gt} within {max_diff} s "
-                        "(check the time base or raise --max-diff)")
-    return G[i_g], E[i_e], {"associated_pairs": int(i_g.size), "gt_poses": int(t_g.size),
-                            "est_poses": int(t_e.size), "max_diff_s": max_diff}
-
-
 @click.command("eval")
 @click.argument("gt", type=click.Path(dir_okay=False))
 @click.argument("est", type=click.Path(dir_okay=False))
@@ -118,22 +64,11 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
     Both trajectories are T_world_cam poses in metres, starting in the same world frame.
     --plots DIR adds the devkit's error plots against path length and speed.
     """
-    from ..io.output import atomic_write_text, shown
     from rich.console import Console
     from rich.table import Table
-    try:
-        if json_path is not None:
-            check_json_target(json_path, [gt, est], overwrite)
-        G, E, extra = _load(gt, est, fmt, max_diff)
-        metrics = evaluate(G, E)
-        od = None
-        if plots_dir is not None:
-            from ..io.output import prepare_output_dir
-            from ..plots_devkit import DEVKIT_FIGURES
-            od = prepare_output_dir(plots_dir, "eval", [gt, est], overwrite,
-                                    writes=tuple(DEVKIT_FIGURES))
-    except ValueError as e:  # shapes the readers let through (kept one-line for the user)
-        raise UserError(f"{shown(gt)} vs {shown(est)}: {e}") from None
+    o = evaluate_files(gt, est, fmt, max_diff, json_path=json_path, plots_dir=plots_dir,
+                       overwrite=overwrite)
+    metrics, extra = o.metrics, o.extra
 
     table = Table(title=f"{Path(est).name} vs {Path(gt).name} ({fmt})")
     table.add_column("metric")
@@ -145,14 +80,4 @@ def eval_cmd(gt: str, est: str, fmt: str, json_path: str | None, max_diff: float
         table.add_row("associated pairs", str(extra["associated_pairs"]),
                       f"of {extra['est_poses']} est / {extra['gt_poses']} gt")
     Console(width=100).print(table)
-
-    if od is not None:
-        from ..evaluation import kitti_segment_errors, segment_speeds
-        from ..plots_devkit import DEVKIT_FIGURES, devkit_figures
-        seg = kitti_segment_errors(G, E)
-        devkit_figures(seg["length_m"], seg["t_err"], seg["r_err"], segment_speeds(seg, 0.1),
-                       {n: od.file(n) for n in DEVKIT_FIGURES}, title=Path(est).name)
-    if json_path is not None:
-        doc = {"command": JSON_MARK, "emse3_version": __version__, "gt": shown(gt),
-               "est": shown(est), "format": fmt, **extra, "metrics": metrics}
-        atomic_write_text(json_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    o.write()

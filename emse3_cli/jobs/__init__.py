@@ -8,6 +8,6 @@ shared pass of several selectors), :mod:`~emse3_cli.jobs.chunked` (``run --chunk
 :mod:`~emse3_cli.jobs.batch` (over :mod:`~emse3_cli.jobs.manifest`'s items). Around them:
 :mod:`~emse3_cli.jobs.resume` (launch records), :mod:`~emse3_cli.jobs.failures` (errors as one
 line, status files), :mod:`~emse3_cli.jobs.progress` (the Reporter a job tells through). No
-click and no printing here: the commands (:mod:`emse3_cli.commands`) parse, call one job and
+click and no printing here: the commands (``commands/``, above the jobs) parse, call one job and
 print.
 """

@@ -7,7 +7,8 @@ cluster, and the leaderboard.
   poses byte for byte, equal a plain ``emse3 run`` of that sequence with the same config. A
   finished folder (``report.json`` complete, same config hash, every frame) is not run again.
   A failure is returned as the row's one-line error, never raised: the other sequences go on.
-- :func:`execute_batch`: every item on the cluster, then :mod:`emse3_cli.leaderboard` turns
+- :func:`execute_batch` (:func:`run_batch` for items found already): every item on the
+  cluster, then :mod:`emse3_cli.leaderboard` turns
   the returned rows into the table, written with the devkit's plots into the folder:
   ``<name>/`` per sequence, ``leaderboard.csv`` / ``.md``, ``errors_vs_length.png`` /
   ``errors_vs_speed.png``, ``batch.json`` (how it was started, status, each sequence's
@@ -29,7 +30,8 @@ from .failures import describe_error, write_status
 from .manifest import BatchItem, item_config
 from .progress import SILENT, ProgressSpec, Reporter
 
-__all__ = ["BatchOutcome", "execute_batch", "resume_batch", "batch_launch", "run_item",
+__all__ = ["BatchOutcome", "execute_batch", "run_batch", "resume_batch", "batch_launch",
+           "run_item",
            "finished_report", "check_failed", "PROGRESS_TOPIC", "BATCH_FILES"]
 
 #: Dask event topic of per-frame progress (``Worker.log_event``); the client subscribes to it.
@@ -225,7 +227,33 @@ def _write_status(od, launch: dict, status: str, rows: dict, items) -> None:
                                    "sequences": seqs})
 
 
-def execute_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutcome:
+def execute_batch(source: str, out: str, *, config: str | None = None, fast: bool = False,
+                  selector: str | None = None, workers: int | None = None,
+                  scheduler: str | None = None, allow_bridged: bool = False, chunks: int = 1,
+                  overwrite: bool = False, reporter: Reporter = SILENT) -> BatchOutcome:
+    """``emse3 batch SOURCE --out OUT``: every sequence of the dataset root or manifest
+    ``source`` (:func:`emse3_cli.jobs.manifest.discover`) into ``out``, checked and prepared
+    first (``overwrite`` replaces an earlier batch there), on a LocalCluster of ``workers`` or
+    the cluster at ``scheduler`` (:func:`run_batch`). ``config``, ``fast``, ``selector``: every
+    sequence's (a manifest's own win); ``allow_bridged``: a mostly bridged sequence does not
+    fail; ``chunks``: each sequence in that many chunks."""
+    from ..io.output import prepare_output_dir
+    from .manifest import discover
+    if selector is not None:
+        from ..run_config import load_run_config
+        load_run_config(None, selector, False)          # an unknown selector: one line now
+    if config is not None:      # as the workers will see it, whatever their folder
+        config = str(Path(config).expanduser().resolve())
+    items = discover(source, config, fast, selector)
+    inputs = [source, config] + [p for it in items for p in it.inputs]
+    od = prepare_output_dir(out, "batch", inputs, overwrite,
+                            writes=BATCH_FILES + tuple(it.name for it in items))
+    launch = batch_launch(source, config, fast, selector, workers, scheduler, allow_bridged,
+                          chunks)
+    return run_batch(od, items, launch, reporter)
+
+
+def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutcome:
     """Run ``items`` on the cluster ``launch`` (:func:`batch_launch`) names into the prepared
     folder ``od`` (:func:`emse3_cli.io.output.prepare_output_dir`, command "batch"); write
     the leaderboard and plots.
@@ -383,4 +411,4 @@ def resume_batch(folder: str, reporter: Reporter = SILENT) -> BatchOutcome:
                         "cannot be resumed (start it again with --overwrite)") from None
     items = discover(source, launch.get("config"), bool(launch.get("fast")),
                      launch.get("selector"))
-    return execute_batch(od, items, launch, reporter)
+    return run_batch(od, items, launch, reporter)

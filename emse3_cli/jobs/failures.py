@@ -1,7 +1,7 @@
 """How a job's failure reads to a user, and the status file of a job's folder.
 
 - :func:`describe_error`: an exception a user can act on as one line and an exit code (the
-  command line's handler, :class:`emse3_cli.cli.Emse3Group`, prints it; ``emse3 batch``
+  command line's error handler prints it; ``emse3 batch``
   writes it into a failed sequence's row); None for an unexpected one (a bug).
 - :func:`write_status`: a folder's status document (``batch.json``, synth's ``status.json``),
   written atomically so that a reader never sees half of it.

@@ -4,7 +4,7 @@ A job never prints. It is handed a Reporter and says through it what a user shou
 informative line, a warning, a sequence's error, the loud warning of a mostly bridged run,
 and the progress of its frames, chunks, sequences or trials (:class:`ProgressSpec` says what
 the bar counts). The command line supplies one that prints with rich on stderr
-(:class:`emse3_cli.commands.console.RichReporter`); a Python caller passes its own or gets
+(``commands/console.py``); a Python caller passes its own or gets
 :class:`Silent`, which says nothing.
 """
 from __future__ import annotations

@@ -227,7 +227,7 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
     from ..interrupts import StopRequest, signal_name
     from ..io.checkpoint import CHECKPOINT_NAME, Checkpointer
     from ..io.results import ResultWriter
-    from ..pipeline import results_from_state, run_trackers
+    from ..pipeline import run_trackers
     writers = []
     meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                          "frames": len(seq)}}
@@ -288,28 +288,7 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
             if ckpt is not None:
                 ckpt.remove()
     except Interrupted as e:
-        st = state.get("saved")
-        where = "; ".join(shown(od.path) for od in ods)
-        if st is not None:             # a clean stop at a frame boundary: the partial results
-            for cfg, od, writer, result in zip(cfgs, ods, writers,
-                                               results_from_state(seq, cfgs, st)):
-                finish_run(seq, cfg, od, writer, result, "partial",
-                            extra={"interrupted_by": signal_name(e.signum),
-                                   "resume": resume_hint})
-            msg = (f"{signal_name(e.signum)} after frame {st.next_frame - 1} of {len(seq)}: "
-                   f"{where} {'holds' if len(ods) == 1 else 'hold'} a valid partial result "
-                   f"(status partial, {st.next_frame} frames)")
-        else:
-            saved = ckpt.frames_saved if ckpt is not None else 0
-            for writer in writers:     # how far the files and the checkpoint got
-                writer.close()
-                writer.write_report({"checkpoint_frames": saved,
-                                     "interrupted_by": signal_name(e.signum),
-                                     "resume": resume_hint if saved else ""}, "partial")
-            msg = (f"{e}: {where} partial; the checkpoint covers {saved} frames"
-                   if saved else f"{e}: {where} partial, no checkpoint yet")
-        if resume_hint and (st is not None or (ckpt is not None and ckpt.frames_saved)):
-            msg += f"; resume with: {resume_hint}"
+        msg = _stop_partial(e, seq, cfgs, ods, writers, state.get("saved"), ckpt, resume_hint)
         raise Interrupted(e.signum, msg) from None
     except Exception as e:
         if ckpt is not None and state.get("make") is not None and not reps:
@@ -331,6 +310,36 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
     if reps:              # the same stereo matches for every config of the pass: warn once
         report_rectification(reps[0], seq, reporter)
     return tuple(RunOutcome(Path(rep["out"]), rep) for rep in reps)
+
+
+def _stop_partial(e, seq, cfgs, ods, writers, st, ckpt, resume_hint: str) -> str:
+    """Leave every folder of a pass stopped by a signal valid (:func:`execute_runs`); returns
+    the line that says so. ``st``: the pass's state saved at the frame boundary it stopped at
+    (its partial results are written), or None (a second signal: report.json says how far the
+    files and the checkpoint got)."""
+    from ..interrupts import signal_name
+    from ..pipeline import results_from_state
+    where = "; ".join(shown(od.path) for od in ods)
+    if st is not None:             # a clean stop at a frame boundary: the partial results
+        for cfg, od, writer, result in zip(cfgs, ods, writers,
+                                           results_from_state(seq, cfgs, st)):
+            finish_run(seq, cfg, od, writer, result, "partial",
+                       extra={"interrupted_by": signal_name(e.signum), "resume": resume_hint})
+        msg = (f"{signal_name(e.signum)} after frame {st.next_frame - 1} of {len(seq)}: "
+               f"{where} {'holds' if len(ods) == 1 else 'hold'} a valid partial result "
+               f"(status partial, {st.next_frame} frames)")
+    else:
+        saved = ckpt.frames_saved if ckpt is not None else 0
+        for writer in writers:     # how far the files and the checkpoint got
+            writer.close()
+            writer.write_report({"checkpoint_frames": saved,
+                                 "interrupted_by": signal_name(e.signum),
+                                 "resume": resume_hint if saved else ""}, "partial")
+        msg = (f"{e}: {where} partial; the checkpoint covers {saved} frames"
+               if saved else f"{e}: {where} partial, no checkpoint yet")
+    if resume_hint and (st is not None or (ckpt is not None and ckpt.frames_saved)):
+        msg += f"; resume with: {resume_hint}"
+    return msg
 
 
 def finish_run(seq, cfg, od, writer, result, status: str, extra: dict | None = None) -> dict:
