@@ -211,12 +211,16 @@ def test_bad_manifest_is_one_line(doc, what, dataset, tmp_path):
 
 
 def test_discover_finds_every_shared_sequence(shared_data):
+    from emse3_cli.io.sequences import open_sequence
     from emse3_cli.jobs.manifest import discover
     items = discover(shared_data)
-    assert [it.name for it in items] == ["V1_01_easy_first95", "06",
+    assert [it.name for it in items] == ["V1_01_easy_first95", "00", "06",
                                          "2011_09_26_drive_0001_sync"]
-    kitti = items[1]
-    assert kitti.path.endswith("kitti_odometry/sequences/06")
+    for it, seq_dir in zip(items[1:3], ("sequences/00", "sequences/06")):
+        assert it.path.endswith("kitti_odometry/" + seq_dir)
+        seq = open_sequence(it.path)             # each KITTI clip finds its own ground truth
+        assert seq.gt_poses is not None and len(seq.gt_poses) == len(seq)
+    assert len(open_sequence(items[1].path)) == 100 and len(open_sequence(items[2].path)) == 51
 
 
 def test_no_sequence_in_the_source_is_one_line(tmp_path):
