@@ -58,7 +58,7 @@ def open_sequence(path: str | Path, calib: str | Path | None = None, gt: str | P
     ------
     emse3_cli.errors.UserError   with the one-line message the CLI prints.
     """
-    from .io.sequences import open_sequence as _open
+    from .io.open import open_sequence as _open
     return _open(path, calib_path=calib, gt_path=gt, left_topic=left_topic,
                  right_topic=right_topic, gt_topic=gt_topic, stamp_tolerance_s=stamp_tolerance,
                  stereo_layout=stereo_layout,

@@ -75,7 +75,7 @@ class BatchItem:
 # finding the sequences
 # ------------------------------------------------------------------------------------------
 def _is_sequence(p: Path) -> bool:
-    from .io.sequences import LAYOUTS
+    from .io.folders import LAYOUTS
     try:
         return any(detect(p) for detect, _ in LAYOUTS.values())
     except OSError:
@@ -336,7 +336,7 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
                            "segments": None, "wall_s": 0.0}
     try:
         from .commands.run import execute_run
-        from .io.sequences import open_sequence
+        from .io.open import open_sequence
         from .io.trajectory import read_kitti
         cfg = item_config(item)
         seq = open_sequence(item.path, calib_path=item.calib, gt_path=item.gt)

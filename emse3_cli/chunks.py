@@ -77,7 +77,7 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
     RunResult   of the slice: poses ``T_first_k``, its own chained covariances, wall time.
     """
     from .allocator import configure_worker_process
-    from .io.sequences import open_sequence
+    from .io.open import open_sequence
     from .pipeline import run_sequence
     configure_worker_process()       # one worker process per core already
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))

@@ -38,7 +38,7 @@ import numpy as np
 from emse3_cli.config import from_dict, merge_mapping, read_yaml_mapping, to_dict
 from emse3_cli.evaluation import evaluate, loop_closure_error, path_length, relative_poses
 from emse3_cli.geometry import SE3
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.pipeline import run_trackers
 from emse3_cli.run_config import RunConfig
 from emse3_cli.trajectory import chain

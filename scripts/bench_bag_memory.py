@@ -40,7 +40,7 @@ def source_frames(work: Path):
 
     import yaml
 
-    from emse3_cli.io.sequences import open_sequence
+    from emse3_cli.io.open import open_sequence
     from emse3_cli.render import preset, render_sequence
     clip = work / "render"
     if not (clip / "calib.yaml").is_file():

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import cv2
 
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.matcher import MatcherConfig, extract_frame, match_frames
 from emse3_cli.types import StereoCalib
 

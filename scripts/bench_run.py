@@ -25,7 +25,7 @@ import numpy as np
 
 from emse3_cli.config import load_yaml
 from emse3_cli.evaluation import evaluate
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.pipeline import STAGES, run_sequence
 from emse3_cli.run_config import RunConfig
 

@@ -24,7 +24,7 @@ import numpy as np
 from emse3_cli.errors import UserError
 from emse3_cli.evaluation import error_split
 from emse3_cli.io.run_folder import read_run_folder
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 

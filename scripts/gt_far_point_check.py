@@ -23,7 +23,7 @@ import argparse
 import numpy as np
 
 from emse3_cli.features import extract_frame, match_frames
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.run_config import RunConfig
 
 

@@ -22,8 +22,8 @@ from click.testing import CliRunner
 from bagtools import camera_infos, write_bag
 from conftest import SHARED_CLIP_FRAMES, assert_one_line_error
 from emse3_cli.cli import main
-from emse3_cli.io.bags import pair_stamps
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.bags.frames import pair_stamps
+from emse3_cli.io.open import open_sequence
 
 N = SHARED_CLIP_FRAMES
 T0 = 1_600_000_000_000_000_000          # ns, an epoch-like start (float64 s keeps 0.2 us)
@@ -493,7 +493,7 @@ def test_ground_truth_from_odometry_and_transform_topics(tmp_path, folder, infos
 def test_frames_in_order_stream_from_one_reader(bagdir, folder, infos, monkeypatch):
     """Reading frame after frame continues one iterator (a seek only at the start and on a jump),
     so a bag is read once, not once a frame."""
-    from emse3_cli.io.bags import BagFrames
+    from emse3_cli.io.bags.frames import BagFrames
     seeks = []
     real = BagFrames._seek
     monkeypatch.setattr(BagFrames, "_seek", lambda self, i: (seeks.append(i), real(self, i)))

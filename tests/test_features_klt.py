@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from emse3_cli.features.klt import bucket, predict_left
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.matcher import MatcherConfig, Prediction, extract_frame, match_frames
 from emse3_cli.types import StereoCalib
 

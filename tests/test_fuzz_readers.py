@@ -25,7 +25,7 @@ from emse3_cli.config import from_dict, read_yaml_mapping
 from emse3_cli.errors import UserError
 from emse3_cli.io import trajectory as traj_io
 from emse3_cli.io.calibration import read_calibration, read_euroc_sensor
-from emse3_cli.io.sequences import open_sequence, read_kitti_poses, read_tum
+from emse3_cli.io.open import open_sequence
 from emse3_cli.run_config import RunConfig
 from emse3_cli.synth import SynthConfig
 
@@ -277,7 +277,7 @@ def _check_poses(T) -> None:
                       number_lines(st.just(12))),
        reader=st.sampled_from(["gt", "eval"]))
 def test_kitti_pose_files(tmp_path, data, reader):
-    fn = read_kitti_poses if reader == "gt" else traj_io.read_kitti
+    fn = traj_io.read_kitti
     got = _must_be_clean(fn, _write(tmp_path / "poses.txt", data))
     if got is not None:
         _check_poses(got)
@@ -288,7 +288,7 @@ def test_kitti_pose_files(tmp_path, data, reader):
                       number_lines(st.just(8))),
        reader=st.sampled_from(["gt", "eval"]))
 def test_tum_files(tmp_path, data, reader):
-    fn = read_tum if reader == "gt" else traj_io.read_tum
+    fn = traj_io.read_tum
     got = _must_be_clean(fn, _write(tmp_path / "traj.tum", data))
     if got is not None:
         t, T = got

@@ -567,7 +567,7 @@ def test_tum_ground_truth_with_a_zero_quaternion_is_refused(tiny_seq, tmp_path):
     gt = tmp_path / "gt.tum"
     gt.write_text("0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 0\n2 0 0 2 0 0 0 1\n")
     res = invoke("run", tiny_seq, "--gt", gt, "--out", tmp_path / "o")
-    assert_refused(res, 2, str(gt), "data line 2", "unit quaternion")
+    assert_refused(res, 2, str(gt), "line 2", "norm 0, not 1", "unit quaternion")
 
 
 def test_sequence_path_with_non_utf8_bytes_runs(kitti3, tmp_path):

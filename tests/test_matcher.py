@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from emse3_cli.errors import UserError
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.matcher import (FrameFeatures, MatcherConfig, extract_frame, grammian_at,
                                grammian_covariance, match_frames, refine_disparity,
                                sample_grammian, structure_tensor)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from emse3_cli import pipeline as P
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.run_config import RunConfig
 from emse3_cli.trajectory import chain
 from emse3_cli.types import Matches

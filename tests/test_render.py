@@ -203,7 +203,7 @@ def test_noise_wraps_and_varies_far_from_the_origin():
 def test_render_cli_writes_the_layout_run_reads(tmp_path):
     from click.testing import CliRunner
     from emse3_cli.cli import main
-    from emse3_cli.io.sequences import open_sequence
+    from emse3_cli.io.open import open_sequence
     out = tmp_path / "r"
     res = CliRunner().invoke(main, ["render", "--out", str(out), "--frames", "3", "--workers", "1",
                                     "--disparity-bias", "0.25"])

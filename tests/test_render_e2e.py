@@ -51,7 +51,7 @@ def test_run_on_a_rendered_folder_follows_the_exact_ground_truth(clip, tmp_path)
 
 def test_compare_shared_pass_equals_single_runs(clip, tmp_path):
     """Each selector of the one-pass comparison gives exactly the poses of its own run."""
-    from emse3_cli.io.sequences import open_sequence
+    from emse3_cli.io.open import open_sequence
     seq = open_sequence(clip)
     cfgs = [RunConfig(selector=s) for s in ("em", "pnp")]
     shared = run_trackers(seq, cfgs)
@@ -68,7 +68,7 @@ def test_compare_gives_every_selector_the_same_landmarks_and_hypotheses(clip):
     em-refine receive the same hypotheses at every frame (whatever each selector drew from its
     own stream before), pnp the same landmarks, and with the offset fixed each selector of the
     pass equals its own run, ransac included."""
-    from emse3_cli.io.sequences import open_sequence
+    from emse3_cli.io.open import open_sequence
     seq = open_sequence(clip)
     names = ("em-refine", "em", "ransac", "pnp")
     seen: dict = {}

@@ -116,9 +116,21 @@ def test_tum_round_trip_property(n, seed):
     assert np.allclose(back, T, rtol=1e-8, atol=1e-8)
 
 
-def test_tum_normalises_quaternions():
-    _, P = read_tum(io.StringIO("0 1 2 3 0 0 0 2\n"))
+def test_tum_normalises_quaternions_off_by_rounding_only():
+    """One rule for ``eval`` and ground truth: a quaternion within QUATERNION_NORM_TOL of unit
+    (printed digits, a hand-written 0.7071) is normalised; one further off (norm 2 was normalised
+    by eval and refused by ``run --gt`` before) is refused, naming file, line and the fix."""
+    from emse3_cli.io.trajectory import QUATERNION_NORM_TOL
+    _, P = read_tum(io.StringIO("0 1 2 3 0 0 0 1.005\n1 0 0 0 0 0 0.7071 0.7071\n"))
+    assert QUATERNION_NORM_TOL == 1e-2
     assert np.allclose(P[0, :3, :3], np.eye(3)) and np.allclose(P[0, :3, 3], [1, 2, 3])
+    assert np.allclose(P[1, :3, :3] @ P[1, :3, :3].T, np.eye(3), atol=1e-12)
+    for text in ("0 1 2 3 0 0 0 2\n", "0 0 0 0 0 0 0 1\n1 1 2 3 0 0 0 1.02\n"):
+        with pytest.raises(UserError) as err:
+            read_tum(io.StringIO(text))
+        msg = str(err.value)
+        assert f"<stream>, line {text.count(chr(10))}" in msg and "not 1" in msg, msg
+        assert "unit quaternion" in msg and "\n" not in msg
 
 
 # --- malformed input --------------------------------------------------------------------------
@@ -130,7 +142,8 @@ GOOD_KITTI = "1 0 0 0 0 1 0 0 0 0 1 0\n"
     (read_kitti, GOOD_KITTI + "1 0 0 0 0 1 0 x 0 0 1 0\n", 2, "not a number"),
     (read_kitti, GOOD_KITTI + "1 0 0 0 0 1 0 nan 0 0 1 0\n", 2, "NaN"),
     (read_tum, "# header\n0 0 0 0 0 0 0 1\n1 0 0 0 0 0 1\n", 3, "expected 8"),
-    (read_tum, "0 0 0 0 0 0 0 0\n", 1, "zero quaternion"),
+    (read_tum, "0 0 0 0 0 0 0 0\n", 1, "norm 0, not 1"),
+    (read_tum, "# header\n0 0 0 0 0 0 0 1\n\n1 0 0 0 0 0 0 2\n", 4, "norm 2, not 1"),
 ])
 def test_malformed_names_file_and_line(tmp_path, reader, text, line, what):
     p = tmp_path / "bad_traj.txt"

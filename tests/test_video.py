@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from bagtools import write_video
 from conftest import assert_one_line_error
 from emse3_cli.cli import main
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 
 
 def invoke(*args):

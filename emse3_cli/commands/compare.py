@@ -129,7 +129,7 @@ def execute_compare(sequence: str, selectors: list[str], calib: str | None,
         report dict). Raises UserError for user mistakes.
     """
     from ..io.output import prepare_output_dir
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..comparison import So3Capture
     from ..compare_report import REPORT_FILES
     from ..io.checkpoint import CHECKPOINT_NAME

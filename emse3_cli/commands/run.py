@@ -160,7 +160,7 @@ def execute_run(sequence: str, calib: str | None, config_path: str | None, gt: s
     """
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
@@ -203,7 +203,7 @@ def execute_chunked_run(sequence: str, calib: str | None, config_path: str | Non
     from ..config import to_dict
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
@@ -297,7 +297,7 @@ def reopen_sequence(launch: dict, where: Path):
     calibration differ from those the run started with.
     """
     from ..config import from_dict
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..run_config import RunConfig
     seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"],
                         **launch.get("source", {}))

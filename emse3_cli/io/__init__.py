@@ -12,15 +12,17 @@ import importlib
 _WHERE = {
     "CalibrationFile": "calibration", "Rectifier": "calibration", "load_calibration": "calibration",
     "read_calibration": "calibration", "stereo_rectify": "calibration",
-    "LAYOUTS": "sequences", "Sequence": "sequences", "open_sequence": "sequences",
-    "read_kitti_poses": "sequences", "read_tum": "sequences",
-    "FrameSource": "frames", "ImageFiles": "frames", "open_bag": "bags", "BagFrames": "bags",
-    "open_video": "video", "VideoFrames": "video",
+    "LAYOUTS": "folders", "Sequence": "sequence", "open_sequence": "open",
+    "read_kitti": "trajectory", "read_tum": "trajectory", "write_kitti": "trajectory",
+    "write_tum": "trajectory",
+    "FrameSource": "frames", "ImageFiles": "frames", "open_bag": "bags.open",
+    "BagFrames": "bags.frames", "open_video": "video", "VideoFrames": "video",
 }
 
 __all__ = ["Sequence", "open_sequence", "load_calibration", "read_calibration", "Rectifier",
-           "CalibrationFile", "stereo_rectify", "read_kitti_poses", "read_tum", "LAYOUTS",
-           "FrameSource", "ImageFiles", "open_bag", "BagFrames", "open_video", "VideoFrames"]
+           "CalibrationFile", "stereo_rectify", "read_kitti", "read_tum", "write_kitti",
+           "write_tum", "LAYOUTS", "FrameSource", "ImageFiles", "open_bag", "BagFrames",
+           "open_video", "VideoFrames"]
 
 
 def __getattr__(name: str):

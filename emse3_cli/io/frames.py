@@ -1,7 +1,7 @@
 """Frame sources: where a sequence's stereo images come from (files, a ROS bag, a video).
 
 A :class:`FrameSource` hands out frame ``i`` of a sequence as the two gray uint8 images *as
-stored* (raw, before any rectification, which :class:`~emse3_cli.io.sequences.Sequence` applies)
+stored* (raw, before any rectification, which :class:`~emse3_cli.io.sequence.Sequence` applies)
 and names it for messages. :class:`ImageFiles` is the folder layouts' source (one image file per
 camera and frame); :mod:`emse3_cli.io.bags` and :mod:`emse3_cli.io.video` add the others. A
 source reads one frame at a time: nothing holds more than the frames in flight, so memory stays
@@ -25,7 +25,7 @@ __all__ = ["FrameSource", "ImageFiles", "FrameRange", "read_gray", "mono16_to_8"
 
 @runtime_checkable
 class FrameSource(Protocol):
-    """What a :class:`~emse3_cli.io.sequences.Sequence` reads its frames through.
+    """What a :class:`~emse3_cli.io.sequence.Sequence` reads its frames through.
 
     Attributes
     ----------

@@ -1,4 +1,8 @@
-"""Trajectory files: KITTI odometry poses and TUM RGB-D trajectories.
+"""Trajectory files: KITTI odometry poses and TUM RGB-D trajectories, one reader per format.
+
+The same reader serves ``emse3 eval`` and ground truth (``emse3 run --gt``, the KITTI
+``poses/XX.txt``, EuRoC's ``groundtruth_*.txt``; :mod:`emse3_cli.io.groundtruth`), so a file reads
+the same way everywhere. :data:`READERS` and :data:`WRITERS` list them by format name.
 
 Both formats hold ``T_world_cam``: pose k maps points of the camera frame at frame k into the
 world frame (METHOD.md section 0; for our own output the world frame is the camera frame at
@@ -8,23 +12,31 @@ frame 0). Translations in metres, timestamps in seconds.
   spaces, no header (the devkit and ``evo_ape kitti`` read it unchanged).
 - TUM: ``timestamp tx ty tz qx qy qz qw`` per line (quaternion stored x, y, z, w, Hamilton, unit,
   written with w >= 0), ``#`` comment lines allowed (we write a header describing the format).
+  A quaternion must be unit within :data:`QUATERNION_NORM_TOL` (the rounding of printed digits),
+  and is then normalised; one further off is refused (it is not a rotation, and dividing it by
+  its norm would hide a broken file). Poses are returned in file order.
+
+Both: blank lines and ``#`` comments (whole lines, or the rest of a line) are skipped; numbers
+are separated by spaces, tabs or commas; every number must be finite.
 
 Readers and writers take a path (``str`` / ``os.PathLike``) or an open text file handle, so tests
-can round-trip through ``io.StringIO``. Malformed input raises ``UserError`` naming the file and
-the line.
+can round-trip through ``io.StringIO``. Any input gives poses or a one-line ``UserError`` naming
+the file and the line (and what to do).
 """
 from __future__ import annotations
 
 import os
 from contextlib import contextmanager
-from typing import IO, Iterator, Union
+from typing import IO, Callable, Iterator, Union
 
 import numpy as np
 
 from ..errors import UserError
 from ..geometry import quaternion as Q
 
-__all__ = ["read_kitti", "write_kitti", "read_tum", "write_tum", "TUM_HEADER"]
+__all__ = ["read_kitti", "write_kitti", "read_tum", "write_tum", "count_columns", "READERS",
+           "WRITERS", "TUM_HEADER", "ORTHONORMAL_TOL", "QUATERNION_NORM_TOL",
+           "unit_quaternions", "check_quaternion_norms"]
 
 PathOrFile = Union[str, "os.PathLike[str]", IO[str]]
 
@@ -64,6 +76,26 @@ def _open(src: PathOrFile, mode: str) -> Iterator[IO[str]]:
         yield f
 
 
+def _fields(line: str) -> list[str]:
+    """The values of one line: the text before any ``#``, split at spaces, tabs and commas."""
+    return line.split("#", 1)[0].replace(",", " ").split()
+
+
+def count_columns(src: PathOrFile) -> int:
+    """Number of values on the first line that holds any (0 for none): 12 for a KITTI file, 8
+    for a TUM one. A missing file or one that is not text raises ``UserError``."""
+    with _open(src, "r") as f:
+        try:
+            for line in f:
+                parts = _fields(line)
+                if parts:
+                    return len(parts)
+        except UnicodeDecodeError:
+            raise UserError(f"{_name(src)}: not a text file (expected a KITTI or TUM "
+                            "trajectory)") from None
+    return 0
+
+
 def _read_rows(src: PathOrFile, ncols: int, fmt: str) -> tuple[np.ndarray, list[int]]:
     """Numbers of every non-blank, non-comment line, (N, ncols), and their 1-based line numbers."""
     name = _name(src)
@@ -72,10 +104,10 @@ def _read_rows(src: PathOrFile, ncols: int, fmt: str) -> tuple[np.ndarray, list[
     with _open(src, "r") as f:
         try:
             for lineno, line in enumerate(f, start=1):
-                s = line.strip()
-                if not s or s.startswith("#"):
+                parts = _fields(line)
+                if not parts:
                     continue
-                parts = s.replace(",", " ").split()
+                s = line.strip()
                 if len(parts) != ncols:
                     raise UserError(f"{name}, line {lineno}: expected {ncols} numbers ({fmt}), "
                                     f"found {len(parts)}")
@@ -171,14 +203,53 @@ def write_kitti(dst: PathOrFile, poses) -> None:
         np.savetxt(f, rows, fmt=_FMT, delimiter=" ")
 
 
+#: largest |norm(q) - 1| of a file's quaternion that is accepted (and normalised away): files
+#: print 6-9 digits, a hand-written ``0.7071`` is 1e-4 off
+QUATERNION_NORM_TOL = 1e-2
+
+
+def check_quaternion_norms(norm: np.ndarray, where: Callable[[int], str]) -> None:
+    """UserError naming the first quaternion whose norm is off 1 by more than
+    :data:`QUATERNION_NORM_TOL`, with the fix.
+
+    Parameters
+    ----------
+    norm : array, shape (N,)   the norms of the quaternions as stored
+    where : function   index -> where quaternion i came from, for the message ("FILE, line 7")
+    """
+    bad = np.flatnonzero(~(np.abs(norm - 1.0) <= QUATERNION_NORM_TOL))
+    if bad.size:
+        i = bad[0]
+        more = f"; {bad.size} are" if bad.size > 1 else ""
+        raise UserError(f"{where(i)}: the quaternion qx qy qz qw has norm {norm[i]:.3g}, not 1 "
+                        f"(not a rotation{more}); write unit quaternions (divide qx qy qz qw by "
+                        "their norm) or regenerate the file")
+
+
+def unit_quaternions(q_wxyz: np.ndarray, where: Callable[[int], str]) -> np.ndarray:
+    """Quaternions divided by their norm, after :func:`check_quaternion_norms`.
+
+    Parameters
+    ----------
+    q_wxyz : array, shape (N, 4)   (w, x, y, z), finite
+    where : function   index -> where quaternion i came from, for the message ("FILE, line 7")
+
+    Returns
+    -------
+    array, shape (N, 4)   unit quaternions (w, x, y, z)
+    """
+    check_quaternion_norms(np.linalg.norm(q_wxyz, axis=1), where)
+    return q_wxyz / np.linalg.norm(q_wxyz, axis=1, keepdims=True)
+
+
 def read_tum(src: PathOrFile) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory file.
 
     Parameters
     ----------
     src : path or text file handle
-        Lines ``timestamp tx ty tz qx qy qz qw``; ``#`` lines and blank lines are skipped. The
-        quaternions are normalised (they need not be exactly unit in the file).
+        Lines ``timestamp tx ty tz qx qy qz qw``; ``#`` comments and blank lines are skipped.
+        Each quaternion must be unit within :data:`QUATERNION_NORM_TOL`; it is normalised.
 
     Returns
     -------
@@ -190,20 +261,15 @@ def read_tum(src: PathOrFile) -> tuple[np.ndarray, np.ndarray]:
     Raises
     ------
     UserError
-        Missing file, no poses, a line without exactly 8 finite numbers, or a zero quaternion.
+        Missing file, no poses, a line without exactly 8 finite numbers, or a quaternion that is
+        not unit (names file and line).
     """
     name = _name(src)
     rows, lines = _read_rows(src, 8, "TUM: timestamp tx ty tz qx qy qz qw")
-    q_xyzw = rows[:, 4:8]
-    norm = np.linalg.norm(q_xyzw, axis=-1)
-    bad = np.nonzero(norm < 1e-9)[0]
-    if bad.size:
-        raise UserError(f"{name}, line {lines[bad[0]]}: zero quaternion (qx qy qz qw all 0)")
-    q_wxyz = np.concatenate([q_xyzw[:, 3:4], q_xyzw[:, :3]], axis=-1) / norm[:, None]
-    poses = np.zeros((rows.shape[0], 4, 4))
-    poses[:, :3, :3] = Q.q_to_matrix(q_wxyz)
+    q = unit_quaternions(rows[:, [7, 4, 5, 6]], lambda i: f"{name}, line {lines[i]}")
+    poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
+    poses[:, :3, :3] = Q.q_to_matrix(q)
     poses[:, :3, 3] = rows[:, 1:4]
-    poses[:, 3, 3] = 1.0
     return rows[:, 0].copy(), poses
 
 
@@ -235,3 +301,9 @@ def write_tum(dst: PathOrFile, timestamps, poses, header: str | None = TUM_HEADE
                 f.write(f"# {line}".rstrip() + "\n")
         # timestamps get fixed-point digits (microseconds survive at 1e9 s epochs)
         np.savetxt(f, rows, fmt=["%.9f"] + [_FMT] * 7, delimiter=" ")
+
+
+#: format name -> reader (path or text handle -> poses; TUM: (timestamps, poses))
+READERS: dict[str, Callable] = {"kitti": read_kitti, "tum": read_tum}
+#: format name -> writer (``write_kitti(dst, poses)``, ``write_tum(dst, timestamps, poses)``)
+WRITERS: dict[str, Callable] = {"kitti": write_kitti, "tum": write_tum}

@@ -27,6 +27,8 @@ import numpy as np
 
 from ..errors import UserError
 from ..errors import shown as _shown
+from .groundtruth import gt_from_file
+from .sequence import Sequence, check_times
 
 __all__ = ["open_video", "is_video", "VideoFrames", "VIDEO_SUFFIXES", "STEREO_LAYOUTS"]
 
@@ -164,7 +166,7 @@ class VideoFrames:
 
 def open_video(path: str | Path, calib_path=None, gt_path=None, *,
                stereo_layout: str | None = None, right_video: str | Path | None = None):
-    """Open a stereo video as a :class:`~emse3_cli.io.sequences.Sequence` (module docstring).
+    """Open a stereo video as a :class:`~emse3_cli.io.sequence.Sequence` (module docstring).
 
     Parameters
     ----------
@@ -184,7 +186,6 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
         size for the layout, videos of different lengths or times, no calibration.
     """
     from .calibration import check_calibration, read_calibration
-    from .sequences import Sequence, _check_times, _gt_from_file
     p = Path(path).expanduser()
     if not p.is_file():
         raise UserError(f"{_shown(p)}: video file not found; pass an existing video")
@@ -254,11 +255,11 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
         notes.append(f"{_shown(p)}: the container gives no increasing frame times; frame "
                      f"index / {rate:g} Hz used")
         times = np.arange(n) / rate
-    _check_times(times, p)
+    check_times(times, p)
     gt, gt_source = None, None
     if gt_path is not None:
         gt_file = Path(gt_path).expanduser()
-        gt = _gt_from_file(gt_file, np.arange(n), times, cal.T_rawleft_rectleft)
+        gt = gt_from_file(gt_file, np.arange(n), times, cal.T_rawleft_rectleft)
         gt_source = str(gt_file)
     frames = VideoFrames(p, rp, stereo_layout, n)
     return Sequence(name=p.stem, layout="video", root=p, calib=cal.calib, frames=frames,
