@@ -359,3 +359,73 @@ def test_euroc_missing_sensor_yaml(tmp_path, shared_data):
     shutil.copy(src / "cam1" / "sensor.yaml", tmp_path / "mav0" / "cam1" / "sensor.yaml")
     seq = open_sequence(tmp_path)                       # no data.csv: the files on disk
     assert len(seq) == 2 and seq.gt_poses is None
+
+
+# --------------------------------------------------------------------------------------------
+# Operating-system and editor files are not frames (issue 32 item 2), in every folder layout
+# --------------------------------------------------------------------------------------------
+
+#: what macOS (AppleDouble ._*, .DS_Store), Windows and editors leave beside the frames
+def _junk(frame_name: str) -> tuple[str, ...]:
+    return (f"._{frame_name}", ".DS_Store", "Thumbs.db", "desktop.ini", f".{frame_name}.swp")
+
+
+LAYOUT_CASES = [("kitti_odometry", {}), ("kitti_raw", {}), ("euroc", {}),
+                ("euroc", {"csv": False}), ("generic", {})]
+
+
+def test_the_cases_cover_every_layout():
+    from emse3_cli.io.folders import LAYOUTS
+    from layouts import BUILDERS
+    assert set(BUILDERS) == set(LAYOUTS) == {name for name, _ in LAYOUT_CASES}
+
+
+@pytest.mark.parametrize("layout, kw", LAYOUT_CASES)
+def test_os_and_editor_files_are_skipped_and_counted(tmp_path, layout, kw):
+    """A folder copied from a Mac (``image_0/._000002.png`` beside every frame) or a Windows
+    machine opens with its real frames only; the skipped files are listed on the Sequence."""
+    from layouts import BUILDERS
+    built = BUILDERS[layout](tmp_path, 3, **kw)
+    plain = open_sequence(built.path)
+    junk = []
+    for d in built.image_dirs:
+        for name in built.names:
+            for j in _junk(name)[::4]:                   # ._NAME and .NAME.swp of every frame
+                (d / j).write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
+                junk.append(d / j)
+        for j in _junk(built.names[0])[1:4]:             # .DS_Store, Thumbs.db, desktop.ini
+            (d / j).write_bytes(b"\x00\x00\x00\x01Bud1")
+            junk.append(d / j)
+    seq = open_sequence(built.path)
+    assert seq.layout == layout and len(seq) == 3
+    assert [p.name for p in seq.left] == list(built.names) == [p.name for p in seq.right]
+    np.testing.assert_array_equal(seq.timestamps, plain.timestamps)
+    for i in range(3):
+        for a, b in zip(seq.load(i), plain.load(i)):
+            np.testing.assert_array_equal(a, b)
+    assert plain.skipped_files == ()
+    assert sorted(seq.skipped_files) == sorted(str(p.relative_to(seq.root)) for p in junk)
+    assert len(seq.skipped_files) == 2 * (2 * 3 + 3)
+
+
+@pytest.mark.parametrize("layout, kw", LAYOUT_CASES)
+def test_a_folder_of_os_files_only_has_no_frames(tmp_path, layout, kw):
+    from layouts import BUILDERS
+    built = BUILDERS[layout](tmp_path, 2, **kw)
+    for d in built.image_dirs:
+        for name in built.names:
+            (d / name).unlink()
+            for j in _junk(name):
+                (d / j).write_bytes(b"\x00\x05\x16\x07")
+    needle = "no frame has an image in both cam0 and cam1" if layout == "euroc" else "no images"
+    _raises(lambda: open_sequence(built.path), needle, "operating-system or editor files",
+            "skipped")
+
+
+def test_os_file_names():
+    from emse3_cli.io.folders import is_os_file
+    for name in ("._000002.png", ".DS_Store", "Thumbs.db", "THUMBS.DB", "desktop.ini",
+                 "Desktop.ini", ".000001.png.swp", ".hidden.png"):
+        assert is_os_file(name), name
+    for name in ("000002.png", "thumbs.db.png", "frame_.png", "_000002.png"):
+        assert not is_os_file(name), name
