@@ -79,6 +79,28 @@ def test_malformed_file(ref, tmp_path):
     assert "line 2" in res.output
 
 
+def test_eval_and_run_gt_share_one_quaternion_rule(tmp_path):
+    """One TUM reader: a quaternion of norm 2 (eval normalised it, ``run --gt`` refused it) is
+    refused by both with the file, the line and the fix; one within 1e-2 of unit reads in both."""
+    from emse3_cli.io.open import open_sequence
+    from layouts import generic
+    clip = generic(tmp_path, 3).path                    # frames at 0, 0.1, 0.2 s
+    good = "".join(f"{0.1 * k:.1f} {k} 0 0 0 0 0 1.004\n" for k in range(3))
+    bad = good.replace("2 0 0 0 0 0 1.004", "2 0 0 0 0 0 2")
+    for name, text in (("good.tum", good), ("bad.tum", bad)):
+        (tmp_path / name).write_text(text)
+    res = _run("eval", tmp_path / "good.tum", tmp_path / "good.tum", "--format", "tum")
+    assert res.exit_code == 0, res.output
+    assert open_sequence(clip, gt_path=tmp_path / "good.tum").gt_poses[2, 0, 3] == 2.0
+    for args in (("eval", tmp_path / "bad.tum", tmp_path / "good.tum", "--format", "tum"),
+                 ("eval", tmp_path / "good.tum", tmp_path / "bad.tum", "--format", "tum"),
+                 ("run", clip, "--gt", tmp_path / "bad.tum", "--out", tmp_path / "o")):
+        res = _run(*args)
+        _assert_one_line_error(res, "bad.tum, line 3")
+        assert "norm 2, not 1" in res.output and "unit quaternions" in res.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_wrong_format_and_length_mismatch(ref, tmp_path):
     gt, est, _ = ref
     _assert_one_line_error(_run("eval", gt, est, "--format", "tum"), "KITTI_00_gt.txt")

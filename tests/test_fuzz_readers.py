@@ -1,12 +1,14 @@
 """Fuzzing the readers of user files with hypothesis: arbitrary bytes, arbitrary text and
 near-valid files (the right keys or columns with wild values) give a valid object or a clean
-:class:`~emse3_cli.errors.UserError`, never another exception.
+one-line :class:`~emse3_cli.errors.UserError`, never another exception; and valid files, generated
+with their values drawn too, always read (so a reader that refused every file would fail here).
 
 Readers: emse3 calibration YAML, KITTI ``calib.txt``, EuRoC ``sensor.yaml``, run and synth
-configs, ground truth (KITTI poses, TUM) and the eval trajectory readers, KITTI ``times.txt``
-and KITTI raw ``timestamps.txt`` (opened through :func:`open_sequence`). A valid object is
-checked too: finite calibration values inside the image, finite increasing timestamps,
-orthonormal rotations.
+configs, KITTI ``times.txt`` and KITTI raw ``timestamps.txt`` (opened through
+:func:`open_sequence`), every trajectory reader (:data:`emse3_cli.io.trajectory.READERS`, which
+``eval`` and ground truth share) and the ground truth of every folder layout
+(:data:`emse3_cli.io.folders.LAYOUTS`). A valid object is checked too: finite calibration values
+inside the image, finite increasing timestamps, orthonormal rotations.
 """
 from __future__ import annotations
 
@@ -23,11 +25,14 @@ from hypothesis import strategies as st
 
 from emse3_cli.config import from_dict, read_yaml_mapping
 from emse3_cli.errors import UserError
-from emse3_cli.io import trajectory as traj_io
-from emse3_cli.io.calibration import read_calibration, read_euroc_sensor
+from emse3_cli.io.calibration import read_calibration
+from emse3_cli.io.dataset_calibration import read_euroc_sensor
+from emse3_cli.io.folders import LAYOUTS
 from emse3_cli.io.open import open_sequence
+from emse3_cli.io.trajectory import READERS, WRITERS
 from emse3_cli.run_config import RunConfig
 from emse3_cli.synth import SynthConfig
+from layouts import BUILDERS
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -62,7 +67,7 @@ def _must_be_clean(fn, *args):
     try:
         return fn(*args)
     except UserError as e:
-        assert str(e).strip(), repr(e)     # (the CLI prints it on one line)
+        assert str(e).strip() and "\n" not in str(e), repr(e)    # one line, as the CLI prints it
         return None
 
 
@@ -111,13 +116,65 @@ def test_calibration_yaml_with_wild_values(tmp_path, doc):
 
 
 @FUZZ
+@given(w=st.integers(8, 4000), h=st.integers(8, 3000), f=st.floats(1.0, 1e4),
+       u=st.floats(0, 1), v=st.floats(0, 1), b=st.floats(1e-3, 10.0),
+       rate=st.one_of(st.none(), st.floats(0.1, 1000.0)))
+def test_valid_calibration_yaml_reads(tmp_path, w, h, f, u, v, b, rate):
+    doc = {"f": f, "cx": u * w, "cy": v * h, "baseline": b, "width": w, "height": h}
+    if rate is not None:
+        doc["rate_hz"] = rate
+    got = read_calibration(_write(tmp_path / "calib.yaml", yaml.safe_dump(doc))).calib
+    _check_calib(got)
+    assert (got.f, got.cx, got.cy, got.baseline, got.width, got.height) == (
+        f, u * w, v * h, b, w, h)
+
+
+def _euroc_sensor(K, D, T, size, rate=None) -> dict:
+    doc = {"sensor_type": "camera", "camera_model": "pinhole", "intrinsics": list(K),
+           "distortion_model": "radial-tangential", "distortion_coefficients": list(D),
+           "T_BS": {"cols": 4, "rows": 4, "data": [float(x) for x in np.ravel(T)]},
+           "resolution": list(size)}
+    if rate is not None:
+        doc["rate_hz"] = rate
+    return doc
+
+
+VALID_SENSOR = _euroc_sensor([458.654, 457.296, 367.215, 248.375],
+                             [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05],
+                             np.eye(4), [752, 480], 20.0)
+
+
+@FUZZ
+@given(f=st.floats(1.0, 1e4), c=st.tuples(st.floats(0, 2000), st.floats(0, 2000)),
+       D=st.lists(st.floats(-1, 1), min_size=4, max_size=5), q=st.tuples(*[st.floats(-1, 1)] * 4),
+       t=st.tuples(*[st.floats(-10, 10)] * 3), size=st.tuples(st.integers(1, 4000),
+                                                             st.integers(1, 3000)),
+       rate=st.one_of(st.none(), st.floats(0.1, 1000)), header=st.booleans())
+def test_valid_euroc_sensor_yaml_reads(tmp_path, f, c, D, q, t, size, rate, header):
+    """(The fuzz tests below passed even if every sensor.yaml were refused.)"""
+    from emse3_cli.geometry.quaternion import q_to_matrix
+    qv = np.array(q) if np.linalg.norm(q) > 1e-3 else np.array([1.0, 0, 0, 0])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = q_to_matrix(qv / np.linalg.norm(qv)), t
+    text = yaml.safe_dump(_euroc_sensor([f, f, *c], D, T, size, rate))
+    got = read_euroc_sensor(_write(tmp_path / "sensor.yaml", ("%YAML:1.0\n" if header else "")
+                                   + text))
+    assert got.size == size and got.rate_hz == rate
+    np.testing.assert_array_equal(got.K, [[f, 0, c[0]], [0, f, c[1]], [0, 0, 1]])
+    np.testing.assert_array_equal(got.D, D)
+    np.testing.assert_array_equal(got.T_BS, T)
+
+
+@FUZZ
 @given(doc=st.fixed_dictionaries({}, optional={
     "intrinsics": st.lists(NUMBER, max_size=5), "distortion_coefficients": st.lists(NUMBER, max_size=6),
     "T_BS": st.one_of(WILD, st.fixed_dictionaries({"data": st.lists(NUMBER, max_size=17)})),
     "resolution": st.lists(NUMBER, max_size=3), "camera_model": st.text(max_size=8),
     "rate_hz": NUMBER}))
 def test_euroc_sensor_yaml(tmp_path, doc):
-    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", yaml.safe_dump(doc)))
+    """A valid sensor.yaml with wild values in some keys (every other key valid)."""
+    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml",
+                                             yaml.safe_dump({**VALID_SENSOR, **doc})))
 
 
 @FUZZ
@@ -182,6 +239,39 @@ def test_kitti_times_txt(kitti_folder, data):
         (kitti_folder / "times.txt").unlink()
 
 
+@FUZZ
+@given(t0=st.floats(0, 1e9), steps=st.lists(st.floats(1e-3, 100.0), min_size=2, max_size=2),
+       extra=st.integers(0, 3), fmt=st.sampled_from(["%.17g", "%r", "%.9f"]))
+def test_valid_kitti_times_txt_reads(kitti_folder, t0, steps, extra, fmt):
+    t = np.cumsum([t0] + steps + [1.0] * extra)
+    text = "\n".join((repr(float(x)) if fmt == "%r" else fmt % x) for x in t) + "\n"
+    _write(kitti_folder / "times.txt", text)
+    try:
+        seq = open_sequence(kitti_folder)
+        _check_sequence(seq)
+        np.testing.assert_allclose(seq.timestamps, t[:3], rtol=1e-6)
+    finally:
+        (kitti_folder / "times.txt").unlink()
+
+
+@FUZZ
+@given(data=st.lists(st.tuples(st.sampled_from(["P0", "P1", "P2", "P3", "Tr"]),
+                               st.lists(st.floats(-1e3, 1e3), min_size=12, max_size=12)),
+                     max_size=3),
+       f=st.floats(1.0, 1e4), b=st.floats(1e-3, 10.0))
+def test_valid_kitti_calib_txt_reads(kitti_folder, data, f, b):
+    lines = [f"P0: {f} 0 32 0 0 {f} 24 0 0 0 1 0", f"P1: {f} 0 32 {-f * b!r} 0 {f} 24 0 0 0 1 0"]
+    lines += [f"{k}: {' '.join(map(repr, v))}" for k, v in data if k not in ("P0", "P1")]
+    _write(kitti_folder / "calib.txt", "\n".join(lines) + "\n")
+    (kitti_folder / "times.txt").unlink(missing_ok=True)
+    try:
+        seq = open_sequence(kitti_folder)
+        _check_sequence(seq)
+        assert seq.calib.f == f and seq.calib.baseline == pytest.approx(b, rel=1e-12)
+    finally:
+        (kitti_folder / "calib.txt").write_text(P_GOOD)
+
+
 @pytest.fixture(scope="module")
 def kitti_raw_folder(tmp_path_factory) -> Path:
     """A KITTI raw drive of three 64x48 frames with calib_cam_to_cam.txt beside it."""
@@ -215,6 +305,26 @@ def test_kitti_raw_timestamps_txt(kitti_raw_folder, data):
         path.unlink()
 
 
+@FUZZ
+@given(start=st.datetimes(min_value=__import__("datetime").datetime(1971, 1, 1),
+                          max_value=__import__("datetime").datetime(2200, 1, 1)),
+       steps_us=st.lists(st.integers(1, 10 ** 7), min_size=2, max_size=4))
+def test_valid_kitti_raw_timestamps_txt_reads(kitti_raw_folder, start, steps_us):
+    import datetime
+    stamps = [start]
+    for s in steps_us:
+        stamps.append(stamps[-1] + datetime.timedelta(microseconds=s))
+    path = kitti_raw_folder / "image_00" / "timestamps.txt"
+    _write(path, "\n".join(d.strftime("%Y-%m-%d %H:%M:%S.%f000") for d in stamps) + "\n")
+    try:
+        seq = open_sequence(kitti_raw_folder)
+        _check_sequence(seq)
+        np.testing.assert_allclose(seq.timestamps, np.cumsum([0] + steps_us[:2]) * 1e-6,
+                                   atol=1e-9)
+    finally:
+        path.unlink()
+
+
 # ---------------------------------------------------------------------------------------------
 # configs
 # ---------------------------------------------------------------------------------------------
@@ -231,6 +341,13 @@ def test_config_yaml_from_bytes_and_text(tmp_path, data):
     def load(p):
         return from_dict(RunConfig, read_yaml_mapping(p), where=str(p))
     _must_be_clean(load, path)
+
+
+@pytest.mark.parametrize("cls", [RunConfig, SynthConfig])
+def test_valid_configs_read(tmp_path, cls):
+    """Every field written out (the defaults) reads back to the same config."""
+    path = _write(tmp_path / "cfg.yaml", yaml.safe_dump(dataclasses.asdict(cls())))
+    assert from_dict(cls, read_yaml_mapping(path), where=str(path)) == cls()
 
 
 @FUZZ
@@ -263,34 +380,171 @@ def test_nested_config_sections_with_wild_values(tmp_path, sub, data):
 
 
 # ---------------------------------------------------------------------------------------------
-# ground truth and trajectories
+# trajectory readers: one contract over every format (jaxlie's general_group_test is the model)
 # ---------------------------------------------------------------------------------------------
 
+#: numbers a line of each format
+NCOLS = {"kitti": 12, "tum": 8}
+
+
 def _check_poses(T) -> None:
+    assert T.ndim == 3 and T.shape[1:] == (4, 4) and len(T) >= 1
     assert np.all(np.isfinite(T))
     R = T[:, :3, :3]
     assert np.allclose(np.einsum("nij,nkj->nik", R, R), np.eye(3), atol=1e-2)
+    assert np.all(np.linalg.det(R) > 0)
+    np.testing.assert_array_equal(T[:, 3], np.tile([0.0, 0, 0, 1], (len(T), 1)))
 
 
-@FUZZ
-@given(data=st.one_of(st.binary(max_size=300), number_lines(st.integers(10, 13)),
-                      number_lines(st.just(12))),
-       reader=st.sampled_from(["gt", "eval"]))
-def test_kitti_pose_files(tmp_path, data, reader):
-    fn = traj_io.read_kitti
-    got = _must_be_clean(fn, _write(tmp_path / "poses.txt", data))
-    if got is not None:
-        _check_poses(got)
-
-
-@FUZZ
-@given(data=st.one_of(st.binary(max_size=300), number_lines(st.integers(7, 9)),
-                      number_lines(st.just(8))),
-       reader=st.sampled_from(["gt", "eval"]))
-def test_tum_files(tmp_path, data, reader):
-    fn = traj_io.read_tum
-    got = _must_be_clean(fn, _write(tmp_path / "traj.tum", data))
-    if got is not None:
+def _poses(fmt: str, got) -> np.ndarray:
+    """The poses of a reader's result (TUM readers also return the timestamps)."""
+    if fmt == "tum":
         t, T = got
-        assert np.all(np.isfinite(t)) and t.shape == (len(T),)
-        _check_poses(T)
+        assert t.shape == (len(T),) and np.all(np.isfinite(t))
+        return T
+    return got
+
+
+def test_every_format_has_a_reader_a_writer_a_contract():
+    assert set(READERS) == set(WRITERS) == set(NCOLS)
+
+
+def _random_poses(rng, n: int, scale: float) -> np.ndarray:
+    from emse3_cli.geometry.quaternion import q_to_matrix, qnormalize
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = q_to_matrix(qnormalize(rng.normal(size=(n, 4))))
+    T[:, :3, 3] = rng.normal(0, scale, (n, 3))
+    return T
+
+
+@st.composite
+def valid_trajectory(draw, fmt: str):
+    """(file text, poses (N, 4, 4), timestamps (N,), how close the file's digits are): written by
+    the format's writer, or by hand with the liberties the format allows (comments, blank lines,
+    tabs or commas, CRLF, 6 digits, a quaternion's sign flipped)."""
+    from emse3_cli.geometry.quaternion import matrix_to_q
+    n = draw(st.integers(1, 12))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    T = _random_poses(rng, n, draw(st.sampled_from([1e-3, 1.0, 100.0, 1e4])))
+    t = draw(st.sampled_from([0.0, 1.4e9])) + np.cumsum(rng.uniform(1e-3, 1.0, n))
+    if draw(st.booleans()):
+        import io
+        buf = io.StringIO()
+        WRITERS[fmt](buf, T) if fmt == "kitti" else WRITERS[fmt](buf, t, T)
+        return buf.getvalue(), T, t, 1e-8
+    sep = draw(st.sampled_from([" ", "\t", ", ", "  "]))
+    rows = []
+    for k in range(n):
+        if fmt == "kitti":
+            vals = [f"{x:.6g}" for x in T[k, :3, :].ravel()]
+        else:
+            q = matrix_to_q(T[k, :3, :3]) * draw(st.sampled_from([1, -1]))    # w x y z
+            vals = [f"{t[k]:.6f}"] + [f"{x:.6g}" for x in (*T[k, :3, 3], *q[1:], q[0])]
+        line = sep.join(vals)
+        if draw(st.booleans()):
+            line += draw(st.sampled_from(["  # a note", "\t#", ""]))
+        rows.append(line)
+        if draw(st.integers(0, 4)) == 0:
+            rows.append(draw(st.sampled_from(["", "# comment", "   "])))
+    nl = draw(st.sampled_from(["\n", "\r\n"]))
+    head = draw(st.sampled_from(["", "# header\n", "\n"]))
+    return head + nl.join(rows) + nl, T, t, 1e-5
+
+
+@FUZZ
+@given(data=st.data())
+@pytest.mark.parametrize("fmt", sorted(READERS))
+def test_reader_gives_poses_or_one_line_for_any_bytes(tmp_path, fmt, data):
+    n = NCOLS[fmt]
+    content = data.draw(st.one_of(st.binary(max_size=300), st.text(max_size=300),
+                                  number_lines(st.integers(n - 2, n + 1)),
+                                  number_lines(st.just(n))))
+    got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", content))
+    if got is not None:
+        _check_poses(_poses(fmt, got))
+
+
+@FUZZ
+@given(data=st.data())
+@pytest.mark.parametrize("fmt", sorted(READERS))
+def test_reader_reads_every_valid_file(tmp_path, fmt, data):
+    """Valid files always read, from a path and from a text handle, to the poses written."""
+    import io
+    text, T, t, tol = data.draw(valid_trajectory(fmt))
+    path = tmp_path / "traj.txt"
+    path.write_bytes(text.encode())
+    for src in (path, str(path), io.StringIO(text)):
+        got = READERS[fmt](src)
+        P = _poses(fmt, got)
+        _check_poses(P)
+        assert P.shape == T.shape
+        np.testing.assert_allclose(P[:, :3, :3], T[:, :3, :3], atol=10 * tol)
+        np.testing.assert_allclose(P[:, :3, 3], T[:, :3, 3], rtol=10 * tol, atol=1e-9)
+        if fmt == "tum":
+            np.testing.assert_allclose(got[0], t, rtol=0, atol=1e-6)
+
+
+@FUZZ
+@given(data=st.data(), line=st.integers(0, 11), value=NUMBER)
+@pytest.mark.parametrize("fmt", sorted(READERS))
+def test_reader_on_a_valid_file_with_one_wild_number(tmp_path, fmt, data, line, value):
+    text, _, _, _ = data.draw(valid_trajectory(fmt))
+    rows = [r for r in text.splitlines() if r.strip() and not r.lstrip().startswith("#")]
+    k = line % len(rows)
+    parts = rows[k].split("#")[0].replace(",", " ").split()
+    parts[data.draw(st.integers(0, len(parts) - 1))] = _num_text(value)
+    rows[k] = " ".join(parts)
+    got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", "\n".join(rows) + "\n"))
+    if got is not None:
+        _check_poses(_poses(fmt, got))
+
+
+# ---------------------------------------------------------------------------------------------
+# ground truth of every folder layout (gt_path: KITTI by frame, TUM by time)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def layout_folders(tmp_path_factory) -> dict:
+    out = {name: BUILDERS[name](tmp_path_factory.mktemp(name), 3) for name in sorted(LAYOUTS)}
+    assert set(out) == set(LAYOUTS)
+    return {name: (b, open_sequence(b.path).timestamps) for name, b in out.items()}
+
+
+def _check_gt(seq) -> None:
+    _check_sequence(seq)
+    assert seq.gt_poses.shape == (len(seq), 4, 4)
+    _check_poses(seq.gt_poses)
+    np.testing.assert_allclose(seq.gt_poses[0], np.eye(4), atol=1e-9)
+
+
+@FUZZ
+@given(layout=st.sampled_from(sorted(LAYOUTS)),
+       data=st.one_of(st.binary(max_size=300), st.text(max_size=300),
+                      number_lines(st.sampled_from([8, 12])), number_lines(st.integers(7, 13))))
+def test_ground_truth_of_every_layout_from_any_bytes(layout_folders, tmp_path, layout, data):
+    built, _ = layout_folders[layout]
+    gt = _write(tmp_path / "gt.txt", data)
+    seq = _must_be_clean(lambda: open_sequence(built.path, gt_path=gt))
+    if seq is not None:
+        _check_gt(seq)
+
+
+@FUZZ
+@given(layout=st.sampled_from(sorted(LAYOUTS)), fmt=st.sampled_from(sorted(READERS)),
+       data=st.data())
+def test_valid_ground_truth_of_every_layout_reads(layout_folders, tmp_path, layout, fmt, data):
+    """A valid KITTI (a line a frame) or TUM file (a sample at each frame's time) always gives
+    the sequence its ground truth: the camera centres' distances from frame 0's are kept (each
+    layout's camera differs from the file's pose by a rotation only here)."""
+    built, times = layout_folders[layout]
+    text, T, _, tol = data.draw(valid_trajectory(fmt).filter(lambda v: len(v[1]) >= 3))
+    if fmt == "tum":                                  # the samples at the frames' times
+        rows = [r for r in text.splitlines() if r.strip() and not r.lstrip().startswith("#")]
+        text = "".join(f"{float(times[k])!r} " + " ".join(rows[k].split("#")[0].replace(",", " ")
+                                                    .split()[1:]) + "\n" for k in range(3))
+        T = T[:3]
+    seq = open_sequence(built.path, gt_path=_write(tmp_path / "gt.txt", text))
+    _check_gt(seq)
+    d_file = np.linalg.norm(T[:3, :3, 3] - T[0, :3, 3], axis=1)
+    d_seq = np.linalg.norm(seq.gt_poses[:, :3, 3], axis=1)
+    np.testing.assert_allclose(d_seq, d_file, rtol=1e-4, atol=1e-6 + 10 * tol * np.abs(T).max())

@@ -9,7 +9,8 @@ import pytest
 
 from emse3_cli.errors import UserError
 from emse3_cli.io import load_calibration, open_sequence, stereo_rectify
-from emse3_cli.io.calibration import calib_from_projections, kitti_calib_matrix, read_kitti_calib_file
+from emse3_cli.io.calibration import calib_from_projections
+from emse3_cli.io.dataset_calibration import kitti_calib_matrix, read_kitti_calib_file
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"

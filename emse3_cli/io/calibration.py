@@ -1,4 +1,6 @@
-"""Stereo calibrations: the emse3 calibration YAML, KITTI ``calib*.txt`` files, EuRoC ``sensor.yaml``.
+"""Stereo calibrations: the emse3 calibration YAML, rectification, projection matrices (the
+datasets' own files, KITTI ``calib*.txt`` and EuRoC ``sensor.yaml``, are read by
+:mod:`emse3_cli.io.dataset_calibration`).
 
 Everything downstream works on a *rectified* pair described by a :class:`StereoCalib` (f, cx, cy
 in pixels, baseline in metres, image size). Unrectified input (EuRoC, or an emse3 YAML in the
@@ -41,18 +43,15 @@ from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 
-from ..config import from_dict, read_text_file, read_yaml_mapping, safe_load_yaml
+from ..config import from_dict, read_yaml_mapping
 from ..errors import UserError
 from ..errors import shown as _shown
 from ..types import StereoCalib, frozen_array
 
 __all__ = [
     "Rectifier", "CalibrationFile", "load_calibration", "read_calibration", "stereo_rectify",
-    "check_calibration", "calibration_warnings", "BASELINE_PLAUSIBLE_M",
-    "read_kitti_calib_file", "kitti_calib_matrix", "calib_from_projections", "read_euroc_sensor",
-    "EurocCamera",
+    "check_calibration", "calibration_warnings", "BASELINE_PLAUSIBLE_M", "calib_from_projections",
 ]
 
 
@@ -363,45 +362,8 @@ def load_calibration(path: str | Path) -> tuple[StereoCalib, Rectifier | None]:
 
 
 # --------------------------------------------------------------------------------------------
-# KITTI
+# Projection matrices (KITTI P0/P1, a bag's CameraInfo P)
 # --------------------------------------------------------------------------------------------
-
-def read_kitti_calib_file(path: str | Path) -> dict[str, str]:
-    """Read a KITTI ``KEY: values`` calibration text file into {key: value string}.
-
-    Values are kept as text (``calib_cam_to_cam.txt`` has a date in ``calib_time``); convert the
-    keys you need with :func:`kitti_calib_matrix`.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: calibration file not found")
-    out: dict[str, str] = {}
-    for line in p.read_text(errors="replace").splitlines():
-        if not line.strip():
-            continue
-        key, sep, value = line.partition(":")
-        if not sep:
-            raise UserError(f"{p}: line {line[:40]!r} is not 'KEY: numbers'; fix the file")
-        out[key.strip()] = value.strip()
-    return out
-
-
-def kitti_calib_matrix(entries: dict[str, str], key: str, shape: tuple[int, ...],
-                       where: str) -> np.ndarray:
-    """The numeric value of ``key`` in a KITTI calibration, reshaped to ``shape``."""
-    if key not in entries:
-        raise UserError(f"{where}: missing {key}; the file needs '{key}:' followed by "
-                        f"{int(np.prod(shape))} numbers")
-    try:
-        vals = np.array([float(v) for v in entries[key].split()])
-    except ValueError:
-        raise UserError(f"{where}: {key} is not numeric; it needs {int(np.prod(shape))} numbers") \
-            from None
-    if vals.size != int(np.prod(shape)) or not np.all(np.isfinite(vals)):
-        raise UserError(f"{where}: {key} has {vals.size} values, expected {int(np.prod(shape))} "
-                        "finite numbers")
-    return vals.reshape(shape)
-
 
 def calib_from_projections(P0: np.ndarray, P1: np.ndarray, width: int, height: int,
                            where: str) -> StereoCalib:
@@ -420,59 +382,3 @@ def calib_from_projections(P0: np.ndarray, P1: np.ndarray, width: int, height: i
                         "not positive; check the P1 entry")
     return StereoCalib(f=float(P0[0, 0]), cx=float(P0[0, 2]), cy=float(P0[1, 2]),
                        baseline=baseline, width=int(width), height=int(height))
-
-
-# --------------------------------------------------------------------------------------------
-# EuRoC
-# --------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class EurocCamera:
-    """One EuRoC ``sensor.yaml`` camera.
-
-    Attributes
-    ----------
-    K : array, shape (3, 3)   raw camera matrix, px
-    D : array, shape (4,)     radial-tangential distortion k1, k2, p1, p2
-    T_BS : array, shape (4, 4)   pose of the sensor in the body (IMU) frame, metres
-    size : (width, height)    px
-    rate_hz : float or None
-    """
-
-    K: np.ndarray
-    D: np.ndarray
-    T_BS: np.ndarray
-    size: tuple[int, int]
-    rate_hz: float | None
-
-
-def read_euroc_sensor(path: str | Path) -> EurocCamera:
-    """Read an EuRoC ASL camera ``sensor.yaml`` (pinhole, radial-tangential)."""
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: EuRoC camera calibration missing; each mav0/camN needs sensor.yaml")
-    text = "\n".join(ln for ln in read_text_file(p, "EuRoC sensor.yaml").splitlines()
-                     if not ln.startswith("%YAML"))
-    try:
-        d = safe_load_yaml(text)
-        K_vals = [float(v) for v in d["intrinsics"]]
-        D_vals = [float(v) for v in d["distortion_coefficients"]]
-        T = np.array(d["T_BS"]["data"], float).reshape(4, 4)
-        size = (int(d["resolution"][0]), int(d["resolution"][1]))
-        model = str(d.get("camera_model", "pinhole"))
-        dmodel = str(d.get("distortion_model", "radial-tangential"))
-        rate = float(d["rate_hz"]) if "rate_hz" in d else None
-    except (yaml.YAMLError, KeyError, TypeError, ValueError, IndexError) as e:
-        raise UserError(f"{p}: not a valid EuRoC sensor.yaml ({type(e).__name__}: {e}); it needs "
-                        "intrinsics, distortion_coefficients, T_BS and resolution") from None
-    if model != "pinhole" or dmodel not in ("radial-tangential", "radtan"):
-        raise UserError(f"{p}: camera model {model}/{dmodel} is not supported; emse3 reads "
-                        "pinhole + radial-tangential")
-    if len(K_vals) != 4 or len(D_vals) not in (4, 5):
-        raise UserError(f"{p}: intrinsics must be [fu, fv, cu, cv] and distortion_coefficients "
-                        "[k1, k2, p1, p2]")
-    if not np.all(np.isfinite(K_vals + D_vals)) or not np.all(np.isfinite(T)):
-        raise UserError(f"{p}: intrinsics, distortion_coefficients and T_BS must be finite numbers")
-    fx, fy, cx, cy = K_vals
-    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return EurocCamera(K=frozen_array(K), D=frozen_array(D_vals), T_BS=frozen_array(T), size=size, rate_hz=rate)

@@ -50,8 +50,8 @@ from ..config import read_text_file
 from ..errors import UserError
 from ..errors import shown as _shown
 from .calibration import (CalibrationFile, calib_from_projections, check_calibration,
-                          kitti_calib_matrix, read_calibration, read_euroc_sensor,
-                          read_kitti_calib_file, stereo_rectify)
+                          read_calibration, stereo_rectify)
+from .dataset_calibration import kitti_calib_matrix, read_euroc_sensor, read_kitti_calib_file
 from .frames import ImageFiles, read_gray
 from .groundtruth import gt_from_file
 from .sequence import Sequence, check_size, check_times

@@ -1,8 +1,8 @@
 """ROS 1 and ROS 2 bags as stereo sequences, read with ``rosbags`` (pure Python, no ROS needed).
 
-:func:`emse3_cli.io.bags.open.open_bag` opens a ROS 1 ``.bag``, a ROS 2 bag folder (``metadata.yaml`` + storage files)
-or a ROS 2 storage file on its own (``.db3`` sqlite3, ``.mcap``) and returns a
-:class:`~emse3_cli.io.sequence.Sequence` whose frames stream from the bag
+:func:`emse3_cli.io.bags.open.open_bag` opens a ROS 1 ``.bag``, a ROS 2 bag folder
+(``metadata.yaml`` + storage files) or a ROS 2 storage file on its own (``.db3`` sqlite3,
+``.mcap``) and returns a :class:`~emse3_cli.io.sequence.Sequence` whose frames stream from the bag
 (:class:`~emse3_cli.io.bags.frames.BagFrames`).
 
 Topics
@@ -29,8 +29,8 @@ Otherwise they are *raw* and are rectified on the fly with the CameraInfo's own 
 Pairing and time
 ----------------
 Left and right messages pair by their header stamps: each left message with the right message
-nearest in stamp, when each is the other's nearest and they differ by at most
-``stamp_tolerance_s`` (default :data:`~emse3_cli.io.bags.reader.STAMP_TOLERANCE_S` = 5 ms). Unpaired messages are skipped
+nearest in stamp, when each is the other's nearest and they differ by at most ``stamp_tolerance_s``
+(default :data:`~emse3_cli.io.bags.reader.STAMP_TOLERANCE_S` = 5 ms). Unpaired messages are skipped
 and reported in ``Sequence.notes``. Frame times are the left header stamps, seconds.
 
 Encodings: ``mono8``, ``mono16`` (as OpenCV reads a 16-bit PNG: the high byte), ``bgr8``,

@@ -67,8 +67,8 @@ def check_topic(where: str, opt: str, topic: str, topics: dict, types, what: str
         raise UserError(f"{where}: {opt} {topic}: no such topic; {kind} topics: "
                         f"{topic_list(topics, types)}")
     if topics[topic].msgtype not in types:
-        raise UserError(f"{where}: {opt} {topic} is {short_type(topics[topic].msgtype)}, not {what}; "
-                        f"{kind} topics: {topic_list(topics, types)}")
+        raise UserError(f"{where}: {opt} {topic} is {short_type(topics[topic].msgtype)}, not "
+                        f"{what}; {kind} topics: {topic_list(topics, types)}")
 
 
 def choose_topics(path: Path, topics: dict, left: str | None, right: str | None
