@@ -7,8 +7,9 @@ Readers: emse3 calibration YAML, KITTI ``calib.txt``, EuRoC ``sensor.yaml``, run
 configs, KITTI ``times.txt`` and KITTI raw ``timestamps.txt`` (opened through
 :func:`open_sequence`), every trajectory reader (:data:`emse3_cli.io.trajectory.READERS`, which
 ``eval`` and ground truth share) and the ground truth of every folder layout
-(:data:`emse3_cli.io.folders.LAYOUTS`). A valid object is checked too: finite calibration values
-inside the image, finite increasing timestamps, orthonormal rotations.
+(:data:`emse3_cli.io.folders.LAYOUTS`); bags and videos from any bytes. A valid object is
+checked too: finite calibration values inside the image, finite increasing timestamps,
+orthonormal rotations.
 """
 from __future__ import annotations
 
@@ -251,7 +252,7 @@ def test_valid_kitti_times_txt_reads(kitti_folder, t0, steps, extra, fmt):
     try:
         seq = open_sequence(kitti_folder)
         _check_sequence(seq)
-        np.testing.assert_allclose(seq.timestamps, t[:3], rtol=1e-6)
+        np.testing.assert_allclose(seq.timestamps, t[:3], rtol=1e-6, atol=1e-9)
     finally:
         (kitti_folder / "times.txt").unlink()
 
@@ -556,3 +557,25 @@ def test_valid_ground_truth_of_every_layout_reads(layout_folders, tmp_path, layo
     d_file = np.linalg.norm(T[:3, :3, 3] - T[0, :3, 3], axis=1)
     d_seq = np.linalg.norm(seq.gt_poses[:, :3, 3], axis=1)
     np.testing.assert_allclose(d_seq, d_file, rtol=1e-4, atol=1e-6 + 10 * tol * np.abs(T).max())
+
+
+# ---------------------------------------------------------------------------------------------
+# bags and videos: any bytes give a clean error (valid ones, written by rosbags' and OpenCV's own
+# writers, are read in test_bags.py and test_video.py)
+# ---------------------------------------------------------------------------------------------
+
+@settings(FUZZ, max_examples=60)
+@given(suffix=st.sampled_from([".bag", ".db3", ".mcap", ".mp4", ".mkv"]),
+       head=st.sampled_from([b"", b"#ROSBAG V2.0\n", b"SQLite format 3\x00", b"\x89MCAP0\r\n",
+                             b"\x1aE\xdf\xa3", b"\x00\x00\x00\x18ftypmp42"]),
+       data=st.binary(max_size=400))
+def test_bag_and_video_openers_from_any_bytes(tmp_path, suffix, head, data):
+    from emse3_cli.io.video import VIDEO_SUFFIXES
+    path = _write(tmp_path / f"rec{suffix}", head + data)
+    calib = _write(tmp_path / "calib.yaml", "f: 50\ncx: 16\ncy: 12\nbaseline: 0.5\nwidth: 32\n"
+                                            "height: 24\n")
+    kw = {"stereo_layout": "side-by-side"} if suffix in VIDEO_SUFFIXES else {}
+    seq = _must_be_clean(lambda: open_sequence(path, calib_path=calib, **kw))
+    if seq is not None:
+        _check_sequence(seq)
+

@@ -288,7 +288,8 @@ def read_calibration(path: str | Path) -> CalibrationFile:
 
     Raises
     ------
-    UserError   missing file, bad YAML, unknown keys, missing or inconsistent values.
+    UserError   missing file, bad YAML, unknown keys, missing or inconsistent values, a
+        principal point outside the image (:func:`check_calibration`).
     """
     p = Path(path)
     where = str(p)
@@ -317,6 +318,7 @@ def read_calibration(path: str | Path) -> CalibrationFile:
         K1, D1 = _camera_matrix(cfg.right, f"{where}: right")
         T = _as_transform(cfg.T_left_right, f"{where}: T_left_right")
         calib, rect = stereo_rectify(K0, D0, K1, D1, T, (cfg.width, cfg.height), where)
+        check_calibration(calib, where)
         return CalibrationFile(calib, rect, cfg.rate_hz, where)
     f = cfg.f
     if f is None:
@@ -342,6 +344,7 @@ def read_calibration(path: str | Path) -> CalibrationFile:
                             baseline=float(cfg.baseline), width=cfg.width, height=cfg.height)
     except ValueError as e:
         raise UserError(f"{where}: {e}") from None
+    check_calibration(calib, where)
     return CalibrationFile(calib, None, cfg.rate_hz, where)
 
 

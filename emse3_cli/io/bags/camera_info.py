@@ -18,6 +18,7 @@ def _info_field(msg, name: str):
     """A CameraInfo field by its ROS 2 name (``k``) or its ROS 1 one (``K``)."""
     return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
 
+
 @dataclass(frozen=True)
 class CameraInfo:
     """One camera's CameraInfo (the first message), px."""

@@ -50,9 +50,8 @@ def pair_stamps(left_ns: np.ndarray, right_ns: np.ndarray, tol_ns: int) -> np.nd
     return pairs[np.argsort(L[li], kind="stable")]
 
 
-
 class BagFrames:
-    """Stereo frames streamed from a bag (see the module docstring).
+    """Stereo frames streamed from a bag (see the package docstring, :mod:`emse3_cli.io.bags`).
 
     Parameters
     ----------

@@ -22,8 +22,7 @@ INFO = "sensor_msgs/msg/CameraInfo"
 IMAGE_TYPES = (IMAGE, COMPRESSED)
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
               "geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Odometry")
-#: raw encodings read (sensor_msgs/Image), with their channel count
-_READ_ERRORS = None
+_READ_ERRORS = None         # the exception types of read_errors(), found on first use
 
 
 def is_bag(path: Path) -> bool:
@@ -36,10 +35,12 @@ def is_bag(path: Path) -> bool:
 
 
 def short_type(msgtype: str | None) -> str:
+    """``sensor_msgs/msg/Image`` -> ``sensor_msgs/Image`` (as ROS 1 names it), for messages."""
     return (msgtype or "?").replace("/msg/", "/")
 
 
 def stamp_ns(header) -> int:
+    """A message header's stamp, ns."""
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
