@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 
 import cv2
@@ -468,7 +469,9 @@ def test_reader_gives_poses_or_one_line_for_any_bytes(tmp_path, fmt, data):
     content = data.draw(st.one_of(st.binary(max_size=300), st.text(max_size=300),
                                   number_lines(st.integers(n - 2, n + 1)),
                                   number_lines(st.just(n))))
-    got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", content))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)      # (a warning is a second line)
+        got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", content))
     if got is not None:
         _check_poses(_poses(fmt, got))
 
@@ -503,7 +506,9 @@ def test_reader_on_a_valid_file_with_one_wild_number(tmp_path, fmt, data, line, 
     parts = rows[k].split("#")[0].replace(",", " ").split()
     parts[data.draw(st.integers(0, len(parts) - 1))] = _num_text(value)
     rows[k] = " ".join(parts)
-    got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", "\n".join(rows) + "\n"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        got = _must_be_clean(READERS[fmt], _write(tmp_path / "traj.txt", "\n".join(rows) + "\n"))
     if got is not None:
         _check_poses(_poses(fmt, got))
 

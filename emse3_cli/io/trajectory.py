@@ -169,9 +169,10 @@ def check_rotations(poses: np.ndarray, name: str, lines: list[int] | None = None
     lines : 1-based line number of each pose in the file (default: pose index + 1)
     """
     R = poses[:, :3, :3]
-    err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
-    bad = np.flatnonzero((err > ORTHONORMAL_TOL) | (det < 0))
+    with np.errstate(over="ignore", invalid="ignore"):     # 1e200 in a file: inf/nan, refused
+        err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+    bad = np.flatnonzero(~(err <= ORTHONORMAL_TOL) | ~(det > 0))
     if bad.size:
         i = bad[0]
         line = lines[i] if lines is not None else i + 1
@@ -238,7 +239,9 @@ def unit_quaternions(q_wxyz: np.ndarray, where: Callable[[int], str]) -> np.ndar
     -------
     array, shape (N, 4)   unit quaternions (w, x, y, z)
     """
-    check_quaternion_norms(np.linalg.norm(q_wxyz, axis=1), where)
+    with np.errstate(over="ignore"):        # 1e200 in a file: norm inf, refused
+        norm = np.linalg.norm(q_wxyz, axis=1)
+    check_quaternion_norms(norm, where)
     return q_wxyz / np.linalg.norm(q_wxyz, axis=1, keepdims=True)
 
 
