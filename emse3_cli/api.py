@@ -77,7 +77,7 @@ def load_config(config=None, *, selector: str | None = None, fast: bool = False)
     fast : bool   tracked corners (KLT) instead of SIFT, as ``--fast``
     """
     from .config import from_dict
-    from .run_config import RunConfig, load_run_config, with_mode
+    from .pipeline.config import RunConfig, load_run_config, with_mode
     if config is None or isinstance(config, (str, Path)):
         return load_run_config(None if config is None else str(config), selector, fast)
     if isinstance(config, dict):
@@ -203,7 +203,7 @@ def evaluate(gt, est) -> dict:
         ``kitti_r_err_deg_per_100m``, ``gt_distance_m``, ``est_distance_m``, ``frames``
         (:func:`emse3_cli.evaluation.evaluate`; undefined figures None)
     """
-    from .evaluation import evaluate as _evaluate
+    from .metrics.evaluate import evaluate as _evaluate
     return _evaluate(_poses(gt), _poses(est))
 
 

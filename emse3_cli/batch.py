@@ -242,7 +242,7 @@ def item_config(item: BatchItem):
     ``selector``, then the overrides (validated as a config file's keys)."""
     from .commands.run import load_run_config
     from .config import from_dict, merge_mapping, to_dict
-    from .run_config import RunConfig
+    from .pipeline.config import RunConfig
     cfg = load_run_config(item.config, item.selector, item.fast)
     if item.overrides:
         cfg = from_dict(RunConfig, merge_mapping(to_dict(cfg), item.overrides),
@@ -302,7 +302,7 @@ def _segments(seq, poses) -> dict | None:
     or None without ground truth."""
     import numpy as np
 
-    from .evaluation import kitti_segment_errors, segment_speeds
+    from .metrics.kitti import kitti_segment_errors, segment_speeds
     if seq.gt_poses is None:
         return None
     seg = kitti_segment_errors(seq.gt_poses, poses)

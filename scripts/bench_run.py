@@ -24,10 +24,10 @@ import cv2
 import numpy as np
 
 from emse3_cli.config import load_yaml
-from emse3_cli.evaluation import evaluate
+from emse3_cli.metrics.evaluate import evaluate
 from emse3_cli.io.open import open_sequence
 from emse3_cli.pipeline import STAGES, run_sequence
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -32,7 +32,7 @@ from emse3_cli.io.dataset_calibration import read_euroc_sensor
 from emse3_cli.io.folders import LAYOUTS
 from emse3_cli.io.open import open_sequence
 from emse3_cli.io.trajectory import READERS, WRITERS
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.synth import SynthConfig
 from layouts import BUILDERS
 
@@ -119,6 +119,30 @@ def test_calibration_yaml_with_wild_values(tmp_path, doc):
         _check_calib(got.calib)
 
 
+FINITE = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+#: a valid EuRoC camera sensor.yaml (pinhole, radial-tangential), as (document, its values)
+VALID_SENSOR = st.fixed_dictionaries({
+    "intrinsics": st.lists(FINITE, min_size=4, max_size=4),
+    "distortion_coefficients": st.lists(FINITE, min_size=4, max_size=5),
+    "T_BS": st.fixed_dictionaries({"cols": st.just(4), "rows": st.just(4),
+                                   "data": st.lists(FINITE, min_size=16, max_size=16)}),
+    "resolution": st.lists(st.integers(1, 10 ** 5), min_size=2, max_size=2),
+}, optional={"camera_model": st.just("pinhole"),
+             "distortion_model": st.sampled_from(["radial-tangential", "radtan"]),
+             "rate_hz": FINITE, "sensor_type": st.just("camera")})
+
+
+def _check_valid_sensor(got, doc) -> None:
+    """A valid sensor.yaml read back with its own values."""
+    assert got is not None, doc
+    fx, fy, cx, cy = doc["intrinsics"]
+    assert np.array_equal(got.K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    assert np.array_equal(got.D, doc["distortion_coefficients"])
+    assert np.array_equal(got.T_BS, np.reshape(doc["T_BS"]["data"], (4, 4)))
+    assert tuple(got.size) == tuple(doc["resolution"])
+    assert got.rate_hz == doc.get("rate_hz")
+
+
 @FUZZ
 @given(w=st.integers(8, 4000), h=st.integers(8, 3000), f=st.floats(1.0, 1e4),
        u=st.floats(0, 1), v=st.floats(0, 1), b=st.floats(1e-3, 10.0),
@@ -133,58 +157,27 @@ def test_valid_calibration_yaml_reads(tmp_path, w, h, f, u, v, b, rate):
         f, u * w, v * h, b, w, h)
 
 
-def _euroc_sensor(K, D, T, size, rate=None) -> dict:
-    doc = {"sensor_type": "camera", "camera_model": "pinhole", "intrinsics": list(K),
-           "distortion_model": "radial-tangential", "distortion_coefficients": list(D),
-           "T_BS": {"cols": 4, "rows": 4, "data": [float(x) for x in np.ravel(T)]},
-           "resolution": list(size)}
-    if rate is not None:
-        doc["rate_hz"] = rate
-    return doc
-
-
-VALID_SENSOR = _euroc_sensor([458.654, 457.296, 367.215, 248.375],
-                             [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05],
-                             np.eye(4), [752, 480], 20.0)
-
-
 @FUZZ
-@given(f=st.floats(1.0, 1e4), c=st.tuples(st.floats(0, 2000), st.floats(0, 2000)),
-       D=st.lists(st.floats(-1, 1), min_size=4, max_size=5), q=st.tuples(*[st.floats(-1, 1)] * 4),
-       t=st.tuples(*[st.floats(-10, 10)] * 3), size=st.tuples(st.integers(1, 4000),
-                                                             st.integers(1, 3000)),
-       rate=st.one_of(st.none(), st.floats(0.1, 1000)), header=st.booleans())
-def test_valid_euroc_sensor_yaml_reads(tmp_path, f, c, D, q, t, size, rate, header):
-    """(The fuzz tests below passed even if every sensor.yaml were refused.)"""
-    from emse3_cli.geometry.quaternion import q_to_matrix
-    qv = np.array(q) if np.linalg.norm(q) > 1e-3 else np.array([1.0, 0, 0, 0])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = q_to_matrix(qv / np.linalg.norm(qv)), t
-    text = yaml.safe_dump(_euroc_sensor([f, f, *c], D, T, size, rate))
-    got = read_euroc_sensor(_write(tmp_path / "sensor.yaml", ("%YAML:1.0\n" if header else "")
-                                   + text))
-    assert got.size == size and got.rate_hz == rate
-    np.testing.assert_array_equal(got.K, [[f, 0, c[0]], [0, f, c[1]], [0, 0, 1]])
-    np.testing.assert_array_equal(got.D, D)
-    np.testing.assert_array_equal(got.T_BS, T)
-
-
-@FUZZ
-@given(doc=st.fixed_dictionaries({}, optional={
+@given(case=st.one_of(st.fixed_dictionaries({}, optional={
     "intrinsics": st.lists(NUMBER, max_size=5), "distortion_coefficients": st.lists(NUMBER, max_size=6),
     "T_BS": st.one_of(WILD, st.fixed_dictionaries({"data": st.lists(NUMBER, max_size=17)})),
     "resolution": st.lists(NUMBER, max_size=3), "camera_model": st.text(max_size=8),
-    "rate_hz": NUMBER}))
-def test_euroc_sensor_yaml(tmp_path, doc):
-    """A valid sensor.yaml with wild values in some keys (every other key valid)."""
-    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml",
-                                             yaml.safe_dump({**VALID_SENSOR, **doc})))
+    "rate_hz": NUMBER}).map(lambda d: (d, False)), VALID_SENSOR.map(lambda d: (d, True))))
+def test_euroc_sensor_yaml(tmp_path, case):
+    doc, valid = case
+    got = _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", yaml.safe_dump(doc)))
+    if valid:
+        _check_valid_sensor(got, doc)
 
 
 @FUZZ
-@given(data=st.binary(max_size=200))
+@given(data=st.one_of(st.binary(max_size=200).map(lambda b: (b, None)),
+                      VALID_SENSOR.map(lambda d: ("%YAML:1.0\n" + yaml.safe_dump(d), d))))
 def test_euroc_sensor_yaml_from_bytes(tmp_path, data):
-    _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", data))
+    data, doc = data           # doc: the valid document these bytes hold (None: random bytes)
+    got = _must_be_clean(read_euroc_sensor, _write(tmp_path / "sensor.yaml", data))
+    if doc is not None:
+        _check_valid_sensor(got, doc)
 
 
 # ---------------------------------------------------------------------------------------------

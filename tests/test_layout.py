@@ -14,11 +14,14 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "emse3_cli"
 
-#: the core: pure, batched math on typed data (pipeline stages 2-5 and the evaluation)
+#: the core: pure, batched math on typed data (pipeline stages 2-5 and the metrics)
 CORE = ["types.py", "checks.py", "errors.py", "geometry", "stereo.py", "hypotheses.py", "select",
-        "offset.py", "trajectory.py", "evaluation.py"]
+        "offset.py", "trajectory.py", "metrics"]
 #: third-party packages the core may import
 CORE_THIRD_PARTY = {"numpy", "scipy"}
+#: the one named exception: the PnP peer of the registry *is* OpenCV's solver (imported inside
+#: its functions, so importing the registry loads no OpenCV)
+CORE_EXCEPTIONS = {"select/pnp.py": {"cv2"}}
 
 
 def _core_files() -> list[Path]:
@@ -77,7 +80,8 @@ def test_core_modules_import_numpy_and_the_core_only(path):
         if top == "emse3_cli":
             if not _in_core(name):
                 bad.append(name)
-        elif top not in CORE_THIRD_PARTY and top not in sys.stdlib_module_names:
+        elif (top not in CORE_THIRD_PARTY and top not in sys.stdlib_module_names
+              and top not in CORE_EXCEPTIONS.get(str(path.relative_to(PKG)), ())):
             bad.append(name)
     assert not bad, f"{path.relative_to(PKG)} imports {bad}: the core keeps to numpy and itself"
 

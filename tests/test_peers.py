@@ -2,12 +2,14 @@
 points are exact, flagged failures instead of exceptions, determinism."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from emse3_cli import synth as S
 from emse3_cli.geometry import SE3
-from emse3_cli.peers import pnp_covariance, pnp_estimate
+from emse3_cli.metrics.motion import CHI2_6_95, se3_nees
+from emse3_cli.select.pnp import pnp_covariance, pnp_estimate
 from emse3_cli.stereo import project
 
 CFG = S.SynthConfig()
@@ -44,10 +46,10 @@ def test_covariance_is_consistent_when_the_3d_points_are_exact():
     for _ in range(150):
         est = pnp_estimate(d.points_prev, clean + rng.normal(0, sigma, clean.shape), CALIB,
                            method="magsac", seed=0, sigma_px=sigma, threshold_px=3.0)
-        nees.append(float(S.nees(est.motion, est.cov, est.cov_convention, T)))
+        nees.append(float(se3_nees(est.motion, est.cov, est.cov_convention, T)))
     nees = np.array(nees)
     assert 5.0 < nees.mean() < 7.2
-    assert 0.88 < np.mean(nees < S.CHI2_6DOF_95) < 0.99
+    assert 0.88 < np.mean(nees < CHI2_6_95) < 0.99
 
 
 def test_covariance_against_a_numerical_jacobian():
@@ -67,10 +69,30 @@ def test_failures_are_flagged_not_raised():
     few = pnp_estimate(np.array([[0, 0, 10.0]] * 4), np.zeros((4, 2)), CALIB)
     assert not few.converged and few.diagnostics["failed"] and np.isnan(few.cov).all()
     assert few.inliers.shape == (4,)
+    # 30 random points against 30 random pixels: OpenCV's own solvePnPRansac (same seed and
+    # parameters) finds no pose with 6 inliers, and the peer says so instead of a motion
     rng = np.random.default_rng(0)
-    junk = pnp_estimate(rng.uniform([-5, -2, 5], [5, 2, 40], (30, 3)),
-                        rng.uniform(0, 300, (30, 2)), CALIB, method="default")
-    assert isinstance(junk.converged, bool)
+    pts, uv = rng.uniform([-5, -2, 5], [5, 2, 40], (30, 3)), rng.uniform(0, 300, (30, 2))
+    junk = pnp_estimate(pts, uv, CALIB, method="default", seed=0)
+    K = np.array([[CALIB.f, 0, CALIB.cx], [0, CALIB.f, CALIB.cy], [0, 0, 1.0]])
+    cv2.setRNGSeed(0)
+    ok, _, _, inl = cv2.solvePnPRansac(pts, uv, K, None, iterationsCount=2000,
+                                       reprojectionError=2.0, confidence=0.999,
+                                       flags=cv2.SOLVEPNP_ITERATIVE)
+    assert not (ok and inl is not None and len(inl) >= 6)
+    assert junk.converged is False and junk.diagnostics["failed"]
+    assert np.isnan(junk.cov).all() and not junk.inliers.any()
+    # the same points with 20 of the 30 pixels made true projections under a known motion:
+    # not flagged, that motion recovered and exactly those 20 taken as inliers
+    T = S.true_motion(CFG.motion, 40, 50)
+    uv[:20] = project(T.inverse() @ pts[:20], CALIB)[:, :2]
+    half = pnp_estimate(pts, uv, CALIB, method="default", seed=0)
+    assert half.converged and not half.diagnostics.get("failed")
+    assert np.abs(half.motion.trans - T.trans).max() < 1e-6
+    assert float((half.motion.inverse() @ T).angle()) < 1e-6
+    want = np.arange(30) < 20
+    reproj = np.linalg.norm(project(T.inverse() @ pts, CALIB)[:, :2] - uv, axis=1)
+    assert np.array_equal(half.inliers, want | (reproj < 2.0))
     nan = pnp_estimate(np.full((10, 3), np.nan), np.zeros((10, 2)), CALIB)
     assert nan.diagnostics["failed"]
     with pytest.raises(ValueError, match="unknown"):

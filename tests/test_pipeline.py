@@ -1,4 +1,5 @@
-"""emse3_cli.pipeline on a few real KITTI 06 frames: chaining, bridging, pnp, the report."""
+"""emse3_cli.pipeline on a few rendered frames of the built-in world (exact ground truth, no
+../shared needed): chaining, bridging, pnp, the report, the offset estimator, hypothesis counts."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -7,8 +8,11 @@ import numpy as np
 import pytest
 
 from emse3_cli import pipeline as P
+from emse3_cli.offset import OffsetEstimator, apply_disparity_offset
+from emse3_cli.pipeline import frontend, tracker
+from emse3_cli.stereo import landmarks_from_matches
 from emse3_cli.io.open import open_sequence
-from emse3_cli.run_config import RunConfig
+from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.trajectory import chain
 from emse3_cli.types import Matches
 
@@ -34,14 +38,15 @@ class SubSequence:
 
 
 @pytest.fixture(scope="module")
-def kitti06(shared_data):
-    return open_sequence(shared_data / "kitti_odometry" / "sequences" / "06")
+def clip(moving_clip):
+    """8 rendered frames driving off (0.1-1.4 m a frame; conftest.render_moving_clip)."""
+    return open_sequence(moving_clip)
 
 
 @pytest.fixture(scope="module")
-def run5(kitti06):
+def run5(clip):
     seen = []
-    res = P.run_sequence(SubSequence(kitti06, 5), RunConfig(), on_frame=seen.append)
+    res = P.run_sequence(SubSequence(clip, 5), RunConfig(), on_frame=seen.append)
     return res, seen
 
 
@@ -55,34 +60,44 @@ def test_run_records_every_frame_and_chains(run5):
                                atol=1e-12)
     for arr in (res.poses, res.pose_covs, res.motion_covs):
         assert np.all(np.isfinite(arr))
+    # the paper's 293 (eq. 19: one outlier-free 6-set with p = 0.99 at eps = 0.5; 292 fall short)
+    clean = 0.5 ** 6
+    assert 1 - (1 - clean) ** 293 >= 0.99 > 1 - (1 - clean) ** 292
     for prev, f in zip(res.frames, res.frames[1:]):
         assert f.n_landmarks >= f.n_inliers >= 12
-        # the paper's 293 first, then eq. 19 for the last inlier share (the refit may add more)
-        w = prev.n_inliers / max(prev.n_landmarks, 1)
-        want = 293 if prev.status == "first" else int(np.clip(np.ceil(32 / w ** 6), 64, 293))
-        assert f.n_hypotheses >= want and f.iterations >= 1
+        assert f.iterations >= 1 and 64 <= f.n_hypotheses
+        if prev.status == "first":      # nothing known yet: the paper's count
+            assert f.n_hypotheses >= 293
+        else:   # enough for 32 clean sets expected at the last inlier share w, or the cap 293
+            w = prev.n_inliers / prev.n_landmarks
+            assert f.n_hypotheses * w ** 6 >= 32 or f.n_hypotheses >= 293, (f.n_hypotheses, w)
         assert 0 < f.p_inlier <= 1
         assert set(P.STAGES) | {"total"} <= set(f.timings_ms)
         assert np.linalg.eigvalsh(f.motion_cov).min() > 0
 
 
-def test_run_follows_ground_truth(run5, kitti06):
+def _rel_gt(seq, k):
+    """Ground truth of frame k relative to frame 0 (the pipeline starts at the identity)."""
+    return np.linalg.inv(seq.gt_poses[0]) @ seq.gt_poses[k]
+
+
+def test_run_follows_ground_truth(run5, clip):
     res, _ = run5
-    gt = kitti06.gt_poses[:5]
-    err = np.linalg.norm(res.poses[-1, :3, 3] - gt[-1, :3, 3])
-    assert err < 0.03 * np.linalg.norm(gt[-1, :3, 3])   # 4 frames, ~4.7 m travelled
+    gt = _rel_gt(clip, 4)
+    err = np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3])
+    assert err < 0.03 * np.linalg.norm(gt[:3, 3])   # 4 frames, 1.6 m travelled (0.9 %)
 
 
-def test_pnp_selector_runs_on_same_matches(kitti06):
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(selector="pnp"))
+def test_pnp_selector_runs_on_same_matches(clip):
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig(selector="pnp"))
     assert [f.status for f in res.frames] == ["first", "ok", "ok"]
     assert all(f.method == "pnp-magsac" and f.n_hypotheses == 0 for f in res.frames[1:])
-    gt = kitti06.gt_poses[2]
-    assert np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3]) < 0.1
+    gt = _rel_gt(clip, 2)                  # 0.4 m travelled; 5 mm off
+    assert np.linalg.norm(res.poses[-1, :3, 3] - gt[:3, 3]) < 0.02
 
 
-def test_black_frame_is_bridged_without_nan(kitti06):
-    res = P.run_sequence(SubSequence(kitti06, 5, black={2}), RunConfig())
+def test_black_frame_is_bridged_without_nan(clip):
+    res = P.run_sequence(SubSequence(clip, 5, black={2}), RunConfig())
     st = [f.status for f in res.frames]
     # frame 2 has no features; frame 3 cannot match against it: both bridged, then recovery
     assert st == ["first", "ok", "bridged", "bridged", "ok"]
@@ -97,21 +112,26 @@ def test_black_frame_is_bridged_without_nan(kitti06):
     assert rep["bridged_frames"] == 2 and rep["bridged"][0]["frame"] == 2
 
 
-def test_estimator_failure_is_bridged(kitti06, monkeypatch):
+def test_estimator_failure_is_bridged(clip, monkeypatch):
     from emse3_cli.geometry import SE3
     from emse3_cli.types import MotionEstimate
 
-    def nan_selector(name, hyps, lms, **kw):
-        return MotionEstimate(SE3.identity(), np.full((6, 6), np.nan), "rotvec_left",
-                              np.zeros(len(hyps)), np.ones(len(lms), bool), 1, False, "nan")
+    real = tracker.run_selector
 
-    monkeypatch.setattr(P, "run_selector", nan_selector)
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig(fallback_selector=None))
+    def nan_selector(name, ev, **kw):    # every hypothesis selector fails, pnp works
+        if name == "pnp":
+            return real(name, ev, **kw)
+        return MotionEstimate(SE3.identity(), np.full((6, 6), np.nan), "rotvec_left",
+                              np.zeros(len(ev.hypotheses)), np.ones(len(ev.landmarks), bool), 1,
+                              False, "nan")
+
+    monkeypatch.setattr(tracker, "run_selector", nan_selector)
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig(fallback_selector=None))
     assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
     assert "non-finite" in res.frames[1].reason
     assert np.all(np.isfinite(res.poses)) and np.all(np.isfinite(res.pose_covs))
     # with the default fallback (pnp on the same landmarks) the frames are estimated
-    res = P.run_sequence(SubSequence(kitti06, 3), RunConfig())
+    res = P.run_sequence(SubSequence(clip, 3), RunConfig())
     assert [f.status for f in res.frames] == ["first", "ok", "ok"]
     assert res.frames[1].method == "pnp-magsac"
     assert res.frames[1].reason.startswith("fallback after: nan: non-finite")
@@ -120,16 +140,16 @@ def test_estimator_failure_is_bridged(kitti06, monkeypatch):
 def test_disparity_offset_shifts_right_x_and_drops_small():
     prev = np.array([[100.0, 50, 90, 50], [100, 50, 99.8, 50]])
     m = Matches(prev, prev + 1, np.tile(np.eye(2), (2, 2, 1, 1)), np.tile(np.eye(2), (2, 2, 1, 1)))
-    out = P.apply_disparity_offset(m, 0.25, 0.5)
+    out = apply_disparity_offset(m, 0.25, 0.5)
     assert len(out) == 1
     np.testing.assert_allclose(out.prev[0], [100, 50, 89.75, 50])
-    assert P.apply_disparity_offset(m, -0.3, 0.5).prev.shape == (1, 4)
-    assert P.apply_disparity_offset(m, 0.0, 0.5) is m
+    assert apply_disparity_offset(m, -0.3, 0.5).prev.shape == (1, 4)
+    assert apply_disparity_offset(m, 0.0, 0.5) is m
 
 
-def test_report_has_required_keys(run5, kitti06):
+def test_report_has_required_keys(run5, clip):
     res, _ = run5
-    rep = P.build_report(res, SubSequence(kitti06, 5))
+    rep = P.build_report(res, SubSequence(clip, 5))
     for k in ("frames", "distance_m", "loop_closure_error_m", "loop_closure_error_pct", "fps",
               "selector"):
         assert k in rep
@@ -137,7 +157,9 @@ def test_report_has_required_keys(run5, kitti06):
               "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m"):
         assert k in rep["gt"]
     assert rep["gt"]["kitti_t_err_pct"] is None        # < 100 m
-    assert rep["frames"] == 5 and rep["distance_m"] > 3
+    g = rep["gt"]
+    assert rep["frames"] == 5 and g["gt_distance_m"] > 1.5
+    assert abs(rep["distance_m"] - g["gt_distance_m"]) < 0.03 * g["gt_distance_m"]
 
 
 def test_config_rejects_unknown_selector():
@@ -169,11 +191,11 @@ def test_offset_estimator_recovers_a_disparity_bias(bias):
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(5)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     for k in range(8):
         motion = SE3.from_rotvec(rng.normal(0, 0.01, 3), [0.02, -0.01, 1.0 + 0.05 * k])
         m = _synthetic_quads(rng, calib, motion, bias_px=bias)
-        lms = P.landmarks_from_matches(P.apply_disparity_offset(m, est.value, 0.0), calib)
+        lms = landmarks_from_matches(apply_disparity_offset(m, est.value, 0.0), calib)
         fit = heiv_fit(lms, start=motion)
         est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
     assert abs(est.value - bias) < 0.05, est.value
@@ -186,10 +208,10 @@ def test_offset_estimator_skips_frames_beyond_the_noise_model():
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(9)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 1.0)
     motion = SE3.from_rotvec([0.0, 0.01, 0.0], [0.0, 0.0, 1.0])
     m = _synthetic_quads(rng, calib, motion, noise_px=0.3, bias_px=0.3, model_px=0.15)
-    fit = heiv_fit(P.landmarks_from_matches(m, calib), start=motion)
+    fit = heiv_fit(landmarks_from_matches(m, calib), start=motion)
     est.update(m, np.ones(len(m), bool), fit.motion, calib, False, 0.5)
     assert est.value == 0.0 and est.skipped == 1
 
@@ -199,7 +221,7 @@ def test_offset_estimator_ignores_a_still_camera():
     from emse3_cli.types import StereoCalib
     calib = StereoCalib(707.0, 600.0, 185.0, 0.54, 1226, 370)
     rng = np.random.default_rng(2)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 1.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 1.0)
     m = _synthetic_quads(rng, calib, SE3.identity(), noise_px=0.05)
     est.update(m, np.ones(len(m), bool), SE3.identity(), calib, False, 0.5)
     assert abs(est.value) < 0.1
@@ -218,7 +240,7 @@ def test_offset_estimate_shrugs_off_frames_that_disagree():
     rng = np.random.default_rng(4)
     d = np.concatenate([0.3 + rng.normal(0, 0.03, 40), [3.0, 3.1, 2.9]])
     a = np.full(len(d), 1 / 0.03 ** 2)
-    est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(est, d, a)
     plain = (est.w0 * 0.0 + np.sum(a * d)) / (est.w0 + np.sum(a))
     assert abs(est.value - 0.3) < 0.02 and plain > 0.45, (est.value, plain)
@@ -236,7 +258,7 @@ def test_offset_sigma_covers_the_error_when_frames_share_their_evidence():
         e[0] = rng.normal(0, 0.05)
         for k in range(1, 120):
             e[k] = 0.8 * e[k - 1] + rng.normal(0, 0.05 * np.sqrt(1 - 0.64))
-        est = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+        est = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
         _feed(est, 0.4 + e, np.full(120, 1 / 0.02 ** 2))
         z.append((est.value - 0.4) / est.sigma)
         z_naive.append((est.value - 0.4) * np.sqrt(est.w0 + np.sum(est.a_k)))
@@ -248,11 +270,11 @@ def test_offset_sigma_covers_the_error_when_frames_share_their_evidence():
 def test_offset_estimator_state_round_trip_continues_identically():
     rng = np.random.default_rng(1)
     d, a = 0.2 + rng.normal(0, 0.05, 60), rng.uniform(200, 2000, 60)
-    one = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    one = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(one, d, a)
-    two = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    two = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     _feed(two, d[:25], a[:25])
-    three = P.OffsetEstimator(0.0, 0.2, 0.5, 5.0)
+    three = OffsetEstimator(0.0, 0.2, 0.5, 5.0)
     three.restore(two.state())
     _feed(three, d[25:], a[25:])
     assert three.value == one.value and three.sigma == one.sigma
@@ -294,9 +316,8 @@ def test_adaptive_hypothesis_count_expects_32_clean_sets_at_the_last_inlier_shar
     assert cfg.selector == "em-refine" and cfg.adaptive_hypotheses and cfg.clean_hypotheses == 32
     assert _tracker_after(cfg, None).hypothesis_count() == 293
     assert _tracker_after(cfg, 100).hypothesis_count() == 293        # w = 0.5: the paper's ε
-    w = 0.8
-    want = int(np.ceil(32 / w ** 6))
-    assert want == 123 and _tracker_after(cfg, 160).hypothesis_count() == want
+    n = _tracker_after(cfg, 160).hypothesis_count()                  # w = 0.8
+    assert n * 0.8 ** 6 >= 32 > (n - 1) * 0.8 ** 6                     # the fewest: 123
     assert _tracker_after(cfg, 180).hypothesis_count() == cfg.min_hypotheses == 64  # w = 0.9
     assert _tracker_after(cfg, 200).hypothesis_count() == 64           # w = 1
     assert _tracker_after(cfg, 0).hypothesis_count() == 293            # w = 0: capped
@@ -307,14 +328,14 @@ def test_adaptive_hypothesis_count_expects_32_clean_sets_at_the_last_inlier_shar
         assert _tracker_after(other, 180).hypothesis_count() == 293
 
 
-def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(kitti06):
+def test_a_smaller_hypothesis_count_fits_the_first_sets_of_the_full_draw(clip):
     """The hypothesis stream always yields the full count's sets, and HEIV of each set is
     independent of the batch: the hypotheses of 64 are exactly the first 64 of 293, and the
     stream ends in the same state (so a tracker's later frames do not depend on its counts)."""
     from emse3_cli.features import extract_frame, match_frames
     from emse3_cli.hypotheses import draw_minimal_sets, fit_hypotheses, generate_hypotheses
     from emse3_cli.stereo import landmarks_from_matches
-    seq = kitti06
+    seq = clip
     mc = RunConfig().matcher
     f0, f1 = (extract_frame(*seq.load(i), seq.calib, mc) for i in (0, 1))
     lms = landmarks_from_matches(match_frames(f0, f1, mc), seq.calib)
@@ -334,15 +355,15 @@ def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch)
     """predict_tracks: from frame 2 on the matcher gets the previous frame's estimated motion
     (constant velocity), none before; the run stays on the rendered ground truth, as the run
     whose tracks start at the t-1 positions does."""
-    from emse3_cli.matcher import MatcherConfig
+    from emse3_cli.features import MatcherConfig
     seen = []
-    real = P.match_frames
+    real = frontend.match_frames
 
     def spy(prev, curr, config, prediction=None):
         seen.append(None if prediction is None else prediction.T_prev_curr.copy())
         return real(prev, curr, config, prediction)
 
-    monkeypatch.setattr(P, "match_frames", spy)
+    monkeypatch.setattr(frontend, "match_frames", spy)
     seq = open_sequence(clip8)
     cfg = RunConfig(matcher=MatcherConfig(detector="klt"))
     res = P.run_sequence(seq, cfg)
@@ -365,7 +386,7 @@ def test_prefetch_equals_the_sequential_order(clip8):
     estimated: every record equals that of the plain sequential order (prefetch off), KLT
     tracks from the prediction and the disparity offset included, for one tracker and for a
     shared-offset pass of two (compare's)."""
-    from emse3_cli.matcher import MatcherConfig
+    from emse3_cli.features import MatcherConfig
     seq = open_sequence(clip8)
     base = RunConfig(matcher=MatcherConfig(detector="klt"))
     assert base.estimate_disparity_offset and base.predict_tracks and base.prefetch
