@@ -211,7 +211,7 @@ def test_bad_manifest_is_one_line(doc, what, dataset, tmp_path):
 
 
 def test_discover_finds_every_shared_sequence(shared_data):
-    from emse3_cli.io.sequences import open_sequence
+    from emse3_cli.io.open import open_sequence
     from emse3_cli.jobs.manifest import discover
     items = discover(shared_data)
     assert [it.name for it in items] == ["V1_01_easy_first95", "00", "06",

@@ -11,7 +11,7 @@ from emse3_cli import pipeline as P
 from emse3_cli.offset import OffsetEstimator, apply_disparity_offset
 from emse3_cli.pipeline import frontend, tracker
 from emse3_cli.stereo import landmarks_from_matches
-from emse3_cli.io.sequences import open_sequence
+from emse3_cli.io.open import open_sequence
 from emse3_cli.pipeline.config import RunConfig
 from emse3_cli.trajectory import chain
 from emse3_cli.types import Matches

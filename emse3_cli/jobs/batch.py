@@ -147,7 +147,7 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
     row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
                            "segments": None, "wall_s": 0.0}
     try:
-        from ..io.sequences import open_sequence
+        from ..io.open import open_sequence
         from .run import execute_run
         from ..io.trajectory import read_kitti
         cfg = item_config(item)

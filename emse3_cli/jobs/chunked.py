@@ -82,7 +82,7 @@ def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int,
     RunResult   of the slice: poses ``T_first_k``, its own chained covariances, wall time.
     """
     from ..allocator import configure_worker_process
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..pipeline import run_sequence
     configure_worker_process()       # one worker process per core already
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
@@ -204,7 +204,7 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
     from ..config import to_dict
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..pipeline.config import effective_config_path, load_run_config
     from ..cluster import dask_client, n_local_workers
     from .resume import absolute

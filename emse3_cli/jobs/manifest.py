@@ -62,7 +62,7 @@ class BatchItem:
 # finding the sequences
 # ------------------------------------------------------------------------------------------
 def _is_sequence(p: Path) -> bool:
-    from ..io.sequences import LAYOUTS
+    from ..io.folders import LAYOUTS
     try:
         return any(detect(p) for detect, _ in LAYOUTS.values())
     except OSError:

@@ -52,7 +52,7 @@ def reopen_sequence(launch: dict, where: Path):
     calibration differ from those the run started with.
     """
     from ..config import from_dict
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..pipeline.config import RunConfig
     seq = open_sequence(launch["sequence"], calib_path=launch["calib"], gt_path=launch["gt"],
                         **launch.get("source", {}))

@@ -153,7 +153,7 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
     """
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
-    from ..io.sequences import open_sequence
+    from ..io.open import open_sequence
     from ..pipeline.config import effective_config_path, load_run_config
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
