@@ -53,7 +53,7 @@ def open_sequence(path: str | Path, calib: str | Path | None = None, gt: str | P
 
     Returns
     -------
-    emse3_cli.io.sequences.Sequence   ``len(seq)`` frames; ``seq.load(k)`` the rectified gray
+    emse3_cli.io.sequence.Sequence   ``len(seq)`` frames; ``seq.load(k)`` the rectified gray
         pair (H, W) uint8; ``seq.calib``, ``seq.timestamps`` (N,) s, ``seq.gt_poses``
         (N, 4, 4) or None. A bag or a video streams its frames; ``with`` closes them.
 
@@ -69,7 +69,7 @@ def open_sequence(path: str | Path, calib: str | Path | None = None, gt: str | P
 
 
 def load_config(config=None, *, selector: str | None = None, fast: bool = False):
-    """A :class:`~emse3_cli.run_config.RunConfig` as ``emse3 run`` builds it.
+    """A :class:`~emse3_cli.pipeline.config.RunConfig` as ``emse3 run`` builds it.
 
     Parameters
     ----------
@@ -204,7 +204,7 @@ def evaluate(gt, est) -> dict:
     dict   ``end_point_error_m`` / ``_pct``, ``rpe_trans_rmse_m``, ``rpe_rot_rmse_deg``,
         ``ate_rmse_m``, ``ate_aligned_rmse_m``, ``kitti_t_err_pct``,
         ``kitti_r_err_deg_per_100m``, ``gt_distance_m``, ``est_distance_m``, ``frames``
-        (:func:`emse3_cli.evaluation.evaluate`; undefined figures None)
+        (:func:`emse3_cli.metrics.evaluate.evaluate`; undefined figures None)
     """
     from .metrics.evaluate import evaluate as _evaluate
     return _evaluate(_poses(gt), _poses(est))

@@ -7,6 +7,7 @@ counts as well.
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
@@ -250,3 +251,12 @@ def test_the_readme_layout_names_every_module():
         if name not in section or (folder and folder not in section):
             missing.append(str(rel))
     assert not missing, f"README's Layout section does not name: {missing}"
+
+
+def test_the_readme_layout_names_only_real_modules():
+    readme = (PKG.parent / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    named = re.findall(r"^  ([\w/]+(?:\.py|/))\s", section, flags=re.M)
+    assert len(named) > 40
+    gone = [n for n in named if not (PKG / n).exists()]
+    assert not gone, f"README's Layout section names what is not in emse3_cli/: {gone}"

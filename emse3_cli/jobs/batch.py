@@ -8,7 +8,7 @@ cluster, and the leaderboard.
   finished folder (``report.json`` complete, same config hash, every frame) is not run again.
   A failure is returned as the row's one-line error, never raised: the other sequences go on.
 - :func:`execute_batch` (:func:`run_batch` for items found already): every item on the
-  cluster, then :mod:`emse3_cli.leaderboard` turns
+  cluster, then :mod:`emse3_cli.metrics.leaderboard` turns
   the returned rows into the table, written with the devkit's plots into the folder:
   ``<name>/`` per sequence, ``leaderboard.csv`` / ``.md``, ``errors_vs_length.png`` /
   ``errors_vs_speed.png``, ``batch.json`` (how it was started, status, each sequence's

@@ -75,7 +75,7 @@ def sub_sequence(seq, first: int, last: int):
 def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int, last: int,
               source: dict | None = None):
     """One chunk (a Dask task): open the sequence on the worker (with ``source``, the bag or
-    video options of :func:`~emse3_cli.io.sequences.open_sequence`), run frames first..last.
+    video options of :func:`~emse3_cli.io.open.open_sequence`), run frames first..last.
 
     Returns
     -------

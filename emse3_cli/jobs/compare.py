@@ -8,8 +8,8 @@ its own prior, estimate and chained trajectory (so, with the offset fixed, each 
 ``emse3 run --selector`` with the same config). Each selector gets a complete run
 folder ``DIR/<selector>/``; the comparison is ``DIR/compare.csv``, ``DIR/compare.json``,
 ``DIR/compare_top.png`` and the paper's figures and tables
-(:func:`emse3_cli.compare_report.write_compare_report`), the so(3) frame captured in the same
-pass (:class:`emse3_cli.comparison.So3Capture`). A selector's ``fps`` counts the wait for the
+(:func:`emse3_cli.compare.report.write_compare_report`), the so(3) frame captured in the same
+pass (:class:`emse3_cli.compare.tables.So3Capture`). A selector's ``fps`` counts the wait for the
 shared front end plus its own stages; with the front end prefetched in a thread that wait is
 mostly hidden behind the other selectors, so it overstates what the selector reaches alone
 (timing.png estimates that). Synth sweeps are compared by :func:`emse3_cli.jobs.sweep.compare_sweeps`.
@@ -55,7 +55,7 @@ class CompareOutcome:
     rows : tuple of dict   one per selector: ``columns`` (undefined figures None) plus
         ``median_ms_per_frame`` (from the report's summary, for a printed table)
     runs : tuple of RunOutcome   each selector's run folder
-    report : dict   :func:`emse3_cli.compare_report.write_compare_report`'s summary and notes
+    report : dict   :func:`emse3_cli.compare.report.write_compare_report`'s summary and notes
     pass_wall_s : float   wall time of the shared pass, s
     """
 
@@ -131,8 +131,8 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
     run, the files of its run folders), never other files. ``od``: an OutputDir the caller
     prepared already (``emse3 demo``, whose sequence lives in its own output folder).
     ``frame``: the frame of so3_ellipsoid.png (default: the largest estimated rotation).
-    ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`.
-    The figures and tables are :func:`emse3_cli.compare_report.write_compare_report`'s.
+    ``source``: the bag or video options of :func:`emse3_cli.io.open.open_sequence`.
+    The figures and tables are :func:`emse3_cli.compare.report.write_compare_report`'s.
 
     Returns
     -------

@@ -22,7 +22,7 @@ __all__ = ["EvalOutcome", "evaluate_files", "check_json_target", "JSON_MARK"]
 
 
 def evaluate(gt, est) -> dict:
-    """:func:`emse3_cli.evaluation.evaluate`, imported on first use (start-up time)."""
+    """:func:`emse3_cli.metrics.evaluate.evaluate`, imported on first use (start-up time)."""
     from ..metrics.evaluate import evaluate as _evaluate
     return _evaluate(gt, est)
 
@@ -79,7 +79,7 @@ class EvalOutcome:
     ----------
     gt, est : str   the files
     fmt : str   ``kitti`` or ``tum``
-    metrics : dict   :func:`emse3_cli.evaluation.evaluate`'s (undefined figures None)
+    metrics : dict   :func:`emse3_cli.metrics.evaluate.evaluate`'s (undefined figures None)
     extra : dict   TUM: ``associated_pairs``, ``gt_poses``, ``est_poses``, ``max_diff_s``
     json_path : str or None   where :meth:`write` puts the metrics (checked already)
     plots : OutputDir or None   where :meth:`write` draws the devkit's plots (prepared)

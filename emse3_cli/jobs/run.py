@@ -133,7 +133,7 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
 
     ``calib``, ``config_path``, ``gt``, ``selector``, ``fast``: as ``emse3 run``'s options;
     ``out``: the folder (default ``emse3_run/<sequence name>``). ``source``: the bag or video
-    options of :func:`emse3_cli.io.sequences.open_sequence` (``left_topic``, ``right_topic``,
+    options of :func:`emse3_cli.io.open.open_sequence` (``left_topic``, ``right_topic``,
     ``gt_topic``, ``stamp_tolerance_s``, ``stereo_layout``, ``right_video``; None values
     ignored). ``cfg``: the resolved RunConfig to use instead of reading ``config_path``
     (``emse3 batch`` applies a manifest's overrides; ``config_path`` still counts as an input).

@@ -84,7 +84,7 @@ def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: 
         "",
         f"emse3 {__version__}; command: `{' '.join(['emse3', *sys.argv[1:]])}`; "
         f"wall time {wall_s:.1f} s.",
-        "The experiment is described in `emse3_cli/synth.py` (module docstring); the full "
+        "The experiment is described in `emse3_cli/synth/` (the package docstring); the full "
         "configuration is in `config_resolved.yaml`: rerunning with `--config config_resolved.yaml` "
         "reproduces every column except the times.",
         "",
@@ -225,7 +225,7 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
     from ..interrupts import StopRequest, signal_name
     outdir = od.path
     resolved = _resolved(cfg, chosen, default, n_proc, scheduler)
-    header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth.py; 'select' is\n"
+    header = ("# emse3 synth: resolved configuration (SynthConfig, emse3_cli/synth/config.py; 'select' is\n"
               f"# emse3_cli.select.SelectConfig). emse3 {__version__}. Lengths m, angles deg, image\n"
               "# noise px. default_selector is informational (the core's DEFAULT_SELECTOR).\n"
               "# Reproduce: emse3 synth --config config_resolved.yaml --out DIR\n")
@@ -352,7 +352,7 @@ def is_synth_folder(p: Path) -> bool:
 @dataclass(frozen=True, eq=False)
 class SweepsCompared:
     """The comparison of sweep folders, written into ``out`` when it is returned
-    (:func:`emse3_cli.compare_synth.execute_compare_synth`: figures, synth_summary.csv / .md).
+    (:func:`emse3_cli.compare.synth.execute_compare_synth`: figures, synth_summary.csv / .md).
 
     Attributes
     ----------
@@ -360,7 +360,7 @@ class SweepsCompared:
     rows : list of dict   the table's rows
     files : list of str   the files written
     notes : list of str   what is missing and why
-    table : rich Table   the table for a terminal, as compare_synth builds it
+    table : rich Table   the table for a terminal, as compare.synth builds it
     """
 
     out: str
@@ -371,7 +371,7 @@ class SweepsCompared:
 
 
 class _Lines:
-    """An ``err.print`` for :func:`~emse3_cli.compare_synth.execute_compare_synth`: each line
+    """An ``err.print`` for :func:`~emse3_cli.compare.synth.execute_compare_synth`: each line
     to a Reporter."""
 
     def __init__(self, reporter: Reporter) -> None:

@@ -198,7 +198,7 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
 
     Parameters
     ----------
-    seq : emse3_cli.io.sequences.Sequence   (or any object with ``calib``, ``timestamps`` (N,),
+    seq : emse3_cli.io.sequence.Sequence   (or any object with ``calib``, ``timestamps`` (N,),
         ``__len__`` and ``load(i) -> (left, right)`` uint8 (H, W))
     config : RunConfig
     on_frame : callable, optional   called with each :class:`FrameRecord` as soon as it is done

@@ -1,6 +1,6 @@
 """Rendered stereo sequences: frames in memory (:class:`Renderer`) or a folder ``emse3 run`` reads.
 
-The folder (generic layout, see :func:`emse3_cli.io.sequences.open_sequence`)::
+The folder (generic layout, see :func:`emse3_cli.io.open.open_sequence`)::
 
     left/000000.png ...      rectified left images, 8-bit gray
     right/000000.png ...     rectified right images
@@ -134,7 +134,7 @@ class Renderer:
 
 
 class RenderedSequence:
-    """A rendered sequence in memory, with the interface of ``io.sequences.Sequence`` that
+    """A rendered sequence in memory, with the interface of ``io.sequence.Sequence`` that
     :func:`emse3_cli.pipeline.run_sequence` needs (``calib``, ``timestamps``, ``gt_poses``,
     ``len``, ``load(i)``); frames are rendered on demand. ``moving_share(i)`` is the share of
     left-image pixels on moving objects."""
