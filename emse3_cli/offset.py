@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .chi2 import CHI2_3_99
 from .geometry import SE3
 from .hypotheses import heiv_batch, heiv_fit
 from .select.scoring import mahalanobis2
@@ -26,7 +27,6 @@ from .types import Matches
 
 __all__ = ["OffsetEstimator", "apply_disparity_offset", "add_disparity_variance"]
 
-_CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
 
 
 def apply_disparity_offset(m: Matches, offset_px: float, min_disparity_px: float) -> Matches:
@@ -247,7 +247,7 @@ class OffsetEstimator:
             return None
         lms = landmarks_from_matches(apply_disparity_offset(matches.subset(use), d, 0.0), calib,
                                      bias_correction)
-        gate = mahalanobis2(motion, lms) < _CHI2_3_99
+        gate = mahalanobis2(motion, lms) < CHI2_3_99
         if gate.sum() < 12:
             return None
         use[use] = gate

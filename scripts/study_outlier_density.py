@@ -18,7 +18,7 @@ import numpy as np
 from emse3_cli.hypotheses import generate_hypotheses
 from emse3_cli.select import EMConfig, Evidence, run_selector
 from emse3_cli.select.em import em_se3
-from emse3_cli.select.selectors import chi2_quantile
+from emse3_cli.chi2 import chi2_quantile
 from emse3_cli.synth import SynthConfig, generate_trial, trial_seed, true_motion
 
 VARIANTS = [("hull_box", 1.0), ("robust_box", 4.0), ("robust_box", 8.0), ("inlier_box", 7.0),

@@ -16,7 +16,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "emse3_cli"
 
 #: the core: pure, batched math on typed data (pipeline stages 2-5 and the metrics)
-CORE = ["types.py", "checks.py", "errors.py", "geometry", "stereo.py", "hypotheses.py", "select",
+CORE = ["types.py", "checks.py", "errors.py", "chi2.py", "geometry", "stereo.py", "hypotheses.py", "select",
         "offset.py", "trajectory.py", "metrics"]
 #: third-party packages the core may import
 CORE_THIRD_PARTY = {"numpy", "scipy"}
@@ -106,7 +106,7 @@ def test_the_check_would_catch_a_front_end_import(tmp_path):
 #: floors, lowest first: a module may import its own floor and the floors below, never above.
 #: A package's modules share its floor; the lazy ``__init__`` facade is outside the house.
 FLOORS = [
-    ["types", "checks", "errors", "config", "allocator", "interrupts", "geometry"],
+    ["types", "checks", "errors", "chi2", "config", "allocator", "interrupts", "geometry"],
     ["stereo", "hypotheses", "select", "offset", "trajectory", "metrics"],
     ["features", "io", "render", "plots", "cluster"],
     ["pipeline"],

@@ -7,7 +7,6 @@ from emse3_cli.hypotheses import generate_hypotheses, heiv_fit
 from emse3_cli.select import DEFAULT_SELECTOR, REGISTRY, EMConfig, Evidence, Prior, run_selector
 from emse3_cli.select.em import em_se3
 from emse3_cli.select.scoring import bhattacharyya, bhattacharyya_reference, mahalanobis2
-from emse3_cli.select.selectors import chi2_quantile
 from scene import scene
 
 
@@ -25,13 +24,6 @@ def test_bhattacharyya_against_textbook_formula():
     r = lms.prev - T.apply(lms.curr)
     S = lms.cov_prev + T.rotation @ lms.cov_curr @ T.rotation.T
     np.testing.assert_allclose(mahalanobis2(T, lms), np.einsum("ni,nij,nj->n", r, np.linalg.inv(S), r))
-
-
-def test_chi2_quantile_against_scipy():
-    from scipy.stats import chi2
-    for dof in (3, 6, 12, 30):
-        for p in (0.95, 0.99, 0.999):
-            assert chi2_quantile(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=0.02)
 
 
 def _trials(eps, n_trials, n=200, seed=0):

@@ -22,19 +22,12 @@ import numpy as np
 from ..geometry import SE3, convert_cov
 from ..geometry import quaternion as Q
 from ..types import MotionEstimate
+from ..chi2 import CHI2_6_95
 from .trajectory import paired_poses, relative_poses
 
-__all__ = ["CHI2_6_95", "CHI2_6_95_REPORT", "motion_error_pct", "se3_nees", "estimate_metrics",
+__all__ = ["motion_error_pct", "se3_nees", "estimate_metrics",
            "frame_motion_errors", "frame_motion_nees", "error_split"]
 
-#: chi-square 95 % quantile with 6 degrees of freedom (``scipy.stats.chi2.ppf(0.95, 6)``): an
-#: honest 6-dof covariance has 95 % of its NEES values below it. The synthetic experiment's
-#: ``nees_frac_below_95`` and the figures' labels use it.
-CHI2_6_95 = 12.591587243743977
-#: the same quantile rounded to 4 decimals, as the run report's ``gt.motion_nees_below_95_share``
-#: has always counted it (kept apart so that no report figure changes: a NEES value between the
-#: two would count differently).
-CHI2_6_95_REPORT = 12.5916
 
 
 def _nees(e: np.ndarray, C: np.ndarray) -> np.ndarray:

@@ -124,7 +124,8 @@ def build_report(result: RunResult, seq=None) -> dict:
         :func:`metrics.evaluate.evaluate`: end point, RPE, ATE without alignment, KITTI devkit metric)
         when ground truth exists, else None.
     """
-    from ..metrics.motion import CHI2_6_95_REPORT, frame_motion_nees
+    from ..chi2 import CHI2_6_95
+    from ..metrics.motion import frame_motion_nees
     from ..metrics.evaluate import evaluate
     from ..metrics.trajectory import loop_closure_error, path_length
     lc_m, lc_pct = loop_closure_error(result.poses)
@@ -166,7 +167,7 @@ def build_report(result: RunResult, seq=None) -> dict:
             ne = ne[ok & np.isfinite(ne)]
             ev["motion_nees_mean"] = float(ne.mean()) if len(ne) else None
             ev["motion_nees_median"] = float(np.median(ne)) if len(ne) else None
-            ev["motion_nees_below_95_share"] = float(np.mean(ne < CHI2_6_95_REPORT)) if len(ne) else None
+            ev["motion_nees_below_95_share"] = float(np.mean(ne < CHI2_6_95)) if len(ne) else None
             rep["gt"] = {k: ev[k] for k in (
                 "end_point_error_m", "end_point_error_pct", "rpe_trans_rmse_m",
                 "rpe_rot_rmse_deg", "ate_rmse_m", "kitti_t_err_pct", "kitti_r_err_deg_per_100m",

@@ -12,12 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import SE3, convert_cov, log_at
+from ..chi2 import CHI2_6_99
 from ..geometry import quaternion as Q
 from .config import EMConfig, Prior
 
 __all__ = ["EMResult", "em_se3", "robust_seed", "outlier_density"]
 
-_CHI2_6_99 = 16.812
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ def em_se3(motions: SE3, cfg: EMConfig = EMConfig(), prior: Prior | None = None,
         d = _chart(prior.motion, motions)
         try:
             maha = np.einsum("ni,ij,nj->n", d, np.linalg.inv(pc), d)
-            if int((maha < _CHI2_6_99).sum()) >= cfg.prior_min_support:
+            if int((maha < CHI2_6_99).sum()) >= cfg.prior_min_support:
                 mean, cov, start = prior.motion, pc, "prior"
         except np.linalg.LinAlgError:
             pass

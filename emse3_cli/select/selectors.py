@@ -19,10 +19,10 @@ hypotheses and landmarks of an :class:`~.registry.Evidence`); each has the signa
 from __future__ import annotations
 
 from dataclasses import replace
-from statistics import NormalDist
 
 import numpy as np
 
+from ..chi2 import CHI2_6_999, chi2_quantile
 from ..geometry import SE3
 from ..hypotheses import generate_hypotheses, heiv_fit
 from ..stereo import covariances_at_fused_points
@@ -136,10 +136,10 @@ def refine(motion: SE3, lms: Landmarks, config: SelectConfig) -> tuple[SE3, np.n
     return motion, cov, inl, rounds, stable
 
 
-#: χ²_6 99.9 % quantile: the bundle adjustment and the HEIV refit it starts from estimate the
-#: same motion from the same measurements, so they differ by the first-order cost's bias (a small
+#: the agreement bound (χ²_6 99.9 %): the bundle adjustment and the HEIV refit it starts from
+#: estimate the same motion from the same measurements, so they differ by the first-order cost's bias (a small
 #: fraction of σ); farther apart, the image-space cost has found another minimum and HEIV stands
-_BUNDLE_AGREEMENT_CHI2 = 22.458
+_BUNDLE_AGREEMENT_CHI2 = CHI2_6_999
 
 
 def _bundle_refit(motion: SE3, cov: np.ndarray, noise: ImageNoise | None, inl: np.ndarray,
@@ -182,14 +182,6 @@ def select_ransac_refine(hyps: Hypotheses, lms: Landmarks, *, config: SelectConf
                          prior: Prior | None = None,
                          rng: np.random.Generator | None = None) -> MotionEstimate:
     return _refined(select_ransac(hyps, lms, config=config), lms, config, "ransac-refine")
-
-
-def chi2_quantile(p: float, dof: int) -> float:
-    """χ² quantile by the Wilson-Hilferty cube-root normal approximation (within 0.5 % for
-    dof >= 3 at p in [0.9, 0.9999]; no scipy at run time)."""
-    z = NormalDist().inv_cdf(p)
-    h = 2.0 / (9.0 * dof)
-    return float(dof * (1.0 - h + z * np.sqrt(h)) ** 3)
 
 
 def _concat(a: Hypotheses, b: Hypotheses) -> Hypotheses:
