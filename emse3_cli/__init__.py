@@ -10,7 +10,8 @@ The Python API (:mod:`emse3_cli.api`), loaded on first use so that ``emse3 --hel
 __version__ = "0.1.0"
 
 #: the API's names (emse3_cli.api)
-_API = ("open_sequence", "run", "Result", "evaluate", "plot", "render_loop", "load_config")
+_API = ("open_sequence", "run", "run_folder", "Result", "evaluate", "plot", "render_loop",
+        "load_config")
 
 __all__ = ["__version__", *_API]
 

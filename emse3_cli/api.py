@@ -187,6 +187,37 @@ def run(sequence, config=None, *, selector: str | None = None, fast: bool = Fals
     return Result(seq, run_sequence(seq, cfg, on_frame=on_frame))
 
 
+def run_folder(sequence: str | Path, out: str | Path, config: str | Path | None = None, *,
+               selector: str | None = None, fast: bool = False, overwrite: bool = False,
+               calib: str | Path | None = None, gt: str | Path | None = None, **source) -> dict:
+    """Estimate a sequence's trajectory into a result folder, exactly as ``emse3 run`` writes it
+    (poses.txt, trajectory_tum.txt, covariances.npz, frames.csv, report.json, ...), with no
+    command line involved (:func:`emse3_cli.jobs.run.execute_run`).
+
+    Parameters
+    ----------
+    sequence : str or Path   a folder, a bag or a video (``source``: its keywords, as
+        :func:`open_sequence`'s: left_topic, right_topic, gt_topic, stamp_tolerance_s,
+        stereo_layout, right_video)
+    out : str or Path   a new or empty folder (or an earlier result of ``run`` with ``overwrite``)
+    config : str or Path, optional   a run YAML (``--config``)
+    selector, fast, overwrite, calib, gt : as ``emse3 run``'s options
+
+    Returns
+    -------
+    dict   the folder's report.json content; a run over ``max_bridged_share`` raises
+    :class:`~emse3_cli.errors.RunFailed` (``emse3 run``'s exit 1), a user mistake
+    :class:`~emse3_cli.errors.UserError`
+    """
+    from .jobs.run import check_bridged_share, execute_run
+    res = execute_run(str(sequence), calib=None if calib is None else str(calib),
+                      config_path=None if config is None else str(config),
+                      gt=None if gt is None else str(gt), out=str(out), selector=selector,
+                      fast=fast, overwrite=overwrite, source=source or None)
+    check_bridged_share([res.report], False)
+    return res.report
+
+
 def _poses(x) -> np.ndarray:
     return np.asarray(x.poses if hasattr(x, "poses") else x, float)
 

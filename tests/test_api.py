@@ -80,6 +80,23 @@ def test_api_run_equals_emse3_run(example, tmp_path):
     assert np.array_equal(cov["pose_covs"], res.pose_covariances)
 
 
+def test_run_folder_writes_what_emse3_run_writes(example, tmp_path):
+    """A result folder from Python, no click: the same bytes as the command's folder."""
+    import emse3_cli as emse3
+    from emse3_cli.cli import main
+    from emse3_cli.errors import UserError
+    where, _, _ = example
+    r = CliRunner().invoke(main, ["run", str(where / "street"), "--fast", "--out",
+                                  str(tmp_path / "cli")])
+    assert r.exit_code == 0, r.output
+    rep = emse3.run_folder(where / "street", tmp_path / "api", fast=True)
+    assert rep["status"] == "complete" and rep["frames"] == 10
+    for name in ("poses.txt", "trajectory_tum.txt", "covariances.npz"):
+        assert (tmp_path / "api" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes()
+    with pytest.raises(UserError, match="--overwrite"):      # the same output rules as the command
+        emse3.run_folder(where / "street", tmp_path / "api", fast=True)
+
+
 def test_configs_selectors_and_bags_through_the_api(example, tmp_path):
     import emse3_cli as emse3
     from emse3_cli.errors import UserError
