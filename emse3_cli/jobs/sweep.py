@@ -8,16 +8,16 @@ and a journal keeps every finished trial (:func:`resume_synth` goes on from it).
 """
 from __future__ import annotations
 
-import csv
 import json
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING
 
 from .. import __version__
 from ..errors import UserError, shown
+from ..compare.tables import csv_value_g10, write_csv
 from .failures import write_status
 from ..metrics.motion import CHI2_6_95
 from ..select import DEFAULT_SELECTOR, REFERENCES, SYNTH_SELECTORS
@@ -56,21 +56,6 @@ def load_sweep_config(path: str | None) -> S.SynthConfig:
     data.pop("default_selector", None)
     data.pop("scheduler", None)        # where a sweep ran, not how
     return from_dict(S.SynthConfig, data, where=str(path))
-
-
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return f"{v:.10g}"
-    return v
-
-
-def _write_csv(path: Path, rows: Sequence[dict], columns: Sequence[str]) -> None:
-    from ..io.output import atomic_open
-    with atomic_open(path, newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: _fmt(r.get(k, "")) for k in columns})
 
 
 def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: bool) -> str:
@@ -250,9 +235,9 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
     def write_tables() -> list[dict]:
         """trials.csv and summary.csv of the trials in ``rows``; returns the summary."""
         S.sort_rows(rows, chosen)
-        _write_csv(od.file("trials.csv"), rows, S.TRIAL_COLUMNS)
+        write_csv(od.file("trials.csv"), S.TRIAL_COLUMNS, rows, cell=csv_value_g10)
         summary = S.summarize(rows, cfg.failure_pct)
-        _write_csv(od.file("summary.csv"), summary, S.SUMMARY_COLUMNS)
+        write_csv(od.file("summary.csv"), S.SUMMARY_COLUMNS, summary, cell=csv_value_g10)
         return summary
 
     try:
@@ -284,7 +269,7 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
         raise
     summary = write_tables()
 
-    from .. import plots
+    from ..plots import synth as plots
     plots.synth_errors(summary, od.file("fig2_errors.png"), default=default)
     plots.synth_failure_rate(summary, od.file("failure_rate.png"), default=default,
                              failure_pct=cfg.failure_pct)
@@ -297,7 +282,7 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
         with reporter.progress(ProgressSpec("timing"),
                                len(tc.hypotheses) + len(tc.landmarks)) as task:
             trows = S.run_timing(cfg, tsel, on_point=lambda: task.update(advance=1))
-        _write_csv(od.file("timing.csv"), trows, S.TIMING_COLUMNS)
+        write_csv(od.file("timing.csv"), S.TIMING_COLUMNS, trows, cell=csv_value_g10)
         plots.synth_timing(trows, od.file("fig3_timing.png"), default=default)
 
     wall = time.perf_counter() - t_start
