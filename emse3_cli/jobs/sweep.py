@@ -17,10 +17,7 @@ from typing import TYPE_CHECKING
 
 from .. import __version__
 from ..errors import UserError, shown
-from ..compare.tables import csv_value_g10, write_csv
 from .failures import write_status
-from ..metrics.motion import CHI2_6_95
-from ..select import DEFAULT_SELECTOR, REFERENCES, SYNTH_SELECTORS
 from .progress import SILENT, ProgressSpec, Reporter
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
@@ -59,7 +56,7 @@ def load_sweep_config(path: str | None) -> S.SynthConfig:
 
 
 def _readme(cfg: S.SynthConfig, selectors, default: str, wall_s: float, timing: bool) -> str:
-    from .. import synth as S
+    from ..chi2 import CHI2_6_95
     from ..geometry import FILE_CONVENTION_TEXT
     figs = dict(_FIGURES)
     if timing:
@@ -146,7 +143,7 @@ def read_journal(path: Path) -> list[dict]:
 def sweep_selectors(cfg: S.SynthConfig) -> tuple[tuple, str]:
     """(the selectors a sweep of ``cfg`` runs: its own or every known one, the default
     selector). Raises UserError naming the first unknown one (and the known ones)."""
-    from .. import synth as S
+    from ..select import DEFAULT_SELECTOR, SYNTH_SELECTORS
     known = list(SYNTH_SELECTORS)
     chosen = tuple(cfg.selectors) or tuple(known)
     unknown = [s for s in chosen if s not in known]
@@ -203,6 +200,8 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
            scheduler: str | None = None) -> SweepOutcome:
     """The sweep into the prepared folder ``od``; with ``done_rows`` (``--resume``) the trials
     they hold are kept and not run again."""
+    from ..compare.tables import csv_value_g10, write_csv
+    from ..select import REFERENCES, SYNTH_SELECTORS
     import yaml
     from .. import synth as S
     from ..io.output import atomic_write_text
@@ -295,6 +294,7 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
 def resume_synth(out: str, reporter: Reporter = SILENT) -> SweepOutcome | None:
     """``emse3 synth --resume OUT``: finish an interrupted sweep, keeping its finished trials;
     None when it is complete already."""
+    from ..select import DEFAULT_SELECTOR, SYNTH_SELECTORS
     from .. import synth as S
     from ..config import from_dict, read_yaml_mapping
     from ..io.output import reopen_output_dir
