@@ -21,13 +21,22 @@ two settings of their own since the demo world (0.57 -> 0.46 s per rendered fram
 command and worker process now takes them from here. Skipped where the C library has no
 ``mallopt`` (macOS, Windows) and when the user sets a ``MALLOC_*_`` tunable or
 ``GLIBC_TUNABLES`` in the environment (their choice stands).
+
+:func:`limit_threads` is the other half of what a process does with its cores: the threads
+one run may use (``--threads N``), OpenCV's pool and the BLAS pools (OpenBLAS of numpy, of
+OpenCV and of scipy, through threadpoolctl) set to N for the run and set back after it; the
+pass's own threads (prefetch, the left and right detection) are the pass's
+(:func:`emse3_cli.pipeline.run_trackers`, ``threads``). N = 1 is a strictly single-threaded
+run, what a pool of one worker per core wants of each task.
 """
 from __future__ import annotations
 
 import os
 import sys
+from contextlib import contextmanager
+from typing import Iterator
 
-__all__ = ["retain_freed_memory", "configure_worker_process"]
+__all__ = ["retain_freed_memory", "configure_worker_process", "limit_threads", "BLAS_ENV"]
 
 # glibc <malloc.h>
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
@@ -65,3 +74,51 @@ def configure_worker_process() -> None:
     import cv2
     cv2.setNumThreads(1)
     retain_freed_memory()
+
+
+#: the environment variables the BLAS libraries read when they load (a process started later)
+BLAS_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def limit_threads(n: int | None) -> Iterator[None]:
+    """OpenCV (``cv2.setNumThreads``) and the BLAS libraries loaded in this process
+    (threadpoolctl) at ``n`` threads inside the block, as they were after it; None changes
+    nothing (the process's own settings: OpenCV's one thread per core, or the one thread
+    :func:`configure_worker_process` gives a worker).
+
+    threadpoolctl is a dependency; where it is missing, the BLAS libraries already loaded keep
+    their threads and only the environment variables of :data:`BLAS_ENV` are set to ``n``
+    inside the block (a process started in it, a Dask worker, loads its BLAS with ``n``
+    threads). Results do not depend on ``n`` (tests/test_threads.py).
+    """
+    if n is None:
+        yield
+        return
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"limit_threads: {n} threads (give 1 or more)")
+    import cv2
+    before = cv2.getNumThreads()
+    env = {k: os.environ.get(k) for k in BLAS_ENV}
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        threadpool_limits = None
+    blas = None
+    cv2.setNumThreads(n)
+    try:
+        if threadpool_limits is not None:
+            blas = threadpool_limits(limits=n)
+        else:
+            os.environ.update({k: str(n) for k in BLAS_ENV})
+        yield
+    finally:
+        if blas is not None:
+            blas.restore_original_limits()
+        for k, v in env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        cv2.setNumThreads(before)

@@ -11,8 +11,8 @@ import click
 from ..errors import shown
 from ..jobs.batch import BatchOutcome, check_failed, execute_batch, resume_batch
 from .console import RichReporter, stdout_console
-from .options import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, dask_options, local_or_remote,
-                      resume_alone)
+from .options import (ALLOW_BRIDGED_OPTION, OVERWRITE_OPTION, THREADS_OPTION, dask_options,
+                      local_or_remote, resume_alone)
 from .tables import batch_table
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
@@ -40,8 +40,9 @@ if TYPE_CHECKING:        # annotations only: imported where they are used (start
 @click.option("--chunks", type=click.IntRange(min=1), default=1, show_default=True,
               help="Run each sequence in K chunks of frames on the cluster, as emse3 run "
                    "--chunks (for a few long sequences on many workers).")
+@THREADS_OPTION
 def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, overwrite,
-              resume, allow_bridged, chunks) -> None:
+              resume, allow_bridged, chunks, threads) -> None:
     """Run every sequence of SOURCE and write the KITTI-style leaderboard.
 
     SOURCE is a dataset root (a KITTI odometry folder with sequences/NN and poses/, a folder of
@@ -57,7 +58,8 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     if resume is not None:
         resume_alone("a batch", SOURCE=source, out=out, workers=workers, scheduler=scheduler,
                      config=config_path, fast=fast, selector=selector, overwrite=overwrite,
-                     allow_bridged=allow_bridged, chunks=None if chunks == 1 else chunks)
+                     allow_bridged=allow_bridged, chunks=None if chunks == 1 else chunks,
+                     threads=threads)
         _finish(resume_batch(resume, rp), resume, rp.console)
         return
     if source is None:
@@ -67,7 +69,7 @@ def batch_cmd(source, out, workers, scheduler, config_path, fast, selector, over
     local_or_remote(scheduler, workers, "the batch")
     o = execute_batch(source, out, config=config_path, fast=fast, selector=selector,
                       workers=workers, scheduler=scheduler, allow_bridged=allow_bridged,
-                      chunks=chunks, overwrite=overwrite, reporter=rp)
+                      chunks=chunks, overwrite=overwrite, threads=threads, reporter=rp)
     _finish(o, o.out, rp.console)
 
 def _finish(o: BatchOutcome, folder, err: Console) -> None:

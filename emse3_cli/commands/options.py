@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from ..errors import UserError
+
 #: Options `run` shares with `compare` (one definition, one help text).
 CALIB_OPTION = click.option(
     "--calib", type=click.Path(dir_okay=False), default=None,
@@ -97,3 +99,20 @@ def resume_alone(what: str, **given) -> None:
     if named:
         raise click.UsageError(f"--resume OUT continues {what} as it was started; drop "
                                f"{', '.join(named)}")
+
+
+def _check_threads(ctx, param, value):
+    """--threads N: N >= 1 (a one-line error otherwise, exit 2)."""
+    if value is not None and value < 1:
+        raise UserError(f"--threads {value}: a run needs at least 1 thread (--threads 1: strictly "
+                        "single-threaded; leave it out for the default)")
+    return value
+
+
+#: --threads N of run, compare and batch: the threads of each run (emse3_cli.allocator).
+THREADS_OPTION = click.option(
+    "--threads", type=int, default=None, metavar="N", callback=_check_threads,
+    help="Threads of each run: OpenCV's, the BLAS libraries' and the pass's own (prefetch, "
+         "left and right detection); 1 = strictly single-threaded, what a batch of one worker "
+         "per core wants [default: OpenCV's one per core (a batch or chunk worker: 1), BLAS as "
+         "it loaded, prefetch as the config says]. Results do not depend on it.")

@@ -15,8 +15,8 @@ from ..errors import shown
 from ..jobs.run import check_bridged_share, execute_run, resume_run
 from .console import stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
-                      cli_names, dask_options, local_or_remote, resume_alone, source_dict,
-                      source_options)
+                      THREADS_OPTION, cli_names, dask_options, local_or_remote, resume_alone,
+                      source_dict, source_options)
 from .tables import run_table
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
@@ -59,9 +59,11 @@ def print_summary(rep: dict, err: Console) -> None:
                    "report.json; not resumable).")
 @dask_options("the chunks (with --chunks)", "With --chunks: worker processes of the local Dask "
               "cluster (default K, at most the cores; 0: all cores).")
+@THREADS_OPTION
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
             overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
-            workers: int | None, scheduler: str | None, **source) -> None:
+            workers: int | None, scheduler: str | None, threads: int | None,
+            **source) -> None:
     """Estimate the trajectory of a stereo SEQUENCE with EM-SE(3).
 
     SEQUENCE is a KITTI odometry sequence (sequences/XX), a KITTI raw drive (..._sync), an
@@ -81,7 +83,7 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
                      selector=selector, fast=fast, overwrite=overwrite,
                      chunks=None if chunks == 1 else chunks, workers=workers,
                      scheduler=scheduler, **cli_names(source))
-        outcome = resume_run(resume, rp)
+        outcome = resume_run(resume, rp, threads=threads)     # threads: any, results equal
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
     elif chunks > 1:
@@ -90,12 +92,13 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
         outcome = execute_chunked_run(sequence, chunks=chunks, calib=calib,
                                       config_path=config_path, gt=gt, out=out, selector=selector,
                                       fast=fast, overwrite=overwrite, scheduler=scheduler,
-                                      workers=workers, source=source_dict(**source), reporter=rp)
+                                      workers=workers, source=source_dict(**source),
+                                      threads=threads, reporter=rp)
     elif workers is not None or scheduler is not None:
         raise click.UsageError("--workers and --scheduler run chunks; give --chunks K (K > 1)")
     else:
         outcome = execute_run(sequence, calib=calib, config_path=config_path, gt=gt, out=out,
                               selector=selector, fast=fast, overwrite=overwrite,
-                              source=source_dict(**source), reporter=rp)
+                              source=source_dict(**source), threads=threads, reporter=rp)
     print_summary(outcome.report, rp.console)
     check_bridged_share([outcome.report], allow_bridged)

@@ -128,11 +128,13 @@ def _segments(seq, poses) -> dict | None:
 
 
 def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
-             chunks: int = 1) -> dict:
+             chunks: int = 1, threads: int | None = None) -> dict:
     """Run one item into ``run_dir`` (a Dask task; also callable in-process).
 
     ``chunks`` > 1: the sequence is run in that many chunks (:mod:`emse3_cli.jobs.chunked`) submitted
-    from this task to the same cluster (``distributed.worker_client``).
+    from this task to the same cluster (``distributed.worker_client``). ``threads``: the run's
+    threads (``--threads``, :func:`emse3_cli.jobs.run.execute_run`; None: the worker's own,
+    OpenCV single-threaded).
 
     Returns
     -------
@@ -164,11 +166,11 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
                     rep = execute_chunked_run(item.path, calib=item.calib,
                                               config_path=item.config, gt=item.gt, out=run_dir,
                                               fast=item.fast, overwrite=True, chunks=chunks,
-                                              cfg=cfg, client=client).report
+                                              cfg=cfg, client=client, threads=threads).report
             else:
                 rep = execute_run(item.path, calib=item.calib, config_path=item.config,
                                   gt=item.gt, out=run_dir, fast=item.fast, overwrite=True,
-                                  cfg=cfg,
+                                  cfg=cfg, threads=threads,
                                   on_progress=_progress_sender(item.name, len(seq))).report
             row["status"] = "complete"
         row["report"] = rep
@@ -230,13 +232,15 @@ def _write_status(od, launch: dict, status: str, rows: dict, items) -> None:
 def execute_batch(source: str, out: str, *, config: str | None = None, fast: bool = False,
                   selector: str | None = None, workers: int | None = None,
                   scheduler: str | None = None, allow_bridged: bool = False, chunks: int = 1,
-                  overwrite: bool = False, reporter: Reporter = SILENT) -> BatchOutcome:
+                  overwrite: bool = False, threads: int | None = None,
+                  reporter: Reporter = SILENT) -> BatchOutcome:
     """``emse3 batch SOURCE --out OUT``: every sequence of the dataset root or manifest
     ``source`` (:func:`emse3_cli.jobs.manifest.discover`) into ``out``, checked and prepared
     first (``overwrite`` replaces an earlier batch there), on a LocalCluster of ``workers`` or
     the cluster at ``scheduler`` (:func:`run_batch`). ``config``, ``fast``, ``selector``: every
     sequence's (a manifest's own win); ``allow_bridged``: a mostly bridged sequence does not
-    fail; ``chunks``: each sequence in that many chunks."""
+    fail; ``chunks``: each sequence in that many chunks; ``threads``: each run's threads
+    (:func:`run_item`)."""
     from ..io.output import prepare_output_dir
     from .manifest import discover
     if selector is not None:
@@ -249,7 +253,7 @@ def execute_batch(source: str, out: str, *, config: str | None = None, fast: boo
     od = prepare_output_dir(out, "batch", inputs, overwrite,
                             writes=BATCH_FILES + tuple(it.name for it in items))
     launch = batch_launch(source, config, fast, selector, workers, scheduler, allow_bridged,
-                          chunks)
+                          chunks, threads)
     return run_batch(od, items, launch, reporter)
 
 
@@ -311,7 +315,8 @@ def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutc
                 # absolute paths: a remote worker's working folder is not ours
                 futs = {client.submit(run_item, it, str(run_dirs[it.name].resolve()),
                                       bool(launch.get("allow_bridged")),
-                                      int(launch.get("chunks") or 1), pure=False,
+                                      int(launch.get("chunks") or 1), launch.get("threads"),
+                                      pure=False,
                                       key=f"emse3-batch-{i}-{it.name}"): it.name
                         for i, it in enumerate(items) if it in todo}
             pending = set(futs)
@@ -374,15 +379,17 @@ def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutc
 
 def batch_launch(source: str, config: str | None, fast: bool, selector: str | None,
                  workers: int | None, scheduler: str | None, allow_bridged: bool,
-                 chunks: int = 1) -> dict:
+                 chunks: int = 1, threads: int | None = None) -> dict:
     """How a batch is started (batch.json's ``launch``; ``--resume`` reads it): absolute paths,
-    the cluster (a scheduler's address, or the local workers), the run options."""
+    the cluster (a scheduler's address, or the local workers), the run options (``threads``
+    only when given)."""
     from ..cluster import n_local_workers
+    extra = {} if threads is None else {"threads": int(threads)}
     return {"source": str(Path(source).expanduser().resolve()),
             "config": None if config is None else str(Path(config).expanduser().resolve()),
             "fast": fast, "selector": selector, "scheduler": scheduler,
             "workers": None if scheduler else n_local_workers(workers),
-            "allow_bridged": allow_bridged, "chunks": chunks}
+            "allow_bridged": allow_bridged, "chunks": chunks, **extra}
 
 
 def check_failed(lrows, folder) -> None:

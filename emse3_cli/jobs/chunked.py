@@ -73,20 +73,22 @@ def sub_sequence(seq, first: int, last: int):
 
 
 def run_chunk(sequence: str, calib: str | None, gt: str | None, cfg, first: int, last: int,
-              source: dict | None = None):
+              source: dict | None = None, threads: int | None = None):
     """One chunk (a Dask task): open the sequence on the worker (with ``source``, the bag or
-    video options of :func:`~emse3_cli.io.sequences.open_sequence`), run frames first..last.
+    video options of :func:`~emse3_cli.io.sequences.open_sequence`), run frames first..last
+    with ``threads`` threads (:func:`emse3_cli.jobs.run.execute_runs`; None: the worker's).
 
     Returns
     -------
     RunResult   of the slice: poses ``T_first_k``, its own chained covariances, wall time.
     """
-    from ..allocator import configure_worker_process
+    from ..allocator import configure_worker_process, limit_threads
     from ..io.open import open_sequence
-    from ..pipeline import run_sequence
+    from ..pipeline import run_trackers
     configure_worker_process()       # one worker process per core already
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
-    return run_sequence(sub_sequence(seq, first, last), cfg)
+    with limit_threads(threads):
+        return run_trackers(sub_sequence(seq, first, last), [cfg], threads=threads)[0]
 
 
 def stitch(pieces: list, ranges: list[tuple[int, int]], timestamps, wall_s: float):
@@ -145,9 +147,10 @@ def chunks_record(ranges: list[tuple[int, int]], pieces: list) -> dict:
 
 def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n: int, k: int,
                 timestamps, on_chunk: Callable[[int], None] | None = None,
-                source: dict | None = None):
+                source: dict | None = None, threads: int | None = None):
     """Run the K chunks of an ``n``-frame sequence as Dask tasks on ``client`` and stitch them
-    (``source``: the input's bag or video options, as :func:`run_chunk` takes them).
+    (``source``, ``threads``: the input's bag or video options and each chunk's threads, as
+    :func:`run_chunk` takes them).
 
     Returns
     -------
@@ -160,8 +163,8 @@ def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n
     from distributed import as_completed
     ranges = chunk_ranges(n, k)
     t0 = time.perf_counter()
-    futs = [client.submit(run_chunk, sequence, calib, gt, cfg, a, b, source, pure=False)
-            for a, b in ranges]
+    futs = [client.submit(run_chunk, sequence, calib, gt, cfg, a, b, source, threads,
+                          pure=False) for a, b in ranges]
     index = {f.key: i for i, f in enumerate(futs)}
     pieces: list = [None] * len(ranges)
     try:
@@ -183,7 +186,8 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
                         out: str | None = None, selector: str | None = None, fast: bool = False,
                         overwrite: bool = False, cfg=None, client=None,
                         scheduler: str | None = None, workers: int | None = None,
-                        source: dict | None = None, reporter: Reporter = SILENT):
+                        source: dict | None = None, threads: int | None = None,
+                        reporter: Reporter = SILENT):
     """``emse3 run --chunks K``: the sequence split into K overlapping frame ranges run as
     parallel Dask tasks and chained (module docstring), written as the folder ``emse3 run``
     writes (report.json adds ``chunks``: ranges, seams, each chunk's wall time).
@@ -191,7 +195,8 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
     The other arguments are :func:`emse3_cli.jobs.run.execute_run`'s. ``client``: a Dask
     client to use (``batch`` passes its worker's); else one is made for ``scheduler`` or a
     LocalCluster of ``workers`` (default: K, at most the cores). ``source``: the bag or video
-    options (the chunks reopen the input with them on the workers). Not resumable: an
+    options (the chunks reopen the input with them on the workers). ``threads``: each chunk's
+    (:func:`run_chunk`). Not resumable: an
     interrupted chunked run is run again with ``--overwrite``.
 
     Returns
@@ -234,7 +239,7 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
             result, chunks_rec = run_chunked(cl, paths[0], paths[1], paths[2], cfg,
                                              len(seq), k, seq.timestamps,
                                              on_chunk=lambda d: task.update(completed=d),
-                                             source=dict(seq.source_options))
+                                             source=dict(seq.source_options), threads=threads)
         for rec in result.frames:
             writer.frame(rec)
         rep = finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})

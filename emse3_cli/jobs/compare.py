@@ -123,7 +123,7 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
                     config_path: str | None = None, gt: str | None = None,
                     out: str | None = None, fast: bool = False, overwrite: bool = False,
                     od=None, frame: int | None = None, source: dict | None = None,
-                    reporter: Reporter = SILENT) -> CompareOutcome:
+                    threads: int | None = None, reporter: Reporter = SILENT) -> CompareOutcome:
     """Run every selector into ``out/<selector>/`` and write the comparison.
 
     ``out`` is checked before any run (:func:`emse3_cli.io.output.prepare_output_dir`, command
@@ -132,6 +132,8 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
     prepared already (``emse3 demo``, whose sequence lives in its own output folder).
     ``frame``: the frame of so3_ellipsoid.png (default: the largest estimated rotation).
     ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`.
+    ``threads``: the pass's threads (:func:`emse3_cli.jobs.run.execute_runs`; 1: strictly
+    single-threaded); None: the process's own.
     The figures and tables are :func:`emse3_cli.compare_report.write_compare_report`'s.
 
     Returns
@@ -170,11 +172,12 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
         selectors.index(cap_sel), cap_sel, cfgs[selectors.index(cap_sel)].select, frame)
     launch = launch_record(od.command, seq, sequence, calib, gt, cfgs)   # compare or demo
     launch.update(selectors=list(selectors), fast=fast, config=config_path, so3_capture=capture)
-    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, reporter)
+    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, reporter,
+                            threads=threads)
 
 
 def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, reporter: Reporter,
-                     resume=None) -> CompareOutcome:
+                     resume=None, threads: int | None = None) -> CompareOutcome:
     """The shared pass (checkpointed into ``od``; ``resume``: continue one) and the comparison's
     files; see :func:`execute_compare`."""
     from ..compare.tables import csv_value
@@ -190,7 +193,8 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, reporter: 
     t_pass = time.perf_counter()
     outcomes = execute_runs(seq, cfgs, run_ods, reporter=reporter, on_estimate=capture,
                             checkpoint_dir=od, launch=launch, resume=resume, shared_offset=True,
-                            resume_hint=f"emse3 {od.command} --resume {shown(outdir)}")
+                            resume_hint=f"emse3 {od.command} --resume {shown(outdir)}",
+                            threads=threads)
     reports = [o.report for o in outcomes]
     pass_wall_s = time.perf_counter() - t_pass
     runs = {sel: read_run_folder(outdir / sel) for sel in selectors}   # read once, used twice
@@ -219,12 +223,12 @@ def _pass_and_report(seq, od, run_ods, cfgs, selectors, launch: dict, reporter: 
                           tuple(outcomes), report, pass_wall_s)
 
 
-def resume_compare(out: str, command: str = "compare",
-                   reporter: Reporter = SILENT) -> CompareOutcome | None:
+def resume_compare(out: str, command: str = "compare", reporter: Reporter = SILENT,
+                   threads: int | None = None) -> CompareOutcome | None:
     """``emse3 compare --resume OUT`` (and ``emse3 demo --resume OUT``, ``command`` "demo"):
     continue an interrupted comparison from its checkpoint (every selector, and the so(3)
     capture, as they stood), then write its figures and tables. Returns the outcome, or None
-    when it is complete already."""
+    when it is complete already. ``threads``: as :func:`execute_compare`'s."""
     from ..io.checkpoint import CHECKPOINT_NAME, load_checkpoint
     from ..io.output import reopen_output_dir
     od = reopen_output_dir(out, command)
@@ -239,4 +243,5 @@ def resume_compare(out: str, command: str = "compare",
     reporter.line(f"emse3 {__version__} compare --resume: {shown(seq.name)} from frame "
                   f"{state.next_frame} of {len(seq)}, selectors {', '.join(selectors)} -> "
                   f"{shown(folder)}")
-    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, reporter, resume=state)
+    return _pass_and_report(seq, od, run_ods, cfgs, selectors, launch, reporter, resume=state,
+                            threads=threads)

@@ -128,7 +128,8 @@ def sequence_inputs(seq, sequence: str, calib: str | None, config: str | None) -
 def execute_run(sequence: str, *, calib: str | None = None, config_path: str | None = None,
                 gt: str | None = None, out: str | None = None, selector: str | None = None,
                 fast: bool = False, overwrite: bool = False, source: dict | None = None,
-                cfg=None, on_progress=None, reporter: Reporter = SILENT) -> RunOutcome:
+                cfg=None, on_progress=None, threads: int | None = None,
+                reporter: Reporter = SILENT) -> RunOutcome:
     """Open, run, write: ``emse3 run``. Raises UserError for user mistakes.
 
     ``calib``, ``config_path``, ``gt``, ``selector``, ``fast``: as ``emse3 run``'s options;
@@ -138,7 +139,8 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
     ignored). ``cfg``: the resolved RunConfig to use instead of reading ``config_path``
     (``emse3 batch`` applies a manifest's overrides; ``config_path`` still counts as an input).
     ``on_progress``: called with the number of frames done after each frame (``batch``'s
-    cluster-wide progress).
+    cluster-wide progress). ``threads``: the threads of the run (``--threads``; 1: strictly
+    single-threaded, :func:`execute_runs`); None: the process's own.
 
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
@@ -169,12 +171,13 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
     launch = launch_record("run", seq, sequence, calib, gt, [cfg])
     return execute_runs(seq, [cfg], [od], reporter=reporter, checkpoint_dir=od, launch=launch,
                         resume_hint=f"emse3 run --resume {shown(outdir)}",
-                        on_progress=on_progress)[0]
+                        on_progress=on_progress, threads=threads)[0]
 
 
-def resume_run(out: str, reporter: Reporter = SILENT) -> RunOutcome:
+def resume_run(out: str, reporter: Reporter = SILENT, threads: int | None = None) -> RunOutcome:
     """``emse3 run --resume OUT``: continue an interrupted run from its checkpoint; returns the
-    outcome (that of the finished run when there is nothing left to do)."""
+    outcome (that of the finished run when there is nothing left to do). ``threads``: as
+    :func:`execute_run`'s (the results do not depend on it, so it may differ from the start's)."""
     import json
     from ..io.checkpoint import CHECKPOINT_NAME, load_checkpoint
     from ..io.output import reopen_output_dir
@@ -194,14 +197,15 @@ def resume_run(out: str, reporter: Reporter = SILENT) -> RunOutcome:
     reporter.line(f"emse3 {__version__} run --resume: {shown(seq.name)} from frame "
                   f"{state.next_frame} of {len(seq)} -> {shown(folder)}")
     return execute_runs(seq, cfgs, [od], reporter=reporter, checkpoint_dir=od, launch=launch,
-                        resume=state, resume_hint=f"emse3 run --resume {shown(folder)}")[0]
+                        resume=state, resume_hint=f"emse3 run --resume {shown(folder)}",
+                        threads=threads)[0]
 
 
 def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
                  checkpoint_dir=None, launch: dict | None = None, resume=None,
                  resume_hint: str = "", checkpoint_interval: float | None = None,
                  on_estimate=None, shared_offset: bool = False,
-                 on_progress=None) -> tuple[RunOutcome, ...]:
+                 on_progress=None, threads: int | None = None) -> tuple[RunOutcome, ...]:
     """Run one or more configs over ``seq`` in one pass (shared front end,
     :func:`emse3_cli.pipeline.run_trackers`), each into its own prepared run folder
     (:class:`~emse3_cli.io.output.OutputDir`); returns each folder's :class:`RunOutcome`.
@@ -219,9 +223,14 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
     ``resume`` (a :class:`~emse3_cli.pipeline.PassState`) continues a checkpointed pass. ``on_estimate``: the read-only hook of
     :func:`~emse3_cli.pipeline.run_trackers` (``compare``'s so(3) figure); ``shared_offset``:
     the first config's disparity-offset estimate drives every run (``compare``);
-    ``on_progress``: called with the number of frames done after each frame; ``reporter``:
-    the progress bar and the warnings (:mod:`emse3_cli.jobs.progress`).
+    ``on_progress``: called with the number of frames done after each frame; ``threads``:
+    OpenCV's and the BLAS threads during the pass (:func:`emse3_cli.allocator.limit_threads`),
+    and with 1 no thread of the pass's own (:func:`~emse3_cli.pipeline.run_trackers`): a
+    strictly single-threaded run; None: the process's settings and the configs' ``prefetch``
+    (the results do not depend on it); ``reporter``: the progress bar and the warnings
+    (:mod:`emse3_cli.jobs.progress`).
     """
+    from ..allocator import limit_threads
     from ..config import to_dict
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
@@ -280,9 +289,10 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
                             w.write_report({"checkpoint_frames": ckpt.frames_saved}, "partial")
 
                 t_start = time.perf_counter()
-                results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
-                                       on_boundary=on_boundary, on_estimate=on_estimate,
-                                       shared_offset=shared_offset)
+                with limit_threads(threads):
+                    results = run_trackers(seq, list(cfgs), on_frame=on_frame, resume=resume,
+                                           on_boundary=on_boundary, on_estimate=on_estimate,
+                                           shared_offset=shared_offset, threads=threads)
             for cfg, od, writer, result in zip(cfgs, ods, writers, results):
                 reps.append(finish_run(seq, cfg, od, writer, result, "complete"))
             if ckpt is not None:

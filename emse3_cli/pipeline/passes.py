@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from ..features import FrameFeatures, carry_forward
@@ -58,7 +58,7 @@ def run_trackers(seq, configs: list[RunConfig],
                  resume: PassState | None = None,
                  on_boundary: Callable[[int, Callable[[], PassState]], None] | None = None,
                  on_estimate: Callable | None = None,
-                 shared_offset: bool = False) -> list[RunResult]:
+                 shared_offset: bool = False, threads: int | None = None) -> list[RunResult]:
     """One pass over a sequence for several trackers (e.g. selectors) sharing the front end.
 
     Each frame is loaded, its features extracted and matched to frame k-1 once (with the
@@ -87,6 +87,11 @@ def run_trackers(seq, configs: list[RunConfig],
         computed once per frame (the paper's comparison). Without it each tracker estimates
         its own offset, and landmarks and hypotheses are still computed once wherever the
         offsets agree (always, when the offset is fixed).
+    threads : int, optional   1: the pass starts no thread (no prefetch, the left and right
+        images detected one after the other, whatever ``prefetch`` and
+        ``matcher.parallel_detect`` say; the caller sets OpenCV's and the BLAS threads,
+        :func:`emse3_cli.allocator.limit_threads`); None or more: as the configs say. The
+        results do not depend on it.
 
     Returns
     -------
@@ -105,7 +110,8 @@ def run_trackers(seq, configs: list[RunConfig],
                         (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
     follows = [shared_offset and i > 0 and _same_offset_settings(c, configs[0])
                for i, c in enumerate(configs)]
-    prefetch = configs[0].prefetch
+    prefetch = configs[0].prefetch and threads != 1
+    mc_front = replace(mc, parallel_detect=False) if threads == 1 else mc   # detection in line
     prev_feat: FrameFeatures | None = None
     front_ms = 0.0
     start, wall0 = 0, 0.0
@@ -119,7 +125,7 @@ def run_trackers(seq, configs: list[RunConfig],
 
     def front(i: int):
         """Load and extract frame i: (features, load ms, extract ms)."""
-        return load_and_extract(seq, i, mc)
+        return load_and_extract(seq, i, mc_front)
 
     # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
     # releases the GIL); results are identical to the sequential order
