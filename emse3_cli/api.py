@@ -163,7 +163,7 @@ class Result:
 
 
 def run(sequence, config=None, *, selector: str | None = None, fast: bool = False,
-        on_frame: Callable | None = None, **open_kw) -> Result:
+        on_frame: Callable | None = None, threads: int | None = None, **open_kw) -> Result:
     """Estimate the trajectory of a sequence (the pipeline of ``emse3 run``).
 
     Parameters
@@ -174,17 +174,22 @@ def run(sequence, config=None, *, selector: str | None = None, fast: bool = Fals
     selector : str, optional   em-refine (default), em, ransac, ransac-refine, pnp
     fast : bool   tracked corners (KLT) instead of SIFT
     on_frame : callable(FrameRecord), optional   called as each frame is done (progress)
+    threads : int, optional   the run's threads, as ``emse3 run --threads`` (1: strictly
+        single-threaded); None: the process's own. The result does not depend on it.
 
     Returns
     -------
     Result
     """
-    from .pipeline import run_sequence
+    from .allocator import limit_threads
+    from .pipeline import run_trackers
     seq = sequence if hasattr(sequence, "load") else open_sequence(sequence, **open_kw)
     if open_kw and seq is sequence:
         raise TypeError(f"run: {', '.join(open_kw)} apply to a path, not to an open sequence")
     cfg = load_config(config, selector=selector, fast=fast)
-    return Result(seq, run_sequence(seq, cfg, on_frame=on_frame))
+    cb = None if on_frame is None else (lambda i, rec: on_frame(rec))
+    with limit_threads(threads):
+        return Result(seq, run_trackers(seq, [cfg], cb, threads=threads)[0])
 
 
 def _poses(x) -> np.ndarray:

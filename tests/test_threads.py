@@ -148,3 +148,22 @@ def test_batch_passes_threads_to_the_runs_in_the_workers(demo_clip12, tmp_path):
     assert doc["launch"]["threads"] == 1 and doc["status"] == "complete"
     from emse3_cli.jobs.batch import batch_launch
     assert "threads" not in batch_launch(str(root), None, True, None, 2, None, False)
+
+
+def test_api_run_takes_threads(clip8):
+    """``emse3.run(seq, threads=1)``: the same poses and covariances as the default, bit for
+    bit (KLT: its tracks follow the prediction, so any change would show), OpenCV's setting
+    back after."""
+    import cv2
+    import numpy as np
+
+    import emse3_cli as emse3
+    before = cv2.getNumThreads()
+    seen = []
+    a = emse3.run(str(clip8), fast=True, threads=1, on_frame=lambda r: seen.append(
+        (cv2.getNumThreads(), threading.active_count())))
+    b = emse3.run(str(clip8), fast=True)
+    assert np.array_equal(a.poses, b.poses)
+    assert np.array_equal(a.motion_covariances, b.motion_covariances)
+    assert {s[0] for s in seen} == {1} and len({s[1] for s in seen}) == 1
+    assert cv2.getNumThreads() == before
