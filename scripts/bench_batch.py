@@ -128,19 +128,21 @@ def batch_part(a, work: Path) -> None:
     print(f"batch part ({'fast' if a.fast else 'SIFT'}, {len(seqs)} sequences, "
           f"{'default threads' if not th else f'--threads {a.threads}'}); manifest {manifest}:",
           flush=True)
-    singles, batches, ratios, costs = [], [], [], []
+    singles, batches, ratios, costs, cpus = [], [], [], [], []
     for rnd in range(a.rounds):
         print(f"round {rnd + 1}: load average {load()}", flush=True)
-        t_single, n_frames = 0.0, 0
+        t_single, n_frames, cpu_single = 0.0, 0, 0.0
         for n, p in seqs.items():
             out = work / f"single_{n}"
             w = emse3("run", p, "--out", out, "--overwrite", *mode, *th)
+            cpu_single += LAST_CPU[0]
             f = frames_of(out)
             t_single += w
             n_frames += f
             print(f"  emse3 run {n}: {f} frames in {w:.1f} s ({f / w:.2f} frames/s)", flush=True)
         out = work / "batch"
         w = emse3("batch", manifest, "--out", out, "--overwrite", "--workers", a.workers, *th)
+        cpus.append(LAST_CPU[0] / cpu_single)
         singles.append(n_frames / t_single)
         batches.append(n_frames / w)
         ratios.append(batches[-1] / singles[-1])
@@ -150,18 +152,20 @@ def batch_part(a, work: Path) -> None:
         same = all((work / f"single_{n}" / "poses.txt").read_bytes()
                    == (out / n / "poses.txt").read_bytes() for n in seqs)
         print(f"  single runs one after another: {n_frames} frames in {t_single:.1f} s = "
-              f"{singles[-1]:.2f} frames/s", flush=True)
+              f"{singles[-1]:.2f} frames/s ({cpu_single / t_single:.2f} cores busy)", flush=True)
         print(f"  emse3 batch --workers {a.workers}: {n_frames} frames in {w:.1f} s = "
               f"{batches[-1]:.2f} frames/s; ratio {ratios[-1]:.2f}; the runs' own passes "
               f"{task_wall:.1f} s (sum), so the batch cost {costs[-1]:.1f} s beyond them "
-              f"(start-up, cluster, leaderboard, imbalance); poses equal to the single runs: "
+              f"(start-up, cluster, leaderboard, imbalance); CPU time {cpus[-1]:.2f}x the single "
+              f"runs' ({LAST_CPU[0] / w:.2f} cores busy); poses equal to the single runs: "
               f"{same}", flush=True)
     target = " (target >= 1.8)" if a.workers == 2 and a.threads == 1 else ""
     print(f"batch throughput, medians of {a.rounds} rounds: single {statistics.median(singles):.2f}"
           f" frames/s, batch --workers {a.workers} {statistics.median(batches):.2f} frames/s, "
           f"ratio {statistics.median(ratios):.2f}{target} (rounds: "
           f"{', '.join(f'{r:.2f}' for r in ratios)}); the batch's cost beyond its runs "
-          f"{statistics.median(costs):.1f} s; load average now {load()}", flush=True)
+          f"{statistics.median(costs):.1f} s, its CPU time {statistics.median(cpus):.2f}x the "
+          f"single runs'; load average now {load()}", flush=True)
 
 
 def chunk_part(a, work: Path) -> None:
@@ -249,6 +253,15 @@ def main() -> None:
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
     print(f"emse3 bench_batch on {os.cpu_count()} cores; load average {load()}", flush=True)
+    try:
+        auto = Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        auto = False
+    if auto:    # the kernel shares the cores between sessions first, then within one
+        print("note: the kernel's autogroup scheduling is on: with other sessions busy, this "
+              "session's processes share one session's part of the cores, however many there "
+              "are, so a batch's wall gain shows only on an otherwise quiet machine ('cores "
+              "busy' says what each command got)", flush=True)
     if not a.skip_batch:
         batch_part(a, work)
     if a.long:
