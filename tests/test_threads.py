@@ -131,8 +131,8 @@ def test_batch_passes_threads_to_the_runs_in_the_workers(demo_clip12, tmp_path):
     """``emse3 batch --workers 2 --threads 1``: every sequence's folder equals a plain run's
     byte for byte and batch.json records the threads (a batch without --threads does not)."""
     root = tmp_path / "ds"
-    truncated_copy(demo_clip12, root / "a", 12)
-    truncated_copy(demo_clip12, root / "b", 6)
+    truncated_copy(demo_clip12, root / "a", 8)
+    truncated_copy(demo_clip12, root / "b", 5)
     out = tmp_path / "batch"
     r = subprocess.run([str(BIN / "emse3"), "batch", str(root), "--out", str(out), "--workers",
                         "2", "--threads", "1", "--fast"], capture_output=True, text=True,
