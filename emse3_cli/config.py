@@ -149,14 +149,25 @@ def _from_dict(cls: type[T], data: dict | None, where: str) -> T:
 
 
 def to_dict(obj: Any) -> Any:
-    """Dataclass -> plain dict/list/scalars (tuples become lists), for YAML output."""
+    """Dataclass -> plain dict/list/scalars (tuples become lists), for YAML output.
+
+    A field whose metadata says ``omit_when_default`` is left out while it holds its default
+    (a section that is off, e.g. ``window``: the runs without it keep their config and hash)."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("omit_when_default")
+                        and getattr(obj, f.name) == _field_default(f))}
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def _field_default(f):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else None
 
 
 def read_text_file(path: str | Path, what: str = "text file") -> str:

@@ -17,7 +17,7 @@ from ..jobs.run import check_bridged_share
 from ..jobs.sweep import compare_sweeps, is_synth_folder
 from .console import RichReporter, stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
-                      cli_names, resume_alone, source_dict, source_options)
+                      WINDOW_OPTION, cli_names, resume_alone, source_dict, source_options)
 from .tables import compare_table, table_std_table
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
@@ -45,6 +45,7 @@ if TYPE_CHECKING:        # annotations only: imported where they are used (start
 @click.option("--frame", type=int, default=None,
               help="Frame of so3_ellipsoid.png (the paper's Fig. 5) [default: the frame with "
                    "the largest estimated rotation].")
+@WINDOW_OPTION
 @OVERWRITE_OPTION
 @click.option("--resume", "resume", type=click.Path(file_okay=False), default=None,
               metavar="OUT", help="Continue the interrupted comparison in folder OUT from its "
@@ -52,7 +53,7 @@ if TYPE_CHECKING:        # annotations only: imported where they are used (start
 @ALLOW_BRIDGED_OPTION
 @source_options
 def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, out, fast: bool,
-                frame, overwrite: bool, resume: str | None, allow_bridged: bool,
+                frame, window: int | None, overwrite: bool, resume: str | None, allow_bridged: bool,
                 **source) -> None:
     """Compare EM-SE(3), RANSAC and OpenCV's PnP on one stereo sequence, or overlay synth sweeps.
 
@@ -72,7 +73,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     if resume is not None:
         resume_alone("a comparison", SOURCES=sources, selectors=selectors, calib=calib,
                      config=config_path, gt=gt, out=out, frame=frame, fast=fast,
-                     overwrite=overwrite, **cli_names(source))
+                     window=window, overwrite=overwrite, **cli_names(source))
         result = resume_compare(resume, reporter=rp)
         if result is not None:
             print_compare(result, rp.console)
@@ -83,7 +84,8 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     paths = [Path(p) for p in sources]
     if any(is_synth_folder(p) for p in paths):
         given = [n for n, v in (("--selectors", selectors), ("--calib", calib),
-                                ("--config", config_path), ("--gt", gt), ("--frame", frame))
+                                ("--config", config_path), ("--gt", gt), ("--frame", frame),
+                                ("--window", window))
                  if v is not None] + (["--fast"] if fast else []) + [
                      "--" + k.replace("_", "-") for k in cli_names(source_dict(**source))]
         res = compare_sweeps(paths, out, overwrite, rp, sequence_options=given)
@@ -96,7 +98,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
     names = parse_selectors(selectors if selectors is not None else ",".join(DEFAULT_SELECTORS))
     result = execute_compare(str(paths[0]), names, calib=calib, config_path=config_path, gt=gt,
                              out=out, fast=fast, overwrite=overwrite, frame=frame,
-                             source=source_dict(**source), reporter=rp)
+                             source=source_dict(**source), reporter=rp, window=window)
     print_compare(result, rp.console)
     check_bridged_share(result.reports, allow_bridged)
 

@@ -82,6 +82,12 @@ def local_or_remote(scheduler: str | None, workers: int | None, what: str) -> No
                                f"cluster's own workers run {what} (drop --workers)")
 
 
+WINDOW_OPTION = click.option(
+    "--window", "window", type=click.IntRange(min=0), default=None, metavar="K",
+    help="Refine the last K frames jointly with their landmark tracks (a sliding-window stereo "
+         "bundle adjustment on GTSAM, K >= 2; not resumable) [default: the config's "
+         "window.frames, 0: off, frame to frame].")
+
 ALLOW_BRIDGED_OPTION = click.option(
     "--allow-bridged", is_flag=True, default=False,
     help="Exit 0 even when more frames than max_bridged_share (config) were bridged with the "

@@ -15,7 +15,7 @@ from ..errors import shown
 from ..jobs.run import check_bridged_share, execute_run, resume_run
 from .console import stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
-                      cli_names, dask_options, local_or_remote, resume_alone, source_dict,
+                      WINDOW_OPTION, cli_names, dask_options, local_or_remote, resume_alone, source_dict,
                       source_options)
 from .tables import run_table
 
@@ -46,6 +46,7 @@ def print_summary(rep: dict, err: Console) -> None:
 @click.option("--fast", is_flag=True, default=False,
               help="Fast feature mode: tracked corners (KLT) instead of SIFT (configs/run_fast.yaml unless "
                    "--config is given).")
+@WINDOW_OPTION
 @OVERWRITE_OPTION
 @click.option("--resume", "resume", type=click.Path(file_okay=False), default=None,
               metavar="OUT", help="Continue the interrupted run in folder OUT from its last "
@@ -60,7 +61,7 @@ def print_summary(rep: dict, err: Console) -> None:
 @dask_options("the chunks (with --chunks)", "With --chunks: worker processes of the local Dask "
               "cluster (default K, at most the cores; 0: all cores).")
 def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: bool,
-            overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
+            window: int | None, overwrite: bool, resume: str | None, allow_bridged: bool, chunks: int,
             workers: int | None, scheduler: str | None, **source) -> None:
     """Estimate the trajectory of a stereo SEQUENCE with EM-SE(3).
 
@@ -78,7 +79,7 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     rp = RichReporter()
     if resume is not None:
         resume_alone("a run", SEQUENCE=sequence, calib=calib, config=config_path, gt=gt, out=out,
-                     selector=selector, fast=fast, overwrite=overwrite,
+                     selector=selector, fast=fast, window=window, overwrite=overwrite,
                      chunks=None if chunks == 1 else chunks, workers=workers,
                      scheduler=scheduler, **cli_names(source))
         outcome = resume_run(resume, rp)
@@ -86,6 +87,9 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
         raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
     elif chunks > 1:
         from ..jobs.chunked import execute_chunked_run
+        if window:
+            raise click.UsageError("--window refines frames across chunk seams; drop --chunks "
+                                   "or --window")
         local_or_remote(scheduler, workers, "the chunks")
         outcome = execute_chunked_run(sequence, chunks=chunks, calib=calib,
                                       config_path=config_path, gt=gt, out=out, selector=selector,
@@ -96,6 +100,6 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
     else:
         outcome = execute_run(sequence, calib=calib, config_path=config_path, gt=gt, out=out,
                               selector=selector, fast=fast, overwrite=overwrite,
-                              source=source_dict(**source), reporter=rp)
+                              source=source_dict(**source), reporter=rp, window=window)
     print_summary(outcome.report, rp.console)
     check_bridged_share([outcome.report], allow_bridged)

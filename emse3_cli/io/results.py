@@ -224,10 +224,14 @@ class ResultWriter:
         with atomic_open(self.dir.file("trajectory_tum.txt")) as fh:
             write_tum(fh, result.timestamps, result.poses,
                       header=TUM_HEADER + "\nwritten by emse3 run; frame 0 is the identity")
+        extra = {}
+        wc = getattr(result, "window_motion_covs", None)
+        if wc is not None:       # the window smoother's marginal motion covariances
+            extra["window_motion_covs"] = wc
         atomic_save_npz(self.dir.file("covariances.npz"), motion_covs=result.motion_covs,
                         pose_covs=result.pose_covs, timestamps=result.timestamps,
                         convention=np.array(FILE_CONVENTION_TEXT),
-                        status=np.array([f.status for f in result.frames]))
+                        status=np.array([f.status for f in result.frames]), **extra)
 
     def write_report(self, report: dict, status: str = "complete", error: str | None = None) -> dict:
         """Write report.json (atomically): ``status`` ("complete" | "partial" | "failed"), the

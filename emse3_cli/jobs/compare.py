@@ -123,7 +123,7 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
                     config_path: str | None = None, gt: str | None = None,
                     out: str | None = None, fast: bool = False, overwrite: bool = False,
                     od=None, frame: int | None = None, source: dict | None = None,
-                    reporter: Reporter = SILENT) -> CompareOutcome:
+                    reporter: Reporter = SILENT, window: int | None = None) -> CompareOutcome:
     """Run every selector into ``out/<selector>/`` and write the comparison.
 
     ``out`` is checked before any run (:func:`emse3_cli.io.output.prepare_output_dir`, command
@@ -131,6 +131,7 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
     run, the files of its run folders), never other files. ``od``: an OutputDir the caller
     prepared already (``emse3 demo``, whose sequence lives in its own output folder).
     ``frame``: the frame of so3_ellipsoid.png (default: the largest estimated rotation).
+    ``window``: ``--window K`` for every selector (None: as configured).
     ``source``: the bag or video options of :func:`emse3_cli.io.sequences.open_sequence`.
     The figures and tables are :func:`emse3_cli.compare_report.write_compare_report`'s.
 
@@ -144,7 +145,7 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
     from ..compare.report import REPORT_FILES
     from ..io.checkpoint import CHECKPOINT_NAME
     from ..pipeline.config import effective_config_path, load_run_config
-    load_run_config(config_path, None, fast)        # a bad --config fails before any run
+    load_run_config(config_path, None, fast, window)   # a bad --config fails before any run
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     if frame is not None and not 1 <= frame < len(seq):
         raise UserError(f"--frame {frame}: give a frame in 1..{len(seq) - 1} (the sequence has "
@@ -161,7 +162,7 @@ def execute_compare(sequence: str, selectors: list[str], *, calib: str | None = 
                   f"frames), selectors {', '.join(selectors)} -> {shown(outdir)}")
     if seq.layout in ("rosbag1", "rosbag2", "video"):
         report_sequence_notes(seq, reporter)
-    cfgs = [load_run_config(config_path, sel, fast) for sel in selectors]
+    cfgs = [load_run_config(config_path, sel, fast, window) for sel in selectors]
     from ..io.results import ResultWriter
     run_ods = [prepare_output_dir(od.subdir(sel), "run", inputs, overwrite,
                                   writes=ResultWriter.FILES) for sel in selectors]

@@ -63,4 +63,14 @@ def reopen_sequence(launch: dict, where: Path):
                         "now, or other frame times or another calibration); start it again "
                         "with --overwrite")
     cfgs = [from_dict(RunConfig, d, where=f"{where}/resume.pkl") for d in launch["configs"]]
+    refuse_windowed(cfgs, where)
     return seq, cfgs
+
+
+def refuse_windowed(cfgs: list, where) -> None:
+    """UserError for a windowed run (``window.frames`` > 0): the smoother's state is not in the
+    checkpoint yet, so it cannot continue byte for byte."""
+    k = max((c.window.frames for c in cfgs), default=0)
+    if k:
+        raise UserError(f"{shown(where)}: a windowed run (--window {k}) cannot be resumed (the "
+                        "window's smoother is not checkpointed); start it again with --overwrite")

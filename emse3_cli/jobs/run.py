@@ -128,7 +128,8 @@ def sequence_inputs(seq, sequence: str, calib: str | None, config: str | None) -
 def execute_run(sequence: str, *, calib: str | None = None, config_path: str | None = None,
                 gt: str | None = None, out: str | None = None, selector: str | None = None,
                 fast: bool = False, overwrite: bool = False, source: dict | None = None,
-                cfg=None, on_progress=None, reporter: Reporter = SILENT) -> RunOutcome:
+                cfg=None, on_progress=None, reporter: Reporter = SILENT,
+                window: int | None = None) -> RunOutcome:
     """Open, run, write: ``emse3 run``. Raises UserError for user mistakes.
 
     ``calib``, ``config_path``, ``gt``, ``selector``, ``fast``: as ``emse3 run``'s options;
@@ -138,7 +139,7 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
     ignored). ``cfg``: the resolved RunConfig to use instead of reading ``config_path``
     (``emse3 batch`` applies a manifest's overrides; ``config_path`` still counts as an input).
     ``on_progress``: called with the number of frames done after each frame (``batch``'s
-    cluster-wide progress).
+    cluster-wide progress). ``window``: ``--window K`` (``window.frames``; None: as configured).
 
     The output folder is checked before anything is written (:func:`prepare_output_dir`):
     ``overwrite`` replaces an earlier run's files there (only those). report.json says
@@ -156,7 +157,7 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
     from ..io.open import open_sequence
     from ..pipeline.config import effective_config_path, load_run_config
     if cfg is None:
-        cfg = load_run_config(config_path, selector, fast)
+        cfg = load_run_config(config_path, selector, fast, window)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     outdir = Path(out) if out is not None else Path("emse3_run") / seq.name
     inputs = sequence_inputs(seq, sequence, calib, effective_config_path(config_path, fast))
@@ -165,7 +166,9 @@ def execute_run(sequence: str, *, calib: str | None = None, config_path: str | N
                   f"frames) -> {shown(outdir)}")
     report_sequence_notes(seq, reporter)
     reporter.line(f"selector {cfg.selector}, features {cfg.matcher.detector}, "
-                  f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}")
+                  f"{cfg.hypotheses} hypotheses, ground truth: {shown(seq.gt_source or 'none')}"
+                  + (f", window {cfg.window.frames} frames (not resumable)"
+                     if cfg.window.frames else ""))
     launch = launch_record("run", seq, sequence, calib, gt, [cfg])
     return execute_runs(seq, [cfg], [od], reporter=reporter, checkpoint_dir=od, launch=launch,
                         resume_hint=f"emse3 run --resume {shown(outdir)}",
@@ -233,6 +236,8 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
                          "frames": len(seq)}}
     reps = []
     ckpt = None
+    if any(c.window.frames for c in cfgs):    # the window's smoother is not checkpointed:
+        checkpoint_dir, resume_hint = None, ""   # not resumable (jobs.resume.refuse_windowed)
     if checkpoint_dir is not None:
         ckpt = Checkpointer(checkpoint_dir.file(CHECKPOINT_NAME), launch or {},
                             checkpoint_interval_s() if checkpoint_interval is None

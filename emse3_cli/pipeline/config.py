@@ -11,7 +11,7 @@ from ..checks import at_least, in_open_unit, non_negative, optional_positive, po
 from ..features import MatcherConfig
 from ..select import DEFAULT_SELECTOR, RUN_SELECTORS, PnpSettings, SelectConfig
 
-__all__ = ["PnpConfig", "RunConfig", "fast_matcher", "load_run_config", "with_mode",
+__all__ = ["PnpConfig", "WindowConfig", "RunConfig", "fast_matcher", "load_run_config", "with_mode",
            "effective_config_path",
            "DEFAULT_CONFIG", "FAST_CONFIG"]
 
@@ -37,6 +37,42 @@ class PnpConfig:
         """What the ``pnp`` selector gets (:class:`emse3_cli.select.PnpSettings`)."""
         return PnpSettings(self.method, self.threshold_px, self.iterations, self.confidence,
                            self.sigma_px)
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """The sliding-window stereo bundle adjustment after the tracker (:mod:`.window`, GTSAM)."""
+
+    frames: int = 0                   # 1, K: frames solved jointly with their landmark tracks
+    #                                   (0: off, the paper's frame-to-frame pipeline; else >= 2)
+    motion_sigma_scale: float = 10.0  # 1, EM-SE(3)'s motion σ times this is the σ of each
+    #                                   frame's between factor (its σ is far below the real
+    #                                   frame-to-frame error, and its evidence is also in the
+    #                                   stereo factors: unscaled it holds the window in place)
+    huber_k: float | None = 1.345     # 1, whitened stereo residual (eq. 18 σ) where the Huber
+    #                                   kernel turns linear (None: plain least squares)
+    landmark_prior_depths: float = 1.0  # 1, σ of each landmark's weak prior at its first
+    #                                   triangulation, in units of its depth (a gauge for far,
+    #                                   short tracks, so marginalising them stays determinate)
+    max_iterations: int = 8           # 1, Levenberg-Marquardt iterations per frame at most
+    #                                   (incremental: iSAM2 updates per frame)
+    solver: str = "incremental"       # "batch" (BatchFixedLagSmoother, Levenberg-Marquardt) |
+    #                                   "incremental" (IncrementalFixedLagSmoother, iSAM2)
+    track_tol_px: float = 0.75        # px, a quad's left point at k-1 continues the track whose
+    #                                   point at k-1 is nearest within this (SIFT: exact; KLT
+    #                                   re-detects its corners each frame)
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.frames, int) and (self.frames == 0 or self.frames >= 2),
+                "frames", self.frames, "0 (off) or a window of at least 2 frames")
+        require(self.motion_sigma_scale >= 1.0, "motion_sigma_scale", self.motion_sigma_scale,
+                "a factor >= 1 on EM-SE(3)'s motion sigma")
+        optional_positive(self, "huber_k")
+        positive(self, "landmark_prior_depths")
+        at_least(self, 1, "max_iterations")
+        require(self.solver in ("batch", "incremental"), "solver", self.solver,
+                "'batch' or 'incremental'")
+        positive(self, "track_tol_px")
 
 
 @dataclass(frozen=True)
@@ -111,6 +147,8 @@ class RunConfig:
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     pnp: PnpConfig = field(default_factory=PnpConfig)
+    window: WindowConfig = field(default_factory=WindowConfig,   # listed only when changed
+                                 metadata={"omit_when_default": True})
 
     def __post_init__(self) -> None:
         known = RUN_SELECTORS
@@ -148,8 +186,10 @@ DEFAULT_CONFIG = CONFIGS / "run.yaml"
 FAST_CONFIG = CONFIGS / "run_fast.yaml"
 
 
-def load_run_config(config_path: str | None, selector: str | None, fast: bool):
-    """RunConfig from code defaults or a YAML (``--config``), then ``--fast`` and ``--selector``."""
+def load_run_config(config_path: str | None, selector: str | None, fast: bool,
+                    window: int | None = None):
+    """RunConfig from code defaults or a YAML (``--config``), then ``--fast``, ``--selector``
+    and ``--window K`` (``window.frames``)."""
     from ..config import from_dict, read_yaml_mapping
     config_path = effective_config_path(config_path, fast)
     if config_path is not None:
@@ -158,7 +198,19 @@ def load_run_config(config_path: str | None, selector: str | None, fast: bool):
         cfg = from_dict(RunConfig, data, where=str(config_path))
     else:
         cfg = RunConfig()
-    return with_mode(cfg, selector, fast)
+    return with_window(with_mode(cfg, selector, fast), window)
+
+
+def with_window(cfg: RunConfig, frames: int | None) -> RunConfig:
+    """``cfg`` with ``--window K`` (``window.frames = K``; None: as configured); UserError for
+    a K the window refuses."""
+    if frames is None:
+        return cfg
+    try:
+        return replace(cfg, window=replace(cfg.window, frames=int(frames)))
+    except ValueError as e:
+        from ..errors import UserError
+        raise UserError(f"--window {frames}: {e} (give 0 or K >= 2)") from None
 
 
 def with_mode(cfg: RunConfig, selector: str | None, fast: bool) -> RunConfig:

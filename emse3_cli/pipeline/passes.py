@@ -101,8 +101,11 @@ def run_trackers(seq, configs: list[RunConfig],
         raise ValueError("trackers sharing a front end need the same matcher config")
     calib = seq.calib
     n = len(seq)
-    trackers = [Tracker(c, calib, n, None if on_estimate is None else
-                        (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
+    windows = [_window(c, calib, n) for c in configs]
+    if resume is not None and any(w is not None for w in windows):
+        raise ValueError("a windowed pass (window.frames > 0) cannot be resumed")
+    trackers = [Tracker(c, calib, n, _estimate_hook(on_estimate, i, windows[i]))
+                for i, c in enumerate(configs)]
     follows = [shared_offset and i > 0 and _same_offset_settings(c, configs[0])
                for i, c in enumerate(configs)]
     prefetch = configs[0].prefetch
@@ -172,6 +175,8 @@ def run_trackers(seq, configs: list[RunConfig],
             for i, tr in enumerate(trackers):
                 rec = tr.step(k, ts, raw_matches, counts, dict(t), shared=cache,
                               offset=lead_offset if follows[i] else None)
+                if windows[i] is not None:
+                    windows[i].add_frame(k, rec.motion, rec.motion_cov)
                 if on_frame is not None:
                     on_frame(i, rec)
             tk = time.perf_counter()
@@ -180,7 +185,37 @@ def run_trackers(seq, configs: list[RunConfig],
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+    results = _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+    return [r if w is None else smoothed(r, w) for r, w in zip(results, windows)]
+
+
+def _window(cfg: RunConfig, calib, n: int):
+    """The tracker's window smoother (:mod:`.window`), None when ``window.frames`` is 0."""
+    if cfg.window.frames == 0:
+        return None
+    from .window import WindowSmoother
+    return WindowSmoother(cfg.window, calib, n)
+
+
+def _estimate_hook(on_estimate: Callable | None, i: int, window) -> Callable | None:
+    """Tracker i's ``on_estimate``: the pass's hook and, with a window, its observations."""
+    if window is None:
+        return None if on_estimate is None else (lambda *a: on_estimate(i, *a))
+    from .window import FrameObservations
+
+    def hook(k, est, hyps, lms, prior):
+        window.observe(FrameObservations.from_landmarks(lms, est.inliers))
+        if on_estimate is not None:
+            on_estimate(i, k, est, hyps, lms, prior)
+    return hook
+
+
+def smoothed(result: RunResult, window) -> RunResult:
+    """``result`` with the window's poses (each as it left the window; pose_covs stay the
+    chained frame-to-frame ones) and its marginal motion covariances (``window_motion_covs``)."""
+    from dataclasses import replace
+    poses, covs = window.finish(len(result.poses))
+    return replace(result, poses=poses, window_motion_covs=covs, window=window.summary())
 
 
 def _results(trackers: list, timestamps, wall_s: float, front_ms: float) -> list[RunResult]:

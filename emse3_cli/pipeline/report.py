@@ -92,6 +92,10 @@ class RunResult:
     wall_s : float   wall time of the whole run, s
     fps : float   frames per wall second
     config : RunConfig
+    window_motion_covs : array, shape (N, 6, 6), optional   with ``window.frames`` > 0: the
+        window smoother's marginal covariance of each motion T_prev_curr[k], ``"rotvec_left"``
+        (``poses`` are then the smoothed ones, ``motion_covs`` EM-SE(3)'s)
+    window : dict, optional   the smoother's settings and cost (report.json's ``window``)
     """
 
     frames: tuple
@@ -102,6 +106,8 @@ class RunResult:
     wall_s: float
     fps: float
     config: RunConfig
+    window_motion_covs: np.ndarray | None = None
+    window: dict | None = None
 
     @property
     def n_bridged(self) -> int:
@@ -156,6 +162,8 @@ def build_report(result: RunResult, seq=None) -> dict:
         "rectification": rectification_summary(frames, result.config.matcher),
         "gt": None,
     }
+    if result.window is not None:
+        rep["window"] = dict(result.window)
     if seq is not None:
         rep["sequence"] = {"name": seq.name, "layout": seq.layout, "root": str(seq.root)}
         if seq.gt_poses is not None:
