@@ -331,10 +331,13 @@ class WindowSmoother:
 
     def _cov_of(self, j: int) -> None:
         g = self.g
+        keys = g.KeyVector([g.symbol("x", j - 1), g.symbol("x", j)])
         try:
-            marg = g.Marginals(self.smoother.getFactors(), self.smoother.calculateEstimate())
-            keys = g.KeyVector([g.symbol("x", j - 1), g.symbol("x", j)])
-            joint = marg.jointMarginalCovariance(keys).fullMatrix()
+            if self.cfg.solver == "batch":
+                marg = g.Marginals(self.smoother.getFactors(), self.smoother.calculateEstimate())
+                joint = marg.jointMarginalCovariance(keys).fullMatrix()
+            else:              # from iSAM2's Bayes tree, no new elimination
+                joint = self.smoother.getISAM2().jointMarginalCovariance(keys).fullMatrix()
         except RuntimeError:
             return
         T_ab = self.est[j - 1].between(self.est[j])
