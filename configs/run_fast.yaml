@@ -106,6 +106,16 @@ matcher:                     # MatcherConfig, emse3_cli/matcher.py (METHOD.md se
                              # to the left's mean and std (cameras with their own exposure)
   min_image_size_px: 16      # px, smaller images yield no features
 
+window:                      # the sliding-window stereo bundle adjustment (pipeline/window.py,
+                             # GTSAM; --window K sets frames; off by default, not resumable)
+  frames: 0                  # 1, K frames refined jointly with their landmark tracks (0: off)
+  motion_sigma_scale: 10.0   # 1, EM-SE(3)'s motion sigma x this in each between factor
+  huber_k: 1.345             # 1, whitened stereo residual where Huber turns linear (null: off)
+  landmark_prior_depths: 1.0 # 1, sigma of each landmark's weak prior, in its depths (a gauge)
+  max_iterations: 3          # 1, solver iterations (iSAM2 updates) per frame
+  solver: incremental        # incremental (IncrementalFixedLagSmoother) | batch (Batch..., LM)
+  track_tol_px: 0.75         # px, a left point continues the track nearest within this
+
 pnp:                         # the pnp selector (OpenCV solvePnPRansac on the same quads)
   method: magsac             # magsac (cv2.USAC_MAGSAC) | default (RANSAC + EPnP)
   threshold_px: 2.0          # px, reprojection threshold

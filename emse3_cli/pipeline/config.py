@@ -54,7 +54,7 @@ class WindowConfig:
     landmark_prior_depths: float = 1.0  # 1, σ of each landmark's weak prior at its first
     #                                   triangulation, in units of its depth (a gauge for far,
     #                                   short tracks, so marginalising them stays determinate)
-    max_iterations: int = 8           # 1, Levenberg-Marquardt iterations per frame at most
+    max_iterations: int = 3           # 1, Levenberg-Marquardt iterations per frame at most
     #                                   (incremental: iSAM2 updates per frame)
     solver: str = "incremental"       # "batch" (BatchFixedLagSmoother, Levenberg-Marquardt) |
     #                                   "incremental" (IncrementalFixedLagSmoother, iSAM2)
