@@ -155,6 +155,8 @@ class WindowSmoother:
         self.tracks = TrackBook(cfg.track_tol_px)
         self.seen: dict[int, dict] = {}         # frame -> landmark id -> (obs (4,), σ (3,))
         self.last_seen: dict[int, int] = {}     # landmark id -> last frame that saw it
+        self._slots: list = []                  # (position, pose key, landmark key) of the
+        self.where: dict = {}                   # new stereo factors; (keys) -> smoother index
         self.pending: FrameObservations | None = None
         self.times_ms: list[float] = []
         self.restarts = 0
@@ -165,6 +167,7 @@ class WindowSmoother:
     def _start(self, k: int, pose, sigma: float) -> None:
         """A new smoother whose first frame k has a prior at ``pose`` (σ ``sigma``, m and rad)."""
         g = self.g
+        self._slots, self.where = [], {}
         if self.cfg.solver == "batch":
             params = g.LevenbergMarquardtParams()
             params.setMaxIterations(self.cfg.max_iterations)
@@ -193,6 +196,7 @@ class WindowSmoother:
 
     def _stereo(self, graph, xk: int, lk: int, o: np.ndarray, s: np.ndarray) -> None:
         g = self.g
+        self._slots.append((graph.size(), xk, lk))     # where it sits among the new factors
         noise = g.noiseModel.Diagonal.Sigmas(s)
         if self.cfg.huber_k is not None:
             noise = g.noiseModel.Robust.Create(
@@ -250,9 +254,17 @@ class WindowSmoother:
             self.tracks.reset()
         self.n_factors += graph.size()
         self._leaving(k)
-        remove = self._condition(k - self.cfg.frames, graph)
+        remove, remove_keys = self._condition(k - self.cfg.frames, graph)
+        slots, self._slots = self._slots, []
         try:
             self.smoother.update(graph, vals, ts, remove)
+            if self.cfg.solver != "batch":      # where iSAM2 put the stereo factors
+                idx = list(self.smoother.getISAM2Result().getNewFactorsIndices())
+                if len(idx) == graph.size():
+                    for pos, xk_, lk_ in slots:
+                        self.where[(xk_, lk_)] = idx[pos]
+            for key in remove_keys:
+                self.where.pop(key, None)
             if self.cfg.solver != "batch":      # iSAM2: one Gauss-Newton step per update
                 for _ in range(self.cfg.max_iterations - 1):
                     self.smoother.update()
@@ -287,21 +299,14 @@ class WindowSmoother:
         g = self.g
         obs = self.seen.pop(j, None)
         if not obs or j < self.first or j not in self.est:
-            return []
+            return [], []
         going = {lid for lid in obs if self.last_seen.get(lid, -1) > j}
         if not going:
-            return []
+            return [], []
         xj = g.symbol("x", j)
         lkeys = {g.symbol("l", lid): lid for lid in going}
-        remove = []
-        factors = self.smoother.getFactors()
-        for i in range(factors.size()):  # a loop over the window's factors
-            f = factors.at(i)
-            if f is None:
-                continue
-            keys = f.keys()
-            if len(keys) == 2 and keys[0] == xj and keys[1] in lkeys:
-                remove.append(i)
+        remove_keys = [(xj, lk) for lk in lkeys]
+        remove = self._indices(xj, lkeys, remove_keys)
         pose = self.est[j]
         R = pose.rotation().matrix()
         c = self.calib
@@ -320,6 +325,31 @@ class WindowSmoother:
                 noise = g.noiseModel.Robust.Create(
                     g.noiseModel.mEstimator.Huber.Create(self.cfg.huber_k), noise)
             graph.add(g.PriorFactorPoint3(g.symbol("l", lid), pose.transformFrom(p), noise))
+        return remove, remove_keys
+
+    def _indices(self, xj: int, lkeys: dict, remove_keys: list) -> list[int]:
+        """The smoother's indices of the stereo factors (xj, l) for the landmark keys
+        ``lkeys``: from where iSAM2 said it put them, each checked; else by a scan."""
+        factors = self.smoother.getFactors()
+        known = [self.where.get(key) for key in remove_keys]
+        if all(i is not None for i in known):
+            ok = True
+            for i, (_, lk) in zip(known, remove_keys):  # a loop over the factors to remove
+                f = factors.at(i)
+                keys = None if f is None else f.keys()
+                if keys is None or len(keys) != 2 or keys[0] != xj or keys[1] != lk:
+                    ok = False
+                    break
+            if ok:
+                return known
+        remove = []
+        for i in range(factors.size()):  # a loop over the window's factors
+            f = factors.at(i)
+            if f is None:
+                continue
+            keys = f.keys()
+            if len(keys) == 2 and keys[0] == xj and keys[1] in lkeys:
+                remove.append(i)
         return remove
 
     def _motion_cov(self, k: int) -> None:
