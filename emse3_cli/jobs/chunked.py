@@ -212,6 +212,9 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
                       report_sequence_notes, sequence_inputs)
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
+    if cfg.window.frames:
+        raise UserError(f"window.frames {cfg.window.frames}: the window refines frames across "
+                        "the chunks' seams; run without --chunks, or set window.frames to 0")
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
     if len(seq) < 2:
         raise UserError(f"{shown(sequence)}: {len(seq)} frame; --chunks needs at least 2")
