@@ -49,9 +49,11 @@ def demo_sequence() -> Path:
 @click.option("--out", type=click.Path(file_okay=False), default="emse3_demo", show_default=True,
               help="Output folder (created): sequence/ (the rendered loop, reused), one run "
                    "folder per selector, compare's figures and tables (README.md lists them).")
-@click.option("--preset", "preset_name", type=click.Choice(["demo", "long"]), default="demo",
-              show_default=True, help="The loop to render: demo (175 m, 311 frames) or long "
-                                      "(1.1 km, 1321 frames).")
+@click.option("--preset", "preset_name", type=click.Choice(["demo", "long", "hard", "hard-long"]),
+              default="demo", show_default=True,
+              help="The loop to render: demo (175 m, 311 frames) or long (1.1 km, 1321 "
+                   "frames); hard and hard-long: the same with real rigs' and streets' "
+                   "imperfections (docs/hard-world.md).")
 @click.option("--frames", type=int, default=None,
               help="Only the first N frames of the loop (a quicker look; the loop then does not "
                    "close).")

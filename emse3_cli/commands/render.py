@@ -17,9 +17,11 @@ from .console import RichReporter
 @click.option("--out", type=click.Path(file_okay=False), required=True,
               help="Output folder (created): left/, right/, calib.yaml, groundtruth_kitti.txt, "
                    "groundtruth_tum.txt, scene.yaml.")
-@click.option("--preset", "preset_name", type=click.Choice(["demo", "long"]), default="demo",
-              show_default=True,
-              help="demo: a ~275 m block loop; long: a ~1.1 km loop (see emse3_cli/render/config.py).")
+@click.option("--preset", "preset_name", type=click.Choice(["demo", "long", "hard", "hard-long"]),
+              default="demo", show_default=True,
+              help="demo: a 175 m block loop; long: a ~1.1 km loop; hard, hard-long: the same "
+                   "loops with the imperfections of real rigs and streets (see "
+                   "emse3_cli/render/config.py and imperfections.py).")
 @click.option("--frames", type=int, default=None,
               help="Render only the first N frames of the preset's loop.")
 @click.option("--seed", type=int, default=None, help="Seed of textures, buildings, traffic, noise.")

@@ -6,6 +6,10 @@ Two presets share these defaults and differ only in the loop and its length:
   (sized so that the whole ``emse3 demo`` fits in about three minutes on 2 cores);
 - ``long``: straights of 360 m and 150 m with 15 m corners: a 1114 m loop, 1321 frames.
 
+A third, ``hard`` (and ``hard-long``, its 1.1 km loop), turns on the imperfections of real rigs
+and streets of :mod:`.imperfections` (street scene, exposure, calibration errors), each sized
+from KITTI, EuRoC or a data sheet there; every one of them off gives the demo's images.
+
 The frame rate defaults to KITTI's 10 Hz rather than the paper's 30 Hz: at urban speeds it gives
 KITTI-like motions of about 1 m per frame, and a loop of a few hundred metres in a few hundred
 frames, which is what lets the demo (render + run + comparison) finish in minutes. ``rate_hz:
@@ -18,8 +22,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from .imperfections import ExposureConfig, RigErrorConfig, StreetConfig
+
 __all__ = ["CameraConfig", "LoopConfig", "DriveConfig", "CityConfig", "TrafficConfig",
-           "MovingObject", "PhotometryConfig", "RenderConfig", "PRESETS", "preset"]
+           "MovingObject", "PhotometryConfig", "RenderConfig", "PRESETS", "preset",
+           "ExposureConfig", "RigErrorConfig", "StreetConfig"]
 
 
 @dataclass(frozen=True)
@@ -156,6 +163,16 @@ class PhotometryConfig:
     vignetting: float = 0.25        # 1, brightness loss at the image corner (cos^4-like)
     sun_azimuth_deg: float = 35.0   # deg, light direction for face shading
     sun_elevation_deg: float = 40.0  # deg
+    stereo_gain_jitter: float = 0.0  # 1, per-frame independent gain difference between the
+    #                                 cameras (log; each camera's own auto-exposure step)
+
+    def __post_init__(self) -> None:
+        for k in ("noise_sigma", "shot_noise", "gain_sigma", "stereo_gain_sigma",
+                  "stereo_gain_jitter"):
+            if not getattr(self, k) >= 0:
+                raise ValueError(f"{k} is {getattr(self, k)}; set it to a value >= 0")
+        if not 0 <= self.vignetting < 1:
+            raise ValueError(f"vignetting is {self.vignetting}; set it to a value in [0, 1)")
 
 
 @dataclass(frozen=True)
@@ -171,6 +188,9 @@ class RenderConfig:
     city: CityConfig = field(default_factory=CityConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     photometry: PhotometryConfig = field(default_factory=PhotometryConfig)
+    street: StreetConfig = field(default_factory=StreetConfig)
+    exposure: ExposureConfig = field(default_factory=ExposureConfig)
+    rig_error: RigErrorConfig = field(default_factory=RigErrorConfig)
 
     def __post_init__(self) -> None:
         if self.seed < 0:
@@ -191,8 +211,22 @@ PRESETS: dict[str, RenderConfig] = {
 }
 
 
+def _hard(base: RenderConfig, name: str) -> RenderConfig:
+    """``base`` (demo or long) with every imperfection of :mod:`.imperfections` at its default."""
+    from .imperfections import HARD_CAMERA, HARD_CITY, HARD_PHOTOMETRY
+    return replace(base, preset=name, street=StreetConfig.hard(), exposure=ExposureConfig.hard(),
+                   rig_error=RigErrorConfig.hard(),
+                   camera=replace(base.camera, **HARD_CAMERA),
+                   city=replace(base.city, **HARD_CITY),
+                   photometry=replace(base.photometry, **HARD_PHOTOMETRY))
+
+
+PRESETS["hard"] = _hard(PRESETS["demo"], "hard")
+PRESETS["hard-long"] = _hard(PRESETS["long"], "hard-long")
+
+
 def preset(name: str) -> RenderConfig:
-    """The named preset (``demo`` or ``long``); ValueError for another name."""
+    """The named preset (``demo``, ``long``, ``hard``, ``hard-long``); ValueError otherwise."""
     if name not in PRESETS:
         raise ValueError(f"preset {name!r} unknown; known: {', '.join(PRESETS)}")
     return PRESETS[name]

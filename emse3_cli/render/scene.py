@@ -14,10 +14,11 @@ import numpy as np
 from .config import MovingObject, RenderConfig
 from .path import Drive, LoopPath, heading_matrix
 
-__all__ = ["Quads", "Scene", "build_scene", "GROUND", "FACADE", "VEHICLE", "PERSON",
+__all__ = ["Quads", "Scene", "build_scene", "GROUND", "FACADE", "VEHICLE", "PERSON", "FOLIAGE",
            "OBJECT_SIZES", "BRICKS", "WINDOWS", "ADVERT"]
 
 GROUND, FACADE, VEHICLE, PERSON = 0, 1, 2, 3
+FOLIAGE = 4     # tree crowns (street.py, the hard preset)
 #: (width across, height, length along the heading), m
 OBJECT_SIZES = {"car": (1.8, 1.5, 4.5), "truck": (2.5, 3.5, 10.0), "pedestrian": (0.6, 1.8, 0.4)}
 #: texture pattern bits (ADVERT: a lorry's printed sides and back, rich in features)

@@ -5,7 +5,9 @@ The folder (generic layout, see :func:`emse3_cli.io.sequences.open_sequence`)::
     left/000000.png ...      rectified left images, 8-bit gray
     right/000000.png ...     rectified right images
     calib.yaml               f, cx, cy, baseline, width, height, rate_hz (the *nominal*
-                             calibration: an injected disparity bias is in the images only)
+                             calibration: an injected disparity bias is in the images only;
+                             with ``rig_error`` it differs from the rendering rig by those
+                             amounts, :func:`written_calibration`)
     groundtruth_kitti.txt    exact T_cam0_camk of the left camera, KITTI format (found by run)
     groundtruth_tum.txt      the same as TUM (t x y z qx qy qz qw), t = k / rate_hz
     scene.yaml               the resolved RenderConfig: ``emse3 render --config scene.yaml``
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -31,12 +33,15 @@ from ..config import from_dict, safe_load_yaml, to_dict
 from ..io.output import atomic_write_bytes
 from ..interrupts import children_ignore_sigint
 from .config import RenderConfig
+from .exposure import PoseTrack, exposure_warp
+from .path import rot_x, rot_z
 from .raster import Intrinsics, ViewBuffers, rasterize
-from .scene import Scene, build_scene
+from .scene import Quads, Scene, build_scene
+from .street import street_look, street_quads
 from .textures import NoiseBank, shade
 
 __all__ = ["Renderer", "StereoFrame", "RenderedSequence", "render_sequence", "rendered_frames",
-           "write_ground_truth"]
+           "write_ground_truth", "written_calibration"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,7 +60,12 @@ class Renderer:
 
     def __init__(self, cfg: RenderConfig):
         self.cfg = cfg
-        self.scene: Scene = build_scene(cfg)
+        scene = build_scene(cfg)
+        self.tree_xz = np.zeros((0, 2))
+        if cfg.street.active:          # parked cars and trees (their own seeded stream)
+            extra, self.tree_xz = street_quads(cfg, scene.path)
+            scene = replace(scene, static=Quads.concat([scene.static, extra]))
+        self.scene: Scene = scene
         cam = cfg.camera
         cx = (cam.width - 1) / 2 if cam.cx is None else cam.cx
         cy = (cam.height - 1) / 2 if cam.cy is None else cam.cy
@@ -82,6 +92,11 @@ class Renderer:
         yy, xx = np.mgrid[0:cam.height, 0:cam.width]
         r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx ** 2 + cy ** 2)
         self.vignette = 1.0 - ph.vignetting * r2
+        self.look = street_look(cfg, self.sun, self.tree_xz)
+        self.track = PoseTrack(self.scene.drive.T_world_cam, cfg.drive.rate_hz)
+        # per-frame gain difference between the cameras (their own stream: demo's unchanged)
+        self.stereo_jitter = np.exp(np.random.default_rng([cfg.seed, 19]).normal(
+            0, ph.stereo_gain_jitter, n_all)) if ph.stereo_gain_jitter > 0 else None
 
     def __len__(self) -> int:
         return self.n
@@ -94,25 +109,40 @@ class Renderer:
 
     @property
     def T_left_right(self) -> np.ndarray:
+        """The rendering rig's right camera in the left one's frame: ``baseline`` along x, turned
+        by the rectification residual of ``rig_error`` (rect_pitch_px about x, rect_roll_px about
+        z; identity without)."""
         T = np.eye(4)
         T[0, 3] = self.cfg.camera.baseline
+        re, cam = self.cfg.rig_error, self.cfg.camera
+        if re.rect_pitch_px or re.rect_roll_px:
+            T[:3, :3] = rot_x(re.rect_pitch_px / cam.f) @ rot_z(re.rect_roll_px
+                                                                 / (cam.width / 2))
         return T
 
-    def _view(self, T_world_cam: np.ndarray, K: Intrinsics, quads) -> tuple[np.ndarray, ViewBuffers]:
+    def _view(self, T_world_cam: np.ndarray, K: Intrinsics, quads, t: float | None = None,
+              extra: np.ndarray | None = None) -> tuple[np.ndarray, ViewBuffers]:
         ss = self.cfg.camera.supersample
         Ks = K.supersampled(ss)
         buf = rasterize(quads, Ks, T_world_cam, self.cfg.camera.near_m)
         lp = self.cfg.loop
         img = shade(buf, quads, self.noise, self.scene.path, lp.lane_width_m,
-                    self.cfg.drive.stops_m, self.sun)
+                    self.cfg.drive.stops_m, self.sun, self.look)
         if ss > 1:
             img = cv2.resize(img, (K.width, K.height), interpolation=cv2.INTER_AREA)
+        ex = self.cfg.exposure
+        if t is not None and (ex.exposure_s > 0 or ex.readout_s > 0):
+            img = exposure_warp(img, buf.depth[::ss, ::ss], K.f, K.cx, K.cy, T_world_cam,
+                                self.track, t, ex.exposure_s, ex.blur_samples, ex.readout_s,
+                                extra)
         return img, buf
 
     def _sensor(self, img: np.ndarray, k: int, cam: int) -> np.ndarray:
         ph = self.cfg.photometry
         rng = np.random.default_rng([self.cfg.seed, 13, k, cam])
         g = self.gain[k] * (self.stereo_gain if cam == 1 else 1.0)
+        if cam == 1 and self.stereo_jitter is not None:
+            g = g * self.stereo_jitter[k]
         dn = 255.0 * np.clip(img * self.vignette * g, 0, 1)
         sigma = np.sqrt(ph.noise_sigma ** 2 + ph.shot_noise ** 2 * dn)
         dn = dn + sigma * rng.standard_normal(dn.shape)
@@ -125,9 +155,17 @@ class Renderer:
         t = float(self.scene.drive.t[k])
         quads = self.scene.quads_at(t)
         T_wl = self.scene.drive.T_world_cam[k]
-        T_wr = T_wl @ self.T_left_right
-        il, bl = self._view(T_wl, self.K, quads)
-        ir, br = self._view(T_wr, self.K_right, quads)
+        T_lr = self.T_left_right
+        ex = self.cfg.exposure
+        if ex.active:           # the exposure's times: the left view at t, the right at t + dt
+            t_r = t + ex.trigger_offset_s
+            T_wr = (self.track.at(np.array([t_r]))[0] if ex.trigger_offset_s else T_wl) @ T_lr
+            il, bl = self._view(T_wl, self.K, quads, t)
+            ir, br = self._view(T_wr, self.K_right, quads, t_r, T_lr)
+        else:
+            T_wr = T_wl @ T_lr
+            il, bl = self._view(T_wl, self.K, quads)
+            ir, br = self._view(T_wr, self.K_right, quads)
         moving = (bl.qid >= 0) & (quads.obj[np.maximum(bl.qid, 0)] >= 0)
         return StereoFrame(self._sensor(il, k, 0), self._sensor(ir, k, 1), bl, br,
                            float(moving.mean()))
@@ -142,8 +180,9 @@ class RenderedSequence:
     def __init__(self, cfg: RenderConfig):
         from ..types import StereoCalib
         self.renderer = r = Renderer(cfg)
-        cam = cfg.camera
-        self.calib = StereoCalib(cam.f, r.K.cx, r.K.cy, cam.baseline, cam.width, cam.height)
+        c = written_calibration(cfg, r.K)
+        self.calib = StereoCalib(c["f"], c["cx"], c["cy"], c["baseline"], c["width"],
+                                 c["height"])
         self.timestamps = np.arange(len(r)) / cfg.drive.rate_hz
         self.gt_poses = r.poses
         self.name = f"rendered-{cfg.preset}"
@@ -197,6 +236,19 @@ def write_ground_truth(out: Path, poses: np.ndarray, rate_hz: float) -> None:
     with atomic_open(out / "groundtruth_tum.txt") as fh:
         write_tum(fh, np.arange(len(poses)) / rate_hz, poses,
                   header="t x y z qx qy qz qw: left camera, T_cam0_camk, m; t = k / rate_hz s")
+
+
+def written_calibration(cfg: RenderConfig, K: Intrinsics) -> dict:
+    """The calibration written beside the frames (calib.yaml): the rendering rig's (``K``, the
+    left camera; ``camera.baseline``) with ``rig_error``'s stated errors on baseline, focal
+    length and principal point (its rotation and the disparity bias are in the images only)."""
+    cam, re = cfg.camera, cfg.rig_error
+    if not re.active:
+        return {"f": cam.f, "cx": float(K.cx), "cy": float(K.cy), "baseline": cam.baseline,
+                "width": cam.width, "height": cam.height, "rate_hz": cfg.drive.rate_hz}
+    return {"f": cam.f * (1 + re.focal_rel), "cx": float(K.cx) + re.cx_px,
+            "cy": float(K.cy) + re.cy_px, "baseline": cam.baseline * (1 + re.baseline_rel),
+            "width": cam.width, "height": cam.height, "rate_hz": cfg.drive.rate_hz}
 
 
 def rendered_frames(out: Path, cfg: RenderConfig) -> int:
@@ -273,14 +325,18 @@ def render_sequence(cfg: RenderConfig, out: str | Path, workers: int = 2,
         for p in (out / cam).glob("*.png"):
             if p.stem.isdigit() and int(p.stem) >= n:
                 p.unlink()
-    cam = cfg.camera
-    calib = {"f": cam.f, "cx": float(r.K.cx), "cy": float(r.K.cy), "baseline": cam.baseline,
-             "width": cam.width, "height": cam.height, "rate_hz": cfg.drive.rate_hz}
+    cam, re = cfg.camera, cfg.rig_error
+    calib = written_calibration(cfg, r.K)
     head = ("# emse3 render: rectified stereo calibration (px, m, Hz). The nominal calibration:\n"
             f"# the images carry a disparity bias of {cam.disparity_bias_px} px "
             "(right image shifted right) that this file does not.\n"
             + (f"# The right image is also shifted down by {cam.vertical_bias_px} px "
-               "(a rectification error).\n" if cam.vertical_bias_px else ""))
+               "(a rectification error).\n" if cam.vertical_bias_px else "")
+            + ("# It differs from the rendering rig by scene.yaml's rig_error: baseline "
+               f"{re.baseline_rel:+g} (relative), f {re.focal_rel:+g} (relative), cx "
+               f"{re.cx_px:+g} px, cy {re.cy_px:+g} px; the right camera is turned by "
+               f"rect_pitch_px {re.rect_pitch_px:+g} and rect_roll_px {re.rect_roll_px:+g}.\n"
+               if re.active else ""))
     atomic_write_bytes(out / "calib.yaml", (head + yaml.safe_dump(calib, sort_keys=False)).encode())
     poses = r.poses
     write_ground_truth(out, poses, cfg.drive.rate_hz)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .path import LoopPath
 from .raster import ViewBuffers
-from .scene import ADVERT, BRICKS, FACADE, GROUND, PERSON, VEHICLE, WINDOWS, Quads
+from .scene import ADVERT, BRICKS, FACADE, FOLIAGE, GROUND, PERSON, VEHICLE, WINDOWS, Quads
 
 __all__ = ["NoiseBank", "shade"]
 
@@ -89,16 +89,17 @@ def _fade(cell: float, fp: np.ndarray) -> np.ndarray:
     return np.clip((cell / fp - 1.5) / 1.5, 0.0, 1.0)
 
 
-def _ground(nb: NoiseBank, path: LoopPath, lane: float, stops, x, z, fp):
+def _ground(nb: NoiseBank, path: LoopPath, lane: float, stops, x, z, fp, look=None):
     s, l = path.coords(x, z)
+    c = 1.0 if look is None else look.contrast
     road_lo, road_hi = -lane / 2 - 0.3, 1.5 * lane + 0.3
     on_road = (l > road_lo) & (l < road_hi)
     out = np.empty_like(x)
     r = on_road
     xr, zr, fr, sr, lr = x[r], z[r], fp[r], s[r], l[r]
-    asphalt = 0.33 + nb.fbm(xr, zr, fr, (0.012, 0.035, 0.11, 0.5), (0.10, 0.13, 0.12, 0.09))
+    asphalt = 0.33 + nb.fbm(xr, zr, fr, (0.012, 0.035, 0.11, 0.5), _amps((0.10, 0.13, 0.12, 0.09), c))
     # patches and stains: blobs of 0.3-1 m
-    asphalt = asphalt * (1 + 0.25 * np.tanh(3.0 * nb.fbm(xr, zr, fr, (0.3, 1.1), (1.0, 0.6),
+    asphalt = asphalt * (1 + _amp(0.25, c) * np.tanh(3.0 * nb.fbm(xr, zr, fr, (0.3, 1.1), (1.0, 0.6),
                                                          first=4)) * _fade(0.3, fr))
     # markings: dashed centre line, solid edge lines, zebra crossings where the walkers cross
     centre = _band(lr - lane / 2, 0.07, fr) * _band(_periodic(sr, 6.0), 1.5, fr)
@@ -119,17 +120,20 @@ def _ground(nb: NoiseBank, path: LoopPath, lane: float, stops, x, z, fp):
     xp, zp, fpp = x[p], z[p], fp[p]
     tile = 0.45
     joint = np.maximum(_band(_periodic(xp, tile), 0.012, fpp), _band(_periodic(zp, tile), 0.012, fpp))
-    paving = (0.55 + 0.12 * (nb.cell(5, xp / tile, zp / tile) - 0.5) * _fade(tile, fpp)
-              + nb.fbm(xp, zp, fpp, (0.02, 0.08, 0.6), (0.06, 0.05, 0.05), first=2))
+    paving = (0.55 + _amp(0.12, c) * (nb.cell(5, xp / tile, zp / tile) - 0.5) * _fade(tile, fpp)
+              + nb.fbm(xp, zp, fpp, (0.02, 0.08, 0.6), _amps((0.06, 0.05, 0.05), c), first=2))
     out[p] = paving * (1 - 0.5 * joint)
+    if look is not None and look.darkness > 0:
+        out *= look.ground_shadow(nb, path, x, z, s, l, fp)
     return np.clip(out, 0, 1)
 
 
-def _facade(nb: NoiseBank, su, sv, fp, albedo, pattern, height):
-    base = albedo * (1 + nb.fbm(su, sv, fp, (0.04, 0.15, 0.6), (0.12, 0.18, 0.17)))
+def _facade(nb: NoiseBank, su, sv, fp, albedo, pattern, height, look=None):
+    c = 1.0 if look is None else look.contrast
+    base = albedo * (1 + nb.fbm(su, sv, fp, (0.04, 0.15, 0.6), _amps((0.12, 0.18, 0.17), c)))
     # stains, posters and weathering: high-contrast blobs at 0.2-1 m (SIFT-scale structure)
     blob = np.tanh(3.0 * nb.fbm(su, sv, fp, (0.25, 0.9), (1.0, 0.7), first=5))
-    base = base * (1 + 0.28 * blob * _fade(0.25, fp))
+    base = base * (1 + _amp(0.28, c) * blob * _fade(0.25, fp))
     bricks = (pattern & BRICKS) != 0
     if np.any(bricks):
         bh, bw = 0.15, 0.45            # m, oversized bricks (visible to a 640 px camera)
@@ -147,11 +151,29 @@ def _facade(nb: NoiseBank, su, sv, fp, albedo, pattern, height):
         inside = _band(du, ww / 2, fp) * _band(dv, wh / 2, fp)
         frame = np.clip(_band(du, ww / 2 + 0.1, fp) * _band(dv, wh / 2 + 0.1, fp) - inside, 0, 1)
         rows_ok = (sv > 0.6) & (sv < height - 0.8)
-        glass = 0.12 + 0.08 * nb.cell(3, (su - 1.5) / sx + 0.5, (sv - v0 - wh / 2) / sy + 0.5) \
-            + nb.fbm(su, sv, fp, (0.5,), (0.07,), first=4)
+        if look is not None and look.repeated_windows:
+            glass = np.full_like(su, 0.15)     # every window the same: ambiguous matches
+        else:
+            glass = 0.12 + 0.08 * nb.cell(3, (su - 1.5) / sx + 0.5, (sv - v0 - wh / 2) / sy
+                                          + 0.5) + nb.fbm(su, sv, fp, (0.5,), (0.07,), first=4)
         w = base * (1 - inside - frame) + glass * inside + 0.85 * frame
         base = np.where(win & rows_ok, w, base)
     return np.clip(base, 0, 1)
+
+
+def _amp(a: float, c: float) -> float:
+    return a if c == 1.0 else a * c
+
+
+def _amps(a: tuple, c: float) -> tuple:
+    return a if c == 1.0 else tuple(x * c for x in a)
+
+
+def _foliage(nb: NoiseBank, su, sv, fp, albedo):
+    """Leaves: dense, high-frequency light and dark blobs (5-30 cm) with dark gaps; a texture
+    whose features repeat and match ambiguously, as a tree crown's do."""
+    n = nb.fbm(su, sv, fp, (0.05, 0.12, 0.3), (1.0, 0.7, 0.4), first=2)
+    return np.clip(albedo * (0.55 + 0.6 * np.tanh(2.0 * n)), 0, 1)
 
 
 def _blotches(nb: NoiseBank, su, sv, fp, albedo, scales, first):
@@ -183,8 +205,11 @@ def _person(nb: NoiseBank, su, sv, fp, albedo, height):
 
 
 def shade(buf: ViewBuffers, quads: Quads, nb: NoiseBank, path: LoopPath, lane: float,
-          stops, sun: np.ndarray) -> np.ndarray:
-    """Intensity in [0, 1] of every pixel of ``buf`` (same shape); sky is a smooth gradient."""
+          stops, sun: np.ndarray, look=None) -> np.ndarray:
+    """Intensity in [0, 1] of every pixel of ``buf`` (same shape); sky is a smooth gradient.
+
+    ``look``: a street's shading (:class:`.street.StreetLook`: shadows, texture contrast,
+    repeated windows, foliage), None for the demo's."""
     H, W = buf.qid.shape
     img = np.empty((H, W), np.float32)
     img[:] = 0.82 - 0.12 * np.arange(H, dtype=float)[:, None] / H     # sky
@@ -198,16 +223,18 @@ def shade(buf: ViewBuffers, quads: Quads, nb: NoiseBank, path: LoopPath, lane: f
     mat = np.where(qid >= 0, quads.material[np.maximum(qid, 0)], -1)
     su, sv, fp = buf.su.ravel(), buf.sv.ravel(), buf.fp.ravel()
     flat = img.ravel()
-    for m in (GROUND, FACADE, VEHICLE, PERSON):
+    for m in (GROUND, FACADE, VEHICLE, PERSON) + ((FOLIAGE,) if look is not None else ()):
         idx = np.flatnonzero(mat == m)
         if len(idx) == 0:
             continue
         q = qid[idx]
         u, v, f = su[idx], sv[idx], fp[idx]
         if m == GROUND:
-            val = _ground(nb, path, lane, stops, u, v, f)
+            val = _ground(nb, path, lane, stops, u, v, f, look)
         elif m == FACADE:
-            val = _facade(nb, u, v, f, albedo[q], quads.pattern[q], height[q])
+            val = _facade(nb, u, v, f, albedo[q], quads.pattern[q], height[q], look)
+        elif m == FOLIAGE:
+            val = _foliage(nb, u, v, f, albedo[q])
         elif m == VEHICLE:
             wall = np.abs(nw[q, 1]) < 0.5
             val = _vehicle(nb, u, v, f, albedo[q], height[q], wall)
