@@ -78,7 +78,7 @@ class StreetConfig:
     @staticmethod
     def hard() -> "StreetConfig":
         return StreetConfig(parked_cars_per_100m=8.0, trees_per_100m=6.0, shadow_darkness=0.6,
-                            shadow_width_m=5.0, texture_contrast=0.45, repeated_windows=True)
+                            shadow_width_m=5.0, texture_contrast=0.8, repeated_windows=True)
 
 
 @dataclass(frozen=True)
@@ -170,7 +170,7 @@ class RigErrorConfig:
     @staticmethod
     def hard() -> "RigErrorConfig":
         return RigErrorConfig(baseline_rel=0.002, focal_rel=0.001, cx_px=0.5, cy_px=-0.3,
-                              rect_pitch_px=-0.10, rect_roll_px=0.25)
+                              rect_pitch_px=-0.10, rect_roll_px=0.45)
 
 
 #: the hard preset's camera: KITTI 00's disparity offset (emse3 run's estimate there)
