@@ -51,8 +51,8 @@ class StreetConfig:
     shadow_width_m : m, the facades' shadow band on the ground (hard 5: 10-20 m facades at the
         sun's 40 deg elevation cast 12-24 m, cut by the facade's angle to the sun; chosen).
     texture_contrast : 1, scale of the fine texture (noise, stains) of road and facades (hard
-        0.45: tuned so that the stereo matches per frame meet KITTI 00's median, 819; the one
-        figure set to match rather than measured).
+        0.8: tuned so that the stereo matches per frame come within 30 % of KITTI 00's median,
+        819 (0.45 gave 402); set to match rather than measured).
     repeated_windows : identical windows in identical grids (no per-window tint): matches that
         a descriptor cannot tell apart (hard True).
     """
@@ -141,11 +141,13 @@ class RigErrorConfig:
         intrinsics, half a pixel is a good calibration).
     rect_pitch_px : px, the right camera turned about its x axis by ``rect_pitch_px / f`` rad:
         its rows sit this much lower, ``stereo_dy`` (y_l - y_r) is -this at the image centre
-        (hard -0.10: KITTI 00's stereo_dy_px median, +0.103 px).
+        (hard -0.12: KITTI 00's stereo_dy_px median, +0.103 px, and 0.02 px more that the turn
+        below takes back from the median on this world's features, which sit left of centre
+        more often; tuned from the KITTI figure).
     rect_roll_px : px, the right camera turned about its optical axis by ``rect_roll_px /
         (width / 2)`` rad: rows off by +-this at the left and right borders, 0 at the centre
-        (hard 0.25; chosen, with the noise and blur it brings stereo_dy_spread_px to KITTI
-        00's 0.36 px).
+        (hard 0.6; tuned: with the noise and blur it brings stereo_dy_spread_px towards KITTI
+        00's 0.36 px; 0.25 and 0.45 gave 0.22-0.24 px).
     """
 
     baseline_rel: float = 0.0
@@ -170,7 +172,7 @@ class RigErrorConfig:
     @staticmethod
     def hard() -> "RigErrorConfig":
         return RigErrorConfig(baseline_rel=0.002, focal_rel=0.001, cx_px=0.5, cy_px=-0.3,
-                              rect_pitch_px=-0.10, rect_roll_px=0.45)
+                              rect_pitch_px=-0.12, rect_roll_px=0.6)
 
 
 #: the hard preset's camera: KITTI 00's disparity offset (emse3 run's estimate there)
