@@ -205,3 +205,27 @@ def test_shadows_darken_the_ground_by_the_stated_share():
     assert np.isclose(at_walls.min(), 0.4) and np.isclose(at_walls.max(), 1.0)
     assert 0.3 < np.mean(np.isclose(at_walls, 0.4)) < 0.7   # one side in shadow, the other lit
     assert np.all(f[2] == 1.0)                               # mid-street: out of the band
+
+
+def test_render_command_takes_the_hard_preset(tmp_path):
+    """``emse3 render --preset hard --frames N`` (a small camera through --config, for speed):
+    the folder `run` reads, its scene.yaml the hard preset's, a bad switch a one-line error."""
+    from click.testing import CliRunner
+
+    from emse3_cli.cli import main
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text("camera: {width: 160, height: 120, f: 125.0, supersample: 1}\n")
+    out = tmp_path / "hard"
+    res = CliRunner().invoke(main, ["render", "--preset", "hard", "--frames", "3", "--config",
+                                    str(cfg), "--out", str(out), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    scene = yaml.safe_load((out / "scene.yaml").read_text())
+    assert scene["preset"] == "hard" and scene["frames"] == 3
+    assert scene["exposure"] == to_dict(preset("hard").exposure)
+    assert len(list((out / "left").glob("*.png"))) == 3
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("exposure: {trigger_offset_s: 0.5}\n")
+    res = CliRunner().invoke(main, ["render", "--preset", "hard", "--frames", "3", "--config",
+                                    str(bad), "--out", str(tmp_path / "bad")])
+    assert res.exit_code != 0 and "exposure.trigger_offset_s" in res.output
+    assert "Traceback" not in res.output
