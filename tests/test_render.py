@@ -142,7 +142,7 @@ def test_same_seed_same_images_other_seed_other_images():
     assert np.mean(np.abs(a.left.astype(int) - c.left.astype(int))) > 5
 
 
-@pytest.mark.parametrize("name", ["demo", "long"])
+@pytest.mark.parametrize("name", ["demo", "long", "hard-long"])
 def test_the_loop_closes_and_has_the_documented_size(name):
     cfg = preset(name)
     path = LoopPath.from_config(cfg.loop)
@@ -152,7 +152,7 @@ def test_the_loop_closes_and_has_the_documented_size(name):
     steps = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
     assert abs(steps.sum() - path.length) < 0.01 * path.length
     assert steps.max() < cfg.drive.cruise_mps / cfg.drive.rate_hz * 1.01
-    if name == "long":
+    if name in ("long", "hard-long"):
         assert path.length >= 1000 and len(T) <= 1500
     R = T[:, :3, :3]
     assert np.allclose(R @ np.transpose(R, (0, 2, 1)), np.eye(3), atol=1e-12)

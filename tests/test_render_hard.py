@@ -229,3 +229,23 @@ def test_render_command_takes_the_hard_preset(tmp_path):
                                     str(bad), "--out", str(tmp_path / "bad")])
     assert res.exit_code != 0 and "exposure.trigger_offset_s" in res.output
     assert "Traceback" not in res.output
+
+
+def test_pose_track_is_exact_at_frames_and_constant_rate_between():
+    """At frame times the track gives the exact poses; half-way its rotation is the geodesic
+    mid-point (equal angles to both ends) and its position the chord's mid-point."""
+    from emse3_cli.render.exposure import PoseTrack
+    r = Renderer(_small(preset("demo")))
+    T = r.scene.drive.T_world_cam
+    tr = PoseTrack(T, 10.0)
+    k = np.array([0, 60, 200])
+    assert np.allclose(tr.at(k / 10.0), T[k], atol=1e-12)
+    mid = tr.at((k + 0.5) / 10.0)
+
+    def ang(A, B):
+        return np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1, 1))
+
+    for i, kk in enumerate(k):
+        a, b = ang(T[kk, :3, :3], mid[i, :3, :3]), ang(mid[i, :3, :3], T[kk + 1, :3, :3])
+        assert a == pytest.approx(b, abs=1e-9)
+        assert np.allclose(mid[i, :3, 3], 0.5 * (T[kk, :3, 3] + T[kk + 1, :3, 3]))
