@@ -193,17 +193,26 @@ class OffsetEstimator:
     _STATE = ("skipped", "a_k", "d_k", "n_updates", "value", "converged_at")
 
     def state(self) -> dict:
-        """The accumulated evidence (plain floats, ints and lists), for a checkpoint."""
-        return {k: (list(getattr(self, k)) if isinstance(getattr(self, k), list)
-                    else getattr(self, k)) for k in self._STATE}
+        """The accumulated evidence (plain floats, ints and lists), for a checkpoint, with the
+        variance as it stands: it comes from the Huber weights of the iteration that *started*
+        at the previous estimate (:meth:`add`), which a restore cannot rebuild from the
+        evidence alone (started at the current estimate the weights differ in the last bits,
+        and so would every later frame)."""
+        st = {k: (list(getattr(self, k)) if isinstance(getattr(self, k), list)
+                  else getattr(self, k)) for k in self._STATE}
+        st["variance"] = self._variance
+        return st
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` of an estimator with the same parameters."""
         for k in self._STATE:
             v = state[k]
             setattr(self, k, list(v) if isinstance(v, list) else v)
-        _, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
-        self._variance = self._variance_of(w)
+        if "variance" in state:
+            self._variance = float(state["variance"])
+        else:                        # a state without it: rebuilt (equal up to the last bits)
+            _, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
+            self._variance = self._variance_of(w)
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:

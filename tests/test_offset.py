@@ -57,3 +57,32 @@ def test_offset_estimate_is_not_pulled_by_the_image_noise(offset):
     assert abs(est.value - offset) < min(2 * est.sigma, 0.035), (est.value, est.sigma)
     # the same frames' first-order (HEIV cost) minima: the bias this removes is there to see
     assert np.mean([d for d in first if d is not None]) < offset - 0.04, first
+
+
+def test_a_restored_estimator_continues_bit_for_bit():
+    """state() / restore() in the middle of a run (``--resume``): the restored estimator holds
+    the same value and variance as the one never stopped, bit for bit, and stays equal as
+    frames are added. The variance comes from the Huber weights of the iteration that started
+    at the *previous* estimate; rebuilt from the evidence alone (started at the current one)
+    it differed in the last bits when some frame was down-weighted, and a resumed KITTI 06 run
+    left the uninterrupted poses by 1e-8 from the next frame on."""
+    rng = np.random.default_rng(3)
+    d = rng.normal(0.3, 0.05, 60)
+    d[::7] += rng.choice([-1.0, 1.0], len(d[::7])) * 0.6     # frames the Huber weight cuts
+    a = rng.uniform(200.0, 800.0, 60)
+
+    def fresh():
+        return OffsetEstimator(0.0, 0.05, 1.0, 5.0)
+
+    for stop in (4, 20, 41):                 # a checkpoint after frame ``stop``
+        run = fresh()
+        for k in range(stop + 1):
+            run.add(d[k], a[k])
+        back = fresh()                       # resumed in a new process
+        back.restore(run.state())
+        assert (back.value, back.variance, back.converged) == \
+            (run.value, run.variance, run.converged)
+        for k in range(stop + 1, 60):
+            run.add(d[k], a[k])
+            back.add(d[k], a[k])
+            assert (back.value, back.variance) == (run.value, run.variance), k
