@@ -24,6 +24,15 @@ class UserError(Exception):
     exit_code = 2
 
 
+class FrameUnreadable(UserError):
+    """One frame's image cannot be had: missing, empty, not decodable (a truncated PNG, a
+    damaged bag message or video frame) or of another size than the calibration's. Raised by
+    the frame sources (:mod:`emse3_cli.io.frames`, :mod:`emse3_cli.io.bags`,
+    :mod:`emse3_cli.io.video`) and :meth:`emse3_cli.io.sequence.Sequence.load`; a pass over the
+    sequence bridges the frame (:mod:`emse3_cli.pipeline.passes`) instead of stopping, and
+    anything else that reads a frame sees the one-line UserError it is."""
+
+
 class RunFailed(UserError):
     """The run went through but failed a check on its result; exit code 1."""
 

@@ -35,7 +35,8 @@ def write_bag(out: Path, left: list, right: list, stamps_ns, *, writer: str = "r
     Parameters
     ----------
     out : Path   ``x.bag`` (ros1) or a ROS 2 bag folder (sqlite3, mcap)
-    left, right : list of arrays (H, W) uint8, or of Paths to image files   the frames
+    left, right : list of arrays (H, W) uint8, or of Paths to image files   the frames (with
+        encoding "jpeg" / "png", bytes are written as the CompressedImage's data as they are)
     stamps_ns : sequence of int   header stamps (and log times) of frame k
     encoding : "mono8" | "bgr8" | "rgb8" | "mono16" | "jpeg" | "png" | any other string (written
         as a raw Image of that encoding, for the bad-encoding test)
@@ -54,6 +55,9 @@ def write_bag(out: Path, left: list, right: list, stamps_ns, *, writer: str = "r
                                                                              frame_id=frame)
 
     def image(img, ns):
+        if isinstance(img, bytes):     # a CompressedImage payload as given (a damaged one)
+            return T["sensor_msgs/msg/CompressedImage"](header=header(ns), format=encoding,
+                                                         data=np.frombuffer(img, np.uint8))
         if isinstance(img, Path):
             img = cv2.imdecode(np.fromfile(img, np.uint8), cv2.IMREAD_GRAYSCALE)
         if encoding in ("jpeg", "png"):

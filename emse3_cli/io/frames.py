@@ -17,10 +17,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import FrameUnreadable
 from ..errors import shown as _shown
 
-__all__ = ["FrameSource", "ImageFiles", "FrameRange", "read_gray", "mono16_to_8"]
+__all__ = ["FrameSource", "ImageFiles", "FrameRange", "read_gray", "truncated", "mono16_to_8"]
 
 
 @runtime_checkable
@@ -57,13 +57,30 @@ def read_gray(path: Path) -> np.ndarray:
     """
     import cv2
     if not path.is_file():
-        raise UserError(f"{_shown(path)}: image file missing; restore it or remove the frame")
+        raise FrameUnreadable(f"{_shown(path)}: image file missing; restore it or remove the "
+                              "frame")
     buf = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size and not truncated(buf) else None
     if img is None:
-        raise UserError(f"{_shown(path)}: unreadable image (corrupt or not an image); replace the "
-                        "file")
+        raise FrameUnreadable(f"{_shown(path)}: unreadable image (corrupt or not an image); "
+                              "replace the file")
     return img
+
+
+_PNG, _IEND = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+
+
+def truncated(buf: np.ndarray) -> bool:
+    """True for the bytes (uint8 (n,)) of a PNG without its closing IEND chunk or a JPEG without
+    its end-of-image marker (in the last 1 KiB): a file cut short (an interrupted copy). libpng
+    would print an error line of its own on decoding one and libjpeg decode it half grey."""
+    head = buf[:8].tobytes()
+    tail = buf[-1024:].tobytes()
+    if head == _PNG:
+        return _IEND not in tail
+    if head[:2] == b"\xff\xd8":
+        return b"\xff\xd9" not in tail
+    return False
 
 
 def mono16_to_8(img: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import FrameUnreadable, UserError
 from ..errors import shown as _shown
 from ..types import StereoCalib, frozen_array
 from .frames import FrameSource, ImageFiles
@@ -117,8 +117,8 @@ class Sequence:
         Raises
         ------
         IndexError   i out of range
-        UserError    an image is missing, unreadable or of the wrong size (names the file, or
-            the bag and topic)
+        FrameUnreadable   (a UserError) an image is missing, unreadable or of the wrong size
+            (names the file, or the bag and topic)
         """
         n = len(self)
         if not -n <= i < n:
@@ -146,9 +146,9 @@ def check_size(img: np.ndarray, size, where: str, calib_source: str) -> None:
     """UserError naming ``where`` unless the image (H, W) is ``size`` (width, height) px, the size
     the calibration ``calib_source`` is for."""
     if (img.shape[1], img.shape[0]) != tuple(size):
-        raise UserError(f"{where}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
-                        f"{calib_source} is for {size[0]}x{size[1]}; use the calibration of "
-                        "this sequence")
+        raise FrameUnreadable(f"{where}: image is {img.shape[1]}x{img.shape[0]} but the calibration "
+                              f"{calib_source} is for {size[0]}x{size[1]}; use the calibration "
+                              "of this sequence")
 
 
 def check_times(ts: np.ndarray, where) -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import FrameUnreadable, UserError
 from ..errors import shown as _shown
 from .groundtruth import gt_from_file
 from .sequence import Sequence, check_times
@@ -58,30 +58,58 @@ def _gray(img: np.ndarray) -> np.ndarray:
     return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
 
-def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float, int]:
+def _scan(path: Path) -> tuple[np.ndarray, tuple[int, int], float, int, tuple[int, ...]]:
     """(times (N,) s from the container, frame size (w, h), container fps, the frame count the
-    container announces (0: none)) by reading every frame once."""
+    container announces (0: none), the frames that do not decode) by reading every frame once.
+
+    A frame whose grab fails (a damaged frame: OpenCV's grab consumes it and the next grab
+    gives the next frame) is a frame of the video when a good frame follows it within the
+    count the container announces; its time is filled in from its neighbours
+    (:func:`_fill_times`). Failures at the end are the video's end (a damaged last frame
+    cannot be told from it: the note of :func:`open_video` says when frames are missing)."""
     cap = _open(path)
     try:
         fps = float(cap.get(5) or 0.0)           # cv2.CAP_PROP_FPS
         announced = int(max(cap.get(7) or 0.0, 0.0))   # cv2.CAP_PROP_FRAME_COUNT
-        times, size = [], None
-        while True:
+        times, size, pending, bad = [], None, 0, []
+        while len(times) + pending < max(announced, 1) or not pending:
             ok = cap.grab()
-            if not ok:
-                break
-            if size is None:
+            if ok and size is None:
                 ok, img = cap.retrieve()
-                if not ok:
+                if ok:
+                    size = (img.shape[1], img.shape[0])
+            if not ok:
+                if announced == 0:
                     break
-                size = (img.shape[1], img.shape[0])
+                pending += 1                     # damaged, or the end: told by what follows
+                continue
+            bad += range(len(times), len(times) + pending)
+            times += [np.nan] * pending
+            pending = 0
             times.append(cap.get(0) * 1e-3)      # cv2.CAP_PROP_POS_MSEC: this frame's time
     finally:
         cap.release()
     if size is None:
         raise UserError(f"{_shown(path)}: the video holds no frame OpenCV can decode; check "
                         "the file")
-    return np.array(times, float), size, fps, announced
+    return _fill_times(np.array(times, float)), size, fps, announced, tuple(bad)
+
+
+def _fill_times(t: np.ndarray) -> np.ndarray:
+    """Times (N,) s with the NaN of damaged frames filled in linearly from the good frames
+    (extrapolated at the start by their median step)."""
+    bad = np.isnan(t)
+    if not bad.any():
+        return t
+    good = np.flatnonzero(~bad)
+    step = float(np.median(np.diff(t[good]))) if len(good) > 1 else 0.0
+    out = t.copy()
+    for i in np.flatnonzero(bad):
+        j = good[np.searchsorted(good, i)] if i < good[-1] else good[-1]
+        k = good[np.searchsorted(good, i) - 1] if i > good[0] else None
+        out[i] = (t[j] - (j - i) * step if k is None else
+                  t[k] + (t[j] - t[k]) * (i - k) / (j - k))
+    return out
 
 
 class VideoFrames:
@@ -93,15 +121,19 @@ class VideoFrames:
     right_path : Path or None   the right camera's video (None: both in ``left_path``)
     layout : str or None   "side-by-side" | "top-bottom" for one video, None for two
     n : int   number of frames
+    damaged : tuple of tuple of int   per video, the frames that do not decode (:func:`_scan`):
+        each read of one raises FrameUnreadable, a seek grabs past them
     """
 
     kind = "video"
 
     def __init__(self, left_path: Path, right_path: Path | None, layout: str | None,
-                 n: int) -> None:
+                 n: int, damaged: tuple = ()) -> None:
         self.paths = (Path(left_path),) + ((Path(right_path),) if right_path else ())
         self.layout = layout
         self.n = int(n)
+        self.damaged = tuple(frozenset(d) for d in damaged) or tuple(frozenset()
+                                                                     for _ in self.paths)
         self._lock = threading.Lock()
         self._caps: list = []
         self._next = -1
@@ -135,9 +167,9 @@ class VideoFrames:
     def _seek(self, i: int) -> None:
         self._close()
         self._caps = [_open(p) for p in self.paths]
-        for _ in range(i):
-            for c, p in zip(self._caps, self.paths):
-                if not c.grab():
+        for k in range(i):
+            for c, p, dam in zip(self._caps, self.paths, self.damaged):
+                if not c.grab() and k not in dam:
                     raise UserError(f"{_shown(p)}: ends before frame {i} (the video changed "
                                     "since it was opened?); open it again")
         self._next = i
@@ -146,15 +178,19 @@ class VideoFrames:
         with self._lock:
             if self._next != i or not self._caps:
                 self._seek(i)
-            imgs = []
-            for c, p in zip(self._caps, self.paths):
-                ok, img = c.read()
+            imgs, bad = [], None
+            for c, p, dam in zip(self._caps, self.paths, self.damaged):
+                ok, img = c.read()          # every video steps on, so the next frame follows
                 if not ok:
-                    self._close()
-                    raise UserError(f"{_shown(p)}: frame {i} does not decode (truncated or "
-                                    "damaged video); check the file")
+                    if i not in dam:        # not seen by the scan: the file changed
+                        self._close()
+                    bad = bad or p
+                    continue
                 imgs.append(_gray(img))
-            self._next = i + 1
+            self._next = i + 1 if self._caps else -1
+            if bad is not None:
+                raise FrameUnreadable(f"{_shown(bad)}: frame {i} does not decode (truncated "
+                                      "or damaged video); check the file")
         if len(imgs) == 2:
             return imgs[0], imgs[1]
         img = imgs[0]
@@ -209,14 +245,16 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
                         "calibration YAML of one camera's image (configs/calib_*.yaml)")
     cal = read_calibration(calib_path)
     check_calibration(cal.calib, cal.source)
-    times, size, fps, announced = _scan(p)
+    times, size, fps, announced, bad = _scan(p)
     n = len(times)
     notes = []
     if announced > n:
         notes.append(f"{_shown(p)}: the container announces {announced} frames but {n} decode "
                      "(a truncated file?); the run uses those")
+    damaged = [bad]
     if rp is not None:
-        rtimes, rsize, _, _ = _scan(rp)
+        rtimes, rsize, _, _, rbad = _scan(rp)
+        damaged.append(rbad)
         if len(rtimes) != n:
             raise UserError(f"{_shown(rp)}: {len(rtimes)} frames but the left video "
                             f"{_shown(p)} has {n}; give two videos of the same recording")
@@ -261,7 +299,12 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
         gt_file = Path(gt_path).expanduser()
         gt = gt_from_file(gt_file, np.arange(n), times, cal.T_rawleft_rectleft)
         gt_source = str(gt_file)
-    frames = VideoFrames(p, rp, stereo_layout, n)
+    for path, dam in zip((p, rp), damaged):
+        if dam:
+            notes.append(f"{_shown(path)}: frame{'s' if len(dam) > 1 else ''} "
+                         f"{', '.join(map(str, dam[:10]))}{' ...' if len(dam) > 10 else ''} "
+                         "do not decode (damaged video); bridged in a run")
+    frames = VideoFrames(p, rp, stereo_layout, n, tuple(damaged))
     return Sequence(name=p.stem, layout="video", root=p, calib=cal.calib, frames=frames,
                     timestamps=times, gt_poses=gt, calib_source=cal.source,
                     rectifier=cal.rectifier, gt_source=gt_source, notes=tuple(notes),

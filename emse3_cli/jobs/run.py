@@ -18,8 +18,8 @@ from .progress import SILENT, ProgressSpec, Reporter
 from .resume import launch_record, reopen_sequence
 
 __all__ = ["RunOutcome", "execute_run", "execute_runs", "resume_run", "check_bridged_share",
-           "sequence_inputs", "report_sequence_notes", "rectification_warning",
-           "checkpoint_interval_s", "CHECKPOINT_INTERVAL_S"]
+           "sequence_inputs", "report_sequence_notes", "skipped_files_line",
+           "rectification_warning", "checkpoint_interval_s", "CHECKPOINT_INTERVAL_S"]
 
 #: Least time between two checkpoints of a running pass, s (``EMSE3_CHECKPOINT_INTERVAL_S``
 #: overrides it; 0 checkpoints every frame).
@@ -115,6 +115,21 @@ def report_sequence_notes(seq, reporter: Reporter) -> None:
     reporter.line(_calib_line(seq))
     for w in list(calibration_warnings(seq.calib, seq.calib_source)) + list(seq.notes):
         reporter.warning(w)
+    line = skipped_files_line(seq)
+    if line is not None:
+        reporter.line(line)
+
+
+def skipped_files_line(seq) -> str | None:
+    """The one line telling how many operating-system and editor files (``Sequence.
+    skipped_files``: ``._*``, ``.DS_Store``, ``Thumbs.db``, ...) the image folders held and
+    were skipped (not frames), with the first one's name; None when there were none."""
+    skipped = tuple(getattr(seq, "skipped_files", ()) or ())
+    if not skipped:
+        return None
+    n = len(skipped)
+    return (f"skipped {n} operating-system or editor file{'s' if n > 1 else ''} in the image "
+            f"folders (not frames, e.g. {shown(skipped[0])}; listed in report.json)")
 
 
 def sequence_inputs(seq, sequence: str, calib: str | None, config: str | None) -> list:
@@ -228,6 +243,7 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
     from ..io.checkpoint import CHECKPOINT_NAME, Checkpointer
     from ..io.results import ResultWriter
     from ..pipeline import run_trackers
+    from ..pipeline.report import UNREADABLE
     writers = []
     meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                          "frames": len(seq)}}
@@ -256,6 +272,9 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
 
                 def on_frame(i, rec):
                     writers[i].frame(rec)
+                    if i == 0 and rec.reason.startswith(UNREADABLE):
+                        reporter.warning(f"frame {rec.index}: {rec.reason[len(UNREADABLE):]}; "
+                                         "bridged (listed in frames.csv and report.json)")
                     state["bridged"][i] += rec.status == "bridged"
                     if i != last:
                         return

@@ -5,6 +5,14 @@ is prefetched in a worker thread while frame k is estimated), then every :class:
 estimates its own motion from the same raw quads. :class:`PassState` is where a pass stands
 after a finished frame, what ``--resume`` restores; :func:`results_from_state` the partial
 results it holds. :func:`run_sequence` is the one-tracker pass ``emse3 run`` makes.
+
+A frame whose images cannot be had mid-run (:class:`~emse3_cli.errors.FrameUnreadable`: a
+truncated or empty file, a damaged bag message or video frame, an image of another size) does
+not stop the pass: every tracker bridges it (:meth:`Tracker.unreadable`, reason
+``unreadable: <the reader's message>``), and the next frame, having no previous features to
+match, is bridged too (reason ``no features of frame k-1 (unreadable)``); the frame after that
+is matched and estimated again. A damaged frame 0 is bridged from the identity the same way:
+the trajectory's origin is then frame 1's camera (poses 0 and 1 both the identity).
 No printing and no files here: progress goes through the ``on_frame`` callback.
 """
 from __future__ import annotations
@@ -14,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
+from ..errors import FrameUnreadable
 from ..features import FrameFeatures, carry_forward
 from .config import RunConfig
 from .frontend import frame_counts, load_and_extract, match_pair
@@ -30,7 +39,8 @@ class PassState:
     Attributes
     ----------
     next_frame : int   the first frame still to do (frames 0 .. next_frame-1 are done)
-    prev_feat : FrameFeatures   frame next_frame-1's features (matched against the next frame)
+    prev_feat : FrameFeatures or None   frame next_frame-1's features (matched against the next
+        frame; None when that frame was unreadable)
     trackers : list of dict   :meth:`Tracker.state` of each tracker, in config order
     front_ms : float   shared front-end time so far, ms
     wall_s : float   wall time of the pass so far, s
@@ -118,8 +128,13 @@ def run_trackers(seq, configs: list[RunConfig],
         front_ms, wall0 = resume.front_ms, resume.wall_s
 
     def front(i: int):
-        """Load and extract frame i: (features, load ms, extract ms)."""
-        return load_and_extract(seq, i, mc)
+        """Load and extract frame i: (features, load ms, extract ms); the FrameUnreadable
+        instead of the features when the frame is unreadable."""
+        a = time.perf_counter()
+        try:
+            return load_and_extract(seq, i, mc)
+        except FrameUnreadable as e:
+            return e, (time.perf_counter() - a) * 1e3, 0.0
 
     # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
     # releases the GIL); results are identical to the sequential order
@@ -142,8 +157,25 @@ def run_trackers(seq, configs: list[RunConfig],
                     nxt = pool.submit(front, k + 1)
             else:
                 feat, t["load"], t["extract"] = front(k)
-            counts = frame_counts(feat)
             ts = float(seq.timestamps[k])
+            bad = isinstance(feat, FrameUnreadable)
+            if bad or (k > 0 and prev_feat is None):   # no matches to be had: bridged
+                why = (f"unreadable: {feat}" if bad
+                       else f"no features of frame {k - 1} (unreadable)")
+                feat = None if bad else feat
+                now = time.perf_counter()
+                t["total"] = (now - tk) * 1e3
+                front_ms += t["total"]
+                tk = now
+                counts = frame_counts(feat) if feat is not None else {}
+                for i, tr in enumerate(trackers):
+                    rec = tr.unreadable(k, ts, why, counts, dict(t))
+                    if on_frame is not None:
+                        on_frame(i, rec)
+                prev_feat = feat
+                boundary(k, feat)
+                continue
+            counts = frame_counts(feat)
             if k == 0:
                 now = time.perf_counter()
                 t["total"] = (now - tk) * 1e3
@@ -210,7 +242,8 @@ def run_sequence(seq, config: RunConfig = RunConfig(),
 
     Raises
     ------
-    UserError   from loading (a missing or unreadable image) or the matcher (size mismatch).
+    UserError   from the matcher (size mismatch); an unreadable frame is bridged (module
+        docstring), not raised.
     """
     cb = None if on_frame is None else (lambda i, rec: on_frame(rec))
     return run_trackers(seq, [config], cb)[0]

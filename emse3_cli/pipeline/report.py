@@ -13,7 +13,11 @@ import numpy as np
 from .config import RunConfig
 from .frontend import rectification_summary
 
-__all__ = ["STAGES", "FrameRecord", "RunResult", "build_report"]
+__all__ = ["STAGES", "FrameRecord", "RunResult", "build_report", "skipped_files_record",
+           "SKIPPED_NAMES_SHOWN", "UNREADABLE", "unreadable_record"]
+
+#: names of skipped OS and editor files report.json lists (the count is always complete)
+SKIPPED_NAMES_SHOWN = 20
 
 #: Stages timed per frame, in order (milliseconds in ``FrameRecord.timings_ms``), plus ``total``.
 STAGES = ("load", "extract", "match", "landmarks", "hypotheses", "select")
@@ -118,11 +122,15 @@ def build_report(result: RunResult, seq=None) -> dict:
 
     Returns
     -------
-    dict   ``frames``, ``bridged_frames``, ``distance_m`` (estimated path length, m),
+    dict   ``frames``, ``bridged_frames``, ``bridged`` (frame, reason), ``unreadable_frames``
+        (:func:`unreadable_record`), ``distance_m`` (estimated path length, m),
         ``loop_closure_error_m`` / ``_pct`` (final vs first position; % of distance travelled),
         ``fps``, ``selector``, ``wall_s``, ``median_stage_ms``, and ``gt`` (from
         :func:`metrics.evaluate.evaluate`: end point, RPE, ATE without alignment, KITTI devkit metric)
-        when ground truth exists, else None.
+        when ground truth exists, else None; with a sequence whose image folders held
+        operating-system or editor files (``Sequence.skipped_files``), ``skipped_files`` (how
+        many) and ``skipped_file_names`` (the first :data:`SKIPPED_NAMES_SHOWN`, relative to the
+        sequence's root): :func:`skipped_files_record`, absent when none were skipped.
     """
     from ..metrics.motion import CHI2_6_95_REPORT, frame_motion_nees
     from ..metrics.evaluate import evaluate
@@ -138,6 +146,7 @@ def build_report(result: RunResult, seq=None) -> dict:
         "bridged": [{"frame": f.index, "reason": f.reason} for f in frames
                     if f.status == "bridged"],
         "fallback_frames": [f.index for f in frames if f.reason.startswith("fallback")],
+        **unreadable_record(frames),
         "distance_m": path_length(result.poses),
         "loop_closure_error_m": lc_m,
         "loop_closure_error_pct": lc_pct,
@@ -158,6 +167,7 @@ def build_report(result: RunResult, seq=None) -> dict:
     }
     if seq is not None:
         rep["sequence"] = {"name": seq.name, "layout": seq.layout, "root": str(seq.root)}
+        rep.update(skipped_files_record(seq))
         if seq.gt_poses is not None:
             gt = seq.gt_poses[:len(result.poses)]     # all of it, or a partial run's frames
             ev = evaluate(gt, result.poses)
@@ -175,3 +185,27 @@ def build_report(result: RunResult, seq=None) -> dict:
                 "t_dir_offset_pitch_deg")}
             rep["gt"]["source"] = seq.gt_source
     return rep
+
+
+#: the reason of a frame bridged because its images could not be read (:mod:`.passes`)
+UNREADABLE = "unreadable: "
+
+
+def unreadable_record(frames) -> dict:
+    """report.json's ``unreadable_frames``: the frames whose images could not be read and were
+    bridged (their reasons are in ``bridged``), absent when there are none (so a clean run's
+    report keeps its keys)."""
+    bad = [f.index for f in frames if f.reason.startswith(UNREADABLE)]
+    return {"unreadable_frames": bad} if bad else {}
+
+
+def skipped_files_record(seq) -> dict:
+    """report.json's ``skipped_files`` (count) and ``skipped_file_names`` (the first
+    :data:`SKIPPED_NAMES_SHOWN`) of a sequence's OS and editor files (``Sequence.skipped_files``;
+    a sequence without the attribute, e.g. the rendered one in memory, has none); {} when
+    there are none, so the report of a clean folder keeps its keys."""
+    skipped = tuple(getattr(seq, "skipped_files", ()) or ())
+    if not skipped:
+        return {}
+    return {"skipped_files": len(skipped),
+            "skipped_file_names": [str(x) for x in skipped[:SKIPPED_NAMES_SHOWN]]}

@@ -201,6 +201,28 @@ class Tracker:
         self.records.append(rec)
         return rec
 
+    def unreadable(self, k: int, timestamp: float, reason: str, counts: dict,
+                   t: dict) -> FrameRecord:
+        """Frame k without matches to frame k-1, one of the two being unreadable
+        (:class:`~emse3_cli.errors.FrameUnreadable`, :mod:`.passes`): bridged with ``reason``
+        (frame 0: the identity). ``counts``: its feature counts ({} when none); ``t``: timings."""
+        t.update({s: t.get(s, 0.0) for s in STAGES})
+        counts = {"n_left": 0, "n_right": 0, "n_stereo": 0, **counts}
+        if k == 0:
+            motion, cov, pose, pcov = np.eye(4), np.zeros((6, 6)), np.eye(4), np.zeros((6, 6))
+            self.poses[0] = pose
+        else:
+            motion, cov = self._bridge()
+            pose, pcov = self._chain(k, motion, cov)
+        rec = FrameRecord(k, timestamp, "bridged", reason, n_matches=0, n_landmarks=0,
+                          n_hypotheses=0, timings_ms=t, motion=motion, motion_cov=cov,
+                          pose=pose, pose_cov=pcov, disparity_offset_px=self.offset.value,
+                          disparity_offset_sigma_px=self._offset_sigma(),
+                          disparity_offset_converged=self.offset.converged,
+                          **self._estimate_fields(None), **counts)
+        self.records.append(rec)
+        return rec
+
     def step(self, k: int, timestamp: float, raw_matches: Matches, counts: dict,
              t: dict, shared: dict | None = None, offset: tuple | None = None) -> FrameRecord:
         """Frame k >= 1 from its raw quad matches with frame k-1; ``t`` holds the front end's

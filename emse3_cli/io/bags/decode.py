@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import UserError
-from ..frames import mono16_to_8
+from ..frames import mono16_to_8, truncated
 from .reader import COMPRESSED
 
 __all__ = ["decode_image", "pose_matrix", "ENCODINGS"]
@@ -28,7 +28,8 @@ def decode_image(msg, msgtype: str, where: str) -> np.ndarray:
             raise UserError(f"{where}: compressedDepth images are not stereo intensity images; "
                             "choose the camera image topics with --left-topic/--right-topic")
         buf = np.asarray(msg.data, np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+        cut = not buf.size or truncated(buf)
+        img = None if cut else cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise UserError(f"{where}: a CompressedImage ({msg.format or 'no format'}) does not "
                             "decode as JPEG or PNG; re-record the topic or choose another one")

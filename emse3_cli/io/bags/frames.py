@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import UserError
+from ...errors import FrameUnreadable, UserError
 from ...errors import shown as _shown
 from .decode import decode_image
 from .reader import bad_bag, open_reader, read_errors
@@ -148,11 +148,16 @@ class BagFrames:
         fr = int(self._frame_of[s][k]) if k < len(self._frame_of[s]) else -1
         if fr < i:
             return
-        try:
+        where = f"{_shown(self.path)}: {topic} message {k}"
+        try:    # a damaged message is frame fr's problem alone: kept, raised when fr is read
             msg = self._reader.deserialize(raw, conn.msgtype)
+            img = decode_image(msg, conn.msgtype, where)
+        except UserError as e:
+            img = FrameUnreadable(str(e))
         except read_errors() as e:
-            raise bad_bag(self.path, e, topic) from None
-        img = decode_image(msg, conn.msgtype, f"{_shown(self.path)}: {topic}")
+            img = FrameUnreadable(f"{where}: the message does not deserialize ("
+                                  f"{str(e).strip()[:120] or type(e).__name__}; the bag is "
+                                  "damaged there; re-record or copy it again)")
         self._pending.setdefault(fr, [None, None])[s] = img
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,4 +172,7 @@ class BagFrames:
                 raise
             left, right = self._pending.pop(i)
             self._next = i + 1
-            return left, right
+        for img in (left, right):
+            if isinstance(img, FrameUnreadable):
+                raise img
+        return left, right
