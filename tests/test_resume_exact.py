@@ -120,3 +120,32 @@ def test_a_run_stopped_by_a_real_signal_resumes_to_the_same_bytes(k06, tmp_path,
     res = subprocess.run(_cmd("--resume", out), capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr
     _same_run(out, ref)
+
+
+def test_a_chunked_run_stopped_by_a_real_signal_resumes_to_the_same_bytes(k06, tmp_path,
+                                                                          tmp_path_factory):
+    """``--chunks 3`` on one worker (the chunks one after the other): SIGINT once the first
+    chunk is checkpointed cancels the rest (exit 130, report.json partial, resume.pkl kept);
+    ``--resume`` runs the missing chunks only and the folder is the uninterrupted chunked
+    run's. Before, a chunked run could not be resumed at all."""
+    mode = ("--fast", "--chunks", "3", "--workers", "1")
+    ref = _reference(k06, tmp_path_factory, mode)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_cmd(k06, "--out", out, *mode), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not (out / "resume.pkl").exists() and time.monotonic() - t0 < 600:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended before the signal: {proc.communicate()}")
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and f"resume with: emse3 run --resume {out}" in err
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "partial" and 1 <= len(rep["chunks_done"]) < 3
+    assert (out / "resume.pkl").exists()
+    res = subprocess.run(_cmd("--resume", out), capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    assert f"{len(rep['chunks_done'])} of 3 chunks done" in res.stderr
+    _same_run(out, ref)

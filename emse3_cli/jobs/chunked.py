@@ -22,13 +22,19 @@ covariances equal chaining every motion covariance from frame 0 (tested). Chunk 
 the first ``b_1 + 1`` frames of the sequential run (same seed, same state): its poses are the
 sequential run's, byte for byte; every later frame differs only through the seams.
 
+Interrupts (``emse3 run --chunks K``, not a batch's chunks): each finished chunk's result is
+checkpointed in ``resume.pkl`` (:class:`ChunkedState`); SIGINT / SIGTERM cancel the chunks
+still running, leave report.json ``partial`` and the checkpoint, and ``emse3 run --resume OUT``
+runs the missing chunks only (:func:`resume_chunked_run`): the chunks are independent and
+deterministic, so the stitched result equals an uninterrupted chunked run's, byte for byte.
+
 No click, no printing: what the job tells goes through a
 :class:`~emse3_cli.jobs.progress.Reporter`.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -37,8 +43,22 @@ from .. import __version__
 from ..errors import UserError, shown
 from .progress import SILENT, ProgressSpec, Reporter
 
-__all__ = ["execute_chunked_run", "chunk_ranges", "sub_sequence", "stitch", "run_chunk",
-           "run_chunked", "chunks_record"]
+__all__ = ["execute_chunked_run", "resume_chunked_run", "ChunkedState", "chunk_ranges",
+           "sub_sequence", "stitch", "run_chunk", "run_chunked", "chunks_record"]
+
+
+@dataclass(frozen=True, eq=False)
+class ChunkedState:
+    """What an interrupted chunked run's checkpoint holds: the chunks' ranges and the results
+    of those finished (index -> RunResult of :func:`run_chunk`)."""
+
+    ranges: tuple
+    pieces: dict = field(default_factory=dict)
+
+    @property
+    def next_frame(self) -> int:
+        """Frames the finished chunks cover (:class:`~emse3_cli.io.checkpoint.Checkpointer`)."""
+        return sum(len(p.frames) for p in self.pieces.values())
 
 
 def chunk_ranges(n: int, k: int) -> list[tuple[int, int]]:
@@ -145,9 +165,14 @@ def chunks_record(ranges: list[tuple[int, int]], pieces: list) -> dict:
 
 def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n: int, k: int,
                 timestamps, on_chunk: Callable[[int], None] | None = None,
-                source: dict | None = None):
+                source: dict | None = None, done: dict | None = None,
+                on_piece: Callable | None = None, stop=None):
     """Run the K chunks of an ``n``-frame sequence as Dask tasks on ``client`` and stitch them
     (``source``: the input's bag or video options, as :func:`run_chunk` takes them).
+    ``done``: chunks already finished (index -> RunResult), not run again; ``on_piece(i,
+    result)``: called as chunk i finishes; ``stop``: a
+    :class:`~emse3_cli.interrupts.StopRequest`, checked while the chunks run (raises
+    :class:`~emse3_cli.errors.Interrupted` after the finished chunks were handed over).
 
     Returns
     -------
@@ -157,20 +182,28 @@ def run_chunked(client, sequence: str, calib: str | None, gt: str | None, cfg, n
     ------
     UserError   from a chunk (a bad image names its file), re-raised as it was.
     """
-    from distributed import as_completed
+    from ..errors import Interrupted
     ranges = chunk_ranges(n, k)
     t0 = time.perf_counter()
-    futs = [client.submit(run_chunk, sequence, calib, gt, cfg, a, b, source, pure=False)
-            for a, b in ranges]
-    index = {f.key: i for i, f in enumerate(futs)}
-    pieces: list = [None] * len(ranges)
+    pieces: list = [(done or {}).get(i) for i in range(len(ranges))]
+    pending = {i: client.submit(run_chunk, sequence, calib, gt, cfg, a, b, source, pure=False)
+               for i, (a, b) in enumerate(ranges) if pieces[i] is None}
     try:
-        for f in as_completed(futs):
-            pieces[index[f.key]] = f.result()      # a chunk's UserError is raised here
-            if on_chunk is not None:
-                on_chunk(sum(p is not None for p in pieces))
+        while pending:
+            for i, f in list(pending.items()):
+                if f.done():
+                    pieces[i] = f.result()      # a chunk's UserError is raised here
+                    del pending[i]
+                    if on_piece is not None:
+                        on_piece(i, pieces[i])
+                    if on_chunk is not None:
+                        on_chunk(sum(p is not None for p in pieces))
+            if stop is not None and stop.requested and pending:
+                raise Interrupted(stop.signum)
+            if pending:
+                time.sleep(0.05)
     except BaseException:
-        client.cancel(futs)
+        client.cancel(list(pending.values()))
         raise
     if any(p is None for p in pieces):     # pragma: no cover - as_completed yields every one
         raise UserError("a chunk returned nothing (run again)")
@@ -191,25 +224,23 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
     The other arguments are :func:`emse3_cli.jobs.run.execute_run`'s. ``client``: a Dask
     client to use (``batch`` passes its worker's); else one is made for ``scheduler`` or a
     LocalCluster of ``workers`` (default: K, at most the cores). ``source``: the bag or video
-    options (the chunks reopen the input with them on the workers). Not resumable: an
-    interrupted chunked run is run again with ``--overwrite``.
+    options (the chunks reopen the input with them on the workers). Without ``client`` the run
+    is resumable: the finished chunks are checkpointed and an interrupted run continues with
+    ``emse3 run --resume OUT`` (module docstring); a batch's chunked run is not (the batch
+    reruns it).
 
     Returns
     -------
     RunOutcome   the folder, written when it is returned, and its report
     """
-    from contextlib import nullcontext
     from pathlib import Path
 
-    from ..config import to_dict
     from ..io.output import prepare_output_dir
     from ..io.results import ResultWriter
     from ..io.open import open_sequence
     from ..pipeline.config import effective_config_path, load_run_config
-    from ..cluster import dask_client, n_local_workers
-    from .resume import absolute
-    from .run import (RunOutcome, finish_run, report_bridged_share, report_rectification,
-                      report_sequence_notes, sequence_inputs)
+    from .resume import absolute, launch_record
+    from .run import report_sequence_notes, sequence_inputs
     if cfg is None:
         cfg = load_run_config(config_path, selector, fast)
     seq = open_sequence(sequence, calib_path=calib, gt_path=gt, **(source or {}))
@@ -222,24 +253,88 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
     reporter.line(f"emse3 {__version__} run: {shown(seq.name)} ({seq.layout}, {len(seq)} "
                   f"frames) -> {shown(outdir)} in {k} chunks")
     report_sequence_notes(seq, reporter)
+    launch = None if client is not None else {
+        **launch_record("run", seq, sequence, calib, gt, [cfg]), "chunks": k,
+        "scheduler": scheduler, "workers": workers}
+    paths = [absolute(p) for p in (sequence, calib, gt)]
+    return _chunked_job(seq, cfg, od, k, paths, client, scheduler, workers, reporter, launch, {})
+
+
+def resume_chunked_run(folder, od, launch: dict, state: ChunkedState,
+                       reporter: Reporter = SILENT):
+    """``emse3 run --resume OUT`` of an interrupted ``--chunks`` run: the chunks its checkpoint
+    does not hold are run (on the scheduler or local workers it was started with) and all are
+    stitched; the folder then equals an uninterrupted chunked run's."""
+    from .resume import reopen_sequence
+    seq, cfgs = reopen_sequence(launch, folder)
+    k = int(launch["chunks"])
+    if tuple(chunk_ranges(len(seq), k)) != tuple(tuple(r) for r in state.ranges):
+        raise UserError(f"{shown(folder)}/resume.pkl: its chunks do not split this sequence "
+                        "(start the run again with --overwrite)")
+    reporter.line(f"emse3 {__version__} run --resume: {shown(seq.name)}, {len(state.pieces)} "
+                  f"of {k} chunks done -> {shown(folder)}")
+    paths = [launch["sequence"], launch["calib"], launch["gt"]]
+    return _chunked_job(seq, cfgs[0], od, k, paths, None, launch.get("scheduler"),
+                        launch.get("workers"), reporter, launch, dict(state.pieces))
+
+
+def _chunked_job(seq, cfg, od, k: int, paths: list, client, scheduler, workers,
+                 reporter: Reporter, launch: dict | None, done: dict):
+    """Run the chunks ``done`` lacks, stitch, write the folder ``od``; with ``launch`` each
+    finished chunk is checkpointed and a signal leaves a resumable partial folder."""
+    from contextlib import nullcontext
+
+    from ..cluster import dask_client, n_local_workers
+    from ..config import to_dict
+    from ..errors import Interrupted
+    from ..interrupts import StopRequest, signal_name
+    from ..io.checkpoint import CHECKPOINT_NAME, Checkpointer
+    from ..io.results import ResultWriter
+    from .run import RunOutcome, finish_run, report_bridged_share, report_rectification
     meta = {"sequence": {"name": seq.name, "layout": seq.layout, "root": str(seq.root),
                          "frames": len(seq)}}
+    ranges = tuple(chunk_ranges(len(seq), k))
+    ckpt = (Checkpointer(od.file(CHECKPOINT_NAME), launch, 0.0) if launch is not None
+            else None)
+    hint = f"emse3 run --resume {shown(od.path)}"
+
+    def on_piece(i, piece):
+        done[i] = piece
+        if ckpt is not None:
+            ckpt.save(ChunkedState(ranges, dict(done)))
+
     writer = ResultWriter(od, to_dict(cfg), meta=meta)
-    paths = [absolute(p) for p in (sequence, calib, gt)]
     try:
-        ctx = (nullcontext(client) if client is not None else
-               dask_client(scheduler, None if scheduler else
-                           n_local_workers(workers, min(k, n_local_workers(0)))))
-        with ctx as cl, reporter.progress(ProgressSpec("run", "chunks"), k) as task:
-            result, chunks_rec = run_chunked(cl, paths[0], paths[1], paths[2], cfg,
-                                             len(seq), k, seq.timestamps,
-                                             on_chunk=lambda d: task.update(completed=d),
-                                             source=dict(seq.source_options))
-        for rec in result.frames:
-            writer.frame(rec)
-        rep = finish_run(seq, cfg, od, writer, result, "complete", extra={"chunks": chunks_rec})
+        with StopRequest() as stop:
+            ctx = (nullcontext(client) if client is not None else
+                   dask_client(scheduler, None if scheduler else
+                               n_local_workers(workers, min(k, n_local_workers(0)))))
+            with ctx as cl, reporter.progress(ProgressSpec("run", "chunks"), k,
+                                              len(done)) as task:
+                result, chunks_rec = run_chunked(cl, paths[0], paths[1], paths[2], cfg,
+                                                 len(seq), k, seq.timestamps,
+                                                 on_chunk=lambda d: task.update(completed=d),
+                                                 source=dict(seq.source_options), done=done,
+                                                 on_piece=on_piece,
+                                                 stop=stop if ckpt is not None else None)
+            for rec in result.frames:
+                writer.frame(rec)
+            rep = finish_run(seq, cfg, od, writer, result, "complete",
+                             extra={"chunks": chunks_rec})
+            if ckpt is not None:
+                ckpt.remove()
         report_bridged_share(cfg, rep, reporter)
         report_rectification(rep, seq, reporter)
+    except Interrupted as e:
+        if ckpt is None:
+            raise
+        writer.close()
+        ckpt.save(ChunkedState(ranges, dict(done)))
+        writer.write_report({"interrupted_by": signal_name(e.signum), "resume": hint,
+                             "chunks_done": sorted(done), "chunks_total": k}, "partial")
+        raise Interrupted(e.signum, f"{signal_name(e.signum)}: {len(done)} of {k} chunks "
+                          f"done and checkpointed in {shown(od.path)} (status partial); resume "
+                          f"with: {hint}") from None
     except BaseException as e:
         writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
         raise
