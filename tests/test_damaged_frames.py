@@ -212,7 +212,7 @@ def test_a_damaged_video_frame_is_bridged_and_the_run_completes(clip8, mjpg, tmp
     assert len(seq) == N
     assert np.allclose(seq.timestamps, open_sequence(video, calib_path=clip8 / "calib.yaml",
                                                      stereo_layout="side-by-side").timestamps)
-    assert any(f"frame {k} do not decode" in n for n in seq.notes), seq.notes
+    assert any(f"frame {k} does not decode" in n for n in seq.notes), seq.notes
     out = tmp_path / "run"
     r = invoke("run", bad, "--stereo-layout", "side-by-side", "--calib", clip8 / "calib.yaml",
                "--fast", "--out", out)

@@ -228,16 +228,38 @@ def test_interrupted_overwrite_leaves_no_older_complete_report(kitti3, kitti3_re
     assert len((out / "poses_partial.txt").read_text().splitlines()) == 2
 
 
-def test_failed_run_says_failed_in_its_report(kitti3, tmp_path):
+def test_failed_run_says_failed_in_its_report(kitti3, tmp_path, monkeypatch):
+    """An input error mid-run that is not one frame's (here the frames' source failing as a bag
+    that changed since it was opened does): the run stops, report.json says failed."""
+    from emse3_cli.errors import UserError
+    from emse3_cli.io.frames import ImageFiles
+    real = ImageFiles.read
+
+    def read(self, i):
+        if i == 2:
+            raise UserError(f"{self.left[i]}: the source changed since it was opened")
+        return real(self, i)
+
+    monkeypatch.setattr(ImageFiles, "read", read)
+    out = tmp_path / "out"
+    res = invoke("run", kitti3, "--out", out)
+    assert_refused(res, INPUT_ERROR, "000002.png", "changed since")
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "failed" and "000002.png" in rep["error"]
+    assert rep["frames_written"] == 2
+
+
+def test_an_unreadable_image_mid_run_is_bridged_not_failed(kitti3, tmp_path):
+    """The same frame's image damaged instead: bridged (issue 32), the run complete."""
     seq = tmp_path / "seq"
     shutil.copytree(kitti3, seq)
     (seq / "left" / "000002.png").write_bytes(b"not a png")
     out = tmp_path / "out"
     res = invoke("run", seq, "--out", out)
-    assert_refused(res, INPUT_ERROR, "000002.png", "unreadable image")
+    assert res.exit_code == 0, res.output
+    assert "warning: frame 2: " in res.output and "000002.png: unreadable image" in res.output
     rep = json.loads((out / "report.json").read_text())
-    assert rep["status"] == "failed" and "000002.png" in rep["error"]
-    assert rep["frames_written"] == 2
+    assert rep["status"] == "complete" and rep["unreadable_frames"] == [2]
 
 
 @pytest.mark.parametrize("where", ["inside", "equal", "contains"])
@@ -584,9 +606,9 @@ def test_sequence_path_with_non_utf8_bytes_runs(kitti3, tmp_path):
     assert "seq\\xff\\xfe" in text and "Traceback" not in text
     rep = json.loads(open(out + b"/report.json", encoding="utf-8").read())
     assert rep["status"] == "complete" and rep["sequence"]["name"] == "seq\\xff\\xfe"
-    Path(os.fsdecode(base) + "/left/000001.png").write_bytes(b"broken")
+    Path(os.fsdecode(base) + "/left/000000.png").write_bytes(b"broken")   # checked up front
     res = invoke("run", os.fsdecode(base), "--out", os.fsdecode(out + b"2"))
-    assert_refused(res, 2, "seq\\xff\\xfe/left/000001.png: unreadable image")
+    assert_refused(res, 2, "seq\\xff\\xfe/left/000000.png: unreadable image")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """``--resume`` is exact on real data: KITTI 06 (51 frames of ../shared/data) run in a child
 process, stopped by a real signal at several points, resumed, and compared byte for byte with
-the uninterrupted run: poses.txt, trajectory_tum.txt, covariances.npz, frames.csv (every column
-but the timings) and report.json's figures (all but the timing fields).
+the uninterrupted run: poses.txt, trajectory_tum.txt, covariances.npz, the top view
+trajectory_top.png, frames.csv (every column but the timings) and report.json's figures (all
+but the timing fields).
 
 The disparity-offset estimate works on all 51 frames and down-weights some of them (Huber), the
 case a rendered clip does not reach: before the fix its variance was rebuilt differently on
@@ -45,7 +46,7 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _same_run(out: Path, ref: Path) -> None:
-    for name in ("poses.txt", "trajectory_tum.txt", "covariances.npz"):
+    for name in ("poses.txt", "trajectory_tum.txt", "covariances.npz", "trajectory_top.png"):
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
     assert _rows(out / "frames.csv") == _rows(ref / "frames.csv")
     a, b = (json.loads((p / "report.json").read_text()) for p in (out, ref))

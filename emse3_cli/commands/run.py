@@ -2,7 +2,7 @@
 
 Parses, calls one job (:func:`emse3_cli.jobs.run.execute_run`, ``--chunks``
 :func:`emse3_cli.jobs.chunked.execute_chunked_run`, ``--resume``
-:func:`emse3_cli.jobs.run.resume_run`) and prints: logs and progress on stderr, the summary
+:func:`emse3_cli.jobs.chunked.resume_any_run`) and prints: logs and progress on stderr, the summary
 table on stdout.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import click
 
 from ..errors import shown
-from ..jobs.run import check_bridged_share, execute_run, resume_run
+from ..jobs.run import check_bridged_share, execute_run
 from .console import stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
                       cli_names, dask_options, local_or_remote, resume_alone, source_dict,
@@ -81,7 +81,8 @@ def run_cmd(sequence: str | None, calib, config_path, gt, out, selector, fast: b
                      selector=selector, fast=fast, overwrite=overwrite,
                      chunks=None if chunks == 1 else chunks, workers=workers,
                      scheduler=scheduler, **cli_names(source))
-        outcome = resume_run(resume, rp)
+        from ..jobs.chunked import resume_any_run
+        outcome = resume_any_run(resume, rp)
     elif sequence is None:
         raise click.UsageError("give a SEQUENCE folder, bag or video (or --resume OUT)")
     elif chunks > 1:

@@ -71,16 +71,13 @@ _PNG, _IEND = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
 
 
 def truncated(buf: np.ndarray) -> bool:
-    """True for the bytes (uint8 (n,)) of a PNG without its closing IEND chunk or a JPEG without
-    its end-of-image marker (in the last 1 KiB): a file cut short (an interrupted copy). libpng
-    would print an error line of its own on decoding one and libjpeg decode it half grey."""
-    head = buf[:8].tobytes()
-    tail = buf[-1024:].tobytes()
-    if head == _PNG:
-        return _IEND not in tail
-    if head[:2] == b"\xff\xd8":
-        return b"\xff\xd9" not in tail
-    return False
+    """True for the bytes (uint8 (n,)) of a PNG without its closing IEND chunk: a file cut short
+    (an interrupted copy), on which libpng would print an error line of its own. (A JPEG cut
+    short is not told: libjpeg decodes it, the missing rows grey, and may carry data after its
+    end marker.)"""
+    if buf[:8].tobytes() != _PNG:
+        return False
+    return _IEND not in buf[-1024:].tobytes() and _IEND not in buf.tobytes()
 
 
 def mono16_to_8(img: np.ndarray) -> np.ndarray:

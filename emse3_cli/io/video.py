@@ -303,7 +303,8 @@ def open_video(path: str | Path, calib_path=None, gt_path=None, *,
         if dam:
             notes.append(f"{_shown(path)}: frame{'s' if len(dam) > 1 else ''} "
                          f"{', '.join(map(str, dam[:10]))}{' ...' if len(dam) > 10 else ''} "
-                         "do not decode (damaged video); bridged in a run")
+                         f"{'do' if len(dam) > 1 else 'does'} not decode (damaged video); "
+                         "bridged in a run")
     frames = VideoFrames(p, rp, stereo_layout, n, tuple(damaged))
     return Sequence(name=p.stem, layout="video", root=p, calib=cal.calib, frames=frames,
                     timestamps=times, gt_poses=gt, calib_source=cal.source,

@@ -43,8 +43,8 @@ from .. import __version__
 from ..errors import UserError, shown
 from .progress import SILENT, ProgressSpec, Reporter
 
-__all__ = ["execute_chunked_run", "resume_chunked_run", "ChunkedState", "chunk_ranges",
-           "sub_sequence", "stitch", "run_chunk", "run_chunked", "chunks_record"]
+__all__ = ["execute_chunked_run", "resume_any_run", "resume_chunked_run", "ChunkedState",
+           "chunk_ranges", "sub_sequence", "stitch", "run_chunk", "run_chunked", "chunks_record"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -258,6 +258,24 @@ def execute_chunked_run(sequence: str, *, chunks: int, calib: str | None = None,
         "scheduler": scheduler, "workers": workers}
     paths = [absolute(p) for p in (sequence, calib, gt)]
     return _chunked_job(seq, cfg, od, k, paths, client, scheduler, workers, reporter, launch, {})
+
+
+def resume_any_run(out: str, reporter: Reporter = SILENT):
+    """``emse3 run --resume OUT``: an interrupted ``--chunks`` run by
+    :func:`resume_chunked_run`, any other by :func:`emse3_cli.jobs.run.resume_run`."""
+    from pathlib import Path
+
+    from ..io.checkpoint import CHECKPOINT_NAME, load_checkpoint
+    from ..io.output import reopen_output_dir
+    from .run import resume_run
+    folder = Path(out).expanduser()
+    ckpt = folder / CHECKPOINT_NAME
+    if ckpt.is_file():
+        od = reopen_output_dir(folder, "run")     # an emse3 folder before its pickle is read
+        launch, state = load_checkpoint(ckpt, "run")
+        if launch.get("chunks"):
+            return resume_chunked_run(folder, od, launch, state, reporter)
+    return resume_run(out, reporter)
 
 
 def resume_chunked_run(folder, od, launch: dict, state: ChunkedState,

@@ -205,9 +205,9 @@ def resume_run(out: str, reporter: Reporter = SILENT) -> RunOutcome:
         rep["out"] = str(folder)
         return RunOutcome(folder, rep)
     launch, state = load_checkpoint(folder / CHECKPOINT_NAME, "run")
-    if launch.get("chunks"):                   # an interrupted --chunks run
-        from .chunked import resume_chunked_run
-        return resume_chunked_run(folder, od, launch, state, reporter)
+    if launch.get("chunks"):
+        raise UserError(f"{shown(folder)}: holds a chunked run (resume it with emse3 run "
+                        "--resume, which is emse3_cli.jobs.chunked.resume_any_run)")
     seq, cfgs = reopen_sequence(launch, folder)
     reporter.line(f"emse3 {__version__} run --resume: {shown(seq.name)} from frame "
                   f"{state.next_frame} of {len(seq)} -> {shown(folder)}")
