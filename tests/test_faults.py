@@ -1,8 +1,10 @@
 """Fault injection: a full disk (a real tmpfs) and a folder turning read-only, at every stage.
 
-The output folder is a small tmpfs (mounted here; skipped where mounting is not permitted, which
-needs root), so the disk fills up at every stage of a run as its size grows: the manifest, the
-report, the per-frame files, the checkpoint, the final files, the figure. A second case makes
+The output folder is a small tmpfs (mounted here, as root: CI runs the suite as root, where a
+mount that fails is a failure; skipped without root), so the disk fills up at every stage of a
+run as its size grows: the manifest, the report, the per-frame files (with the default
+checkpoint interval, a checkpoint per frame otherwise), the checkpoint, the final files, the
+figure; the one-line error names the file, so the folder, that could not be written. A second case makes
 the folder read-only from each write stage on (a patched writer raising EROFS: as root, a folder
 mode or a remount does not stop writes to files already open). Every case must end with a
 one-line error and a non-zero exit, no traceback, no temporary file left, and only valid files:
@@ -21,8 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import mounts
 from emse3_cli.io.trajectory import read_kitti
 from conftest import render_demo_clip
+from mounts import root_mounts  # noqa: F401  (the fixture)
 
 N_FRAMES = 8
 
@@ -35,34 +39,47 @@ def clip(tmp_path_factory) -> Path:
 class Tmpfs:
     def __init__(self, path: Path):
         self.path = path
+        self.is_mounted = False
 
-    def mount(self, size: str, *opts: str) -> None:
-        o = ",".join([f"size={size}", *opts])
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", o, "tmpfs", str(self.path)],
-                           capture_output=True, text=True)
-        if r.returncode != 0:
-            pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or 'not root'})")
+    def mount(self, size: str) -> None:
+        mounts._mount("-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(self.path))
+        self.is_mounted = True
 
     def umount(self) -> None:
-        subprocess.run(["umount", "-l", str(self.path)], capture_output=True)
+        if self.is_mounted:
+            mounts.umount(self.path)
 
 
 @pytest.fixture()
-def tmpfs(tmp_path):
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
+def tmpfs(tmp_path, root_mounts):
     d = tmp_path / "disk"
     d.mkdir()
     fs = Tmpfs(d)
-    yield fs
-    fs.umount()
+    try:
+        yield fs
+    finally:
+        fs.umount()
 
 
-def _emse3(*args, env_extra=None, **kw):
-    env = {**os.environ, "EMSE3_CHECKPOINT_INTERVAL_S": "0", **(env_extra or {})}
+def _emse3(*args, env_extra=None, checkpoint_every_frame=True, **kw):
+    env = {**os.environ, **(env_extra or {})}
+    if checkpoint_every_frame:
+        env["EMSE3_CHECKPOINT_INTERVAL_S"] = "0"
+    else:
+        env.pop("EMSE3_CHECKPOINT_INTERVAL_S", None)
     return subprocess.Popen([sys.executable, "-m", "emse3_cli", *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             **kw)
+
+
+def _stderr_of(proc, timeout: float = 300) -> str:
+    """The process's stderr once it ends; killed (and the test failed) after ``timeout`` s."""
+    try:
+        return proc.communicate(timeout=timeout)[1]
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail(f"emse3 did not end in {timeout} s")
 
 
 def assert_only_valid_files(out: Path) -> None:
@@ -94,12 +111,15 @@ def assert_only_valid_files(out: Path) -> None:
         assert np.all(np.isfinite(cov["pose_covs"]))
 
 
-@pytest.mark.parametrize("size", ["12k", "40k", "120k", "700k", "1400k", "2200k"])
-def test_a_full_disk_at_every_stage_leaves_only_valid_files(clip, tmpfs, size):
+@pytest.mark.parametrize("size, every_frame", [
+    *[(s, True) for s in ("12k", "40k", "120k", "700k", "1400k", "2200k")],
+    # no checkpoint in a short run: frames.csv, poses_partial.txt, the final files fill it
+    *[(s, False) for s in ("16k", "20k", "28k", "40k")]])
+def test_a_full_disk_at_every_stage_leaves_only_valid_files(clip, tmpfs, size, every_frame):
     tmpfs.mount(size)
     out = tmpfs.path / "run"
-    proc = _emse3("run", clip, "--out", out)
-    _, err = proc.communicate(timeout=300)
+    proc = _emse3("run", clip, "--out", out, checkpoint_every_frame=every_frame)
+    err = _stderr_of(proc)
     if proc.returncode == 0:              # the disk was big enough: a complete result
         assert json.loads((out / "report.json").read_text())["status"] == "complete"
         return
@@ -107,6 +127,7 @@ def test_a_full_disk_at_every_stage_leaves_only_valid_files(clip, tmpfs, size):
     assert "Traceback" not in err
     line = [ln for ln in err.splitlines() if ln.startswith("emse3: error:")]
     assert len(line) == 1 and "no space left on device" in line[0], err
+    assert f"{out}/" in line[0] and "free some space" in line[0], line   # which file, the fix
     assert_only_valid_files(out)
 
 
@@ -133,7 +154,10 @@ def _atomic_writes(clip, tmp_path, monkeypatch) -> list[str]:
 def test_a_folder_turning_read_only_at_every_write_stage_leaves_only_valid_files(
         clip, tmp_path, monkeypatch):
     """A patched file system: from the k-th atomic write on (the first write of each file, in
-    turn) or from the k-th per-frame row on, every write fails with EROFS."""
+    turn) or from the k-th per-frame row on, every write fails with EROFS. Patched even as
+    root: a file system cannot turn read-only under a run for real (a remount, also of a bind
+    mount, is EBUSY while frames.csv is open for writing); test_real_faults.py has the real
+    read-only mounts (from the start, and under a --resume)."""
     import errno
 
     from click.testing import CliRunner
@@ -185,9 +209,10 @@ def test_a_full_disk_during_synth_leaves_only_valid_files(tmpfs):
     proc = _emse3("synth", "--out", out, "--trials", "20", "--ratios", "0,0.3,0.5",
                   "--workers", "1", "--selectors", "em,ransac", "--hypotheses", "60",
                   "--landmarks", "40")
-    _, err = proc.communicate(timeout=300)
+    err = _stderr_of(proc)
     assert proc.returncode == 1, err
     assert "Traceback" not in err and "no space left on device" in err
+    assert f"{out}/" in err.splitlines()[-1], err
     names = {p.name for p in out.iterdir()}
     assert not [n for n in names if ".emse3-tmp-" in n], names
     if "status.json" in names:

@@ -35,7 +35,7 @@ from .. import __version__
 from ..errors import UserError, shown
 
 __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap",
-           "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
+           "named_errors", "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
            "atomic_savefig", "shown", "read_manifest", "reopen_output_dir"]
 
 #: The manifest file that marks a folder as an emse3 result.
@@ -74,6 +74,19 @@ def check_no_overlap(outputs: Iterable[str | os.PathLike],
                 continue
             raise UserError(f"{shown(o)}: the output {why} {shown(i)} (write the results to a "
                             "separate folder, outside the inputs)")
+
+
+@contextmanager
+def named_errors(path: str | os.PathLike) -> Iterator[None]:
+    """Re-raise an OSError that names no file (a ``write``, ``flush`` or ``close`` of a file
+    already open: a full disk shows there) as the same error naming ``path``, so the one-line
+    message says which file, in which folder, could not be written."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
 
 
 @contextmanager

@@ -31,7 +31,7 @@ from .. import __version__
 from ..config import safe_dump_yaml
 from ..errors import shown
 from ..geometry import FILE_CONVENTION_TEXT
-from .output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text
+from .output import OutputDir, atomic_open, atomic_save_npz, atomic_write_text, named_errors
 from .trajectory import TUM_HEADER, write_kitti, write_tum
 
 __all__ = ["ResultWriter", "FRAME_COLUMNS", "README_TEXT", "json_clean", "config_hash"]
@@ -183,8 +183,9 @@ class ResultWriter:
             self._poses_fh = out.file("poses_partial.txt").open("a", encoding="utf-8")
         else:
             self._csv_fh = out.file("frames.csv").open("w", newline="", encoding="utf-8")
-            csv.writer(self._csv_fh).writerow(FRAME_COLUMNS)
-            self._csv_fh.flush()
+            with named_errors(self.out / "frames.csv"):
+                csv.writer(self._csv_fh).writerow(FRAME_COLUMNS)
+                self._csv_fh.flush()
             self._poses_fh = out.file("poses_partial.txt").open("w", encoding="utf-8")
         self._csv = csv.writer(self._csv_fh)
 
@@ -194,10 +195,12 @@ class ResultWriter:
 
     def frame(self, rec) -> None:
         """Append one :class:`~emse3_cli.pipeline.FrameRecord` to frames.csv and the pose log."""
-        self._csv.writerow(_row(rec))
-        self._csv_fh.flush()
-        write_kitti(self._poses_fh, rec.pose[None])
-        self._poses_fh.flush()
+        with named_errors(self.out / "frames.csv"):      # a full disk: name the file
+            self._csv.writerow(_row(rec))
+            self._csv_fh.flush()
+        with named_errors(self.out / "poses_partial.txt"):
+            write_kitti(self._poses_fh, rec.pose[None])
+            self._poses_fh.flush()
         self._rows += 1
 
     @property
@@ -248,6 +251,8 @@ class ResultWriter:
         self.write_report({}, "failed", error=error)
 
     def close(self) -> None:
-        for fh in (getattr(self, "_csv_fh", None), getattr(self, "_poses_fh", None)):
+        for name in ("_csv_fh", "_poses_fh"):
+            fh = getattr(self, name, None)
             if fh is not None and not fh.closed:
-                fh.close()
+                with named_errors(fh.name):
+                    fh.close()

@@ -297,7 +297,11 @@ def execute_runs(seq, cfgs: list, ods: list, *, reporter: Reporter = SILENT,
             except Exception:
                 pass
         for writer in writers[len(reps):]:
-            writer.fail(shown(str(e)) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+            try:
+                writer.fail(shown(str(e)) if isinstance(e, UserError)
+                            else f"{type(e).__name__}: {e}")
+            except OSError:   # the full disk that stopped the run: its own error says why
+                pass
         raise
     finally:
         for writer in writers:

@@ -220,7 +220,7 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
     they hold are kept and not run again."""
     import yaml
     from .. import synth as S
-    from ..io.output import atomic_write_text
+    from ..io.output import atomic_write_text, named_errors
     from ..errors import Interrupted
     from ..interrupts import StopRequest, signal_name
     outdir = od.path
@@ -256,12 +256,14 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
         return summary
 
     try:
-        with stop, journal.open("a", encoding="utf-8") as fh, reporter.progress(
-                ProgressSpec("synth", unit="trials"), n_tasks, len(skip)) as task:
+        with stop, named_errors(journal), journal.open("a", encoding="utf-8") as fh, \
+                reporter.progress(ProgressSpec("synth", unit="trials"), n_tasks,
+                                  len(skip)) as task:
 
             def on_trial(trial_rows):
-                fh.write(json.dumps(trial_rows) + "\n")
-                fh.flush()
+                with named_errors(journal):          # a full disk: name the file
+                    fh.write(json.dumps(trial_rows) + "\n")
+                    fh.flush()
                 rows.extend(trial_rows)
                 task.update(advance=1)
                 if stop.requested:
@@ -279,8 +281,11 @@ def _sweep(od, cfg: S.SynthConfig, chosen, default: str, n_proc: int, timing: bo
                           f"{shown(outdir)} holds them (status.json partial; trials.csv and "
                           f"summary.csv of the trials done); resume with: {hint}") from None
     except Exception as e:
-        _write_status(od, resolved, "failed", len(S.trial_keys(rows)), n_tasks, timing,
-                      error=f"{type(e).__name__}: {e}")
+        try:
+            _write_status(od, resolved, "failed", len(S.trial_keys(rows)), n_tasks, timing,
+                          error=f"{type(e).__name__}: {e}")
+        except OSError:       # the full disk that stopped the sweep: its own error says why
+            pass
         raise
     summary = write_tables()
 
