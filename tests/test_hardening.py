@@ -21,6 +21,7 @@ from emse3_cli.io.output import (MANIFEST_NAME, atomic_open, atomic_write_text, 
                                  prepare_output_dir)
 from emse3_cli.errors import UserError
 from conftest import KITTI_04_12_CALIB_YAML
+from mounts import CAN_MOUNT
 
 #: exit code of a refused input (usage or input error)
 INPUT_ERROR = 2
@@ -365,6 +366,8 @@ def _eval_pair(tmp_path) -> tuple[Path, Path]:
 
 
 def test_permission_denied_is_one_line_exit_2(tmp_path, monkeypatch):
+    # mocked for everyone: root (CI) ignores permission bits, so no real EACCES there; the
+    # real read-only folder (EROFS) is test_real_faults.py's
     import errno
     from emse3_cli.io import output
     gt, est = _eval_pair(tmp_path)
@@ -378,6 +381,9 @@ def test_permission_denied_is_one_line_exit_2(tmp_path, monkeypatch):
     assert not (tmp_path / "m.json").exists()
 
 
+@pytest.mark.skipif(CAN_MOUNT, reason="as root the real full disk runs instead: "
+                    "test_real_faults.py::test_eval_json_on_a_full_disk_keeps_the_earlier_"
+                    "complete_file")
 def test_disk_full_is_a_run_failure_exit_1_and_keeps_the_old_file(tmp_path, monkeypatch):
     import errno
     from emse3_cli.io import output

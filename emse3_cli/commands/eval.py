@@ -44,7 +44,7 @@ def _fmt(v) -> str:
               show_default=True,
               help="File format of GT and EST: kitti (12 numbers a line, compared line by line) "
                    "or tum (t tx ty tz qx qy qz qw, associated by timestamp).")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False, writable=True),
+@click.option("--json", "json_path", type=click.Path(dir_okay=False),
               default=None, help="Also write the metrics to this JSON file (null = undefined).")
 @click.option("--max-diff", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
               help="TUM only: largest timestamp difference, in seconds, for a matched pair.")
