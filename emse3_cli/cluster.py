@@ -84,9 +84,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     from .interrupts import children_ignore_sigint
     before = dict(os.environ)
     try:
-        # without Dask's MALLOC_TRIM_THRESHOLD_ for the workers (_NANNY_ENV), and the parent's
-        # environment as it was once they run
-        with children_ignore_sigint(), dask.config.set(_NANNY_ENV):
+        # without Dask's MALLOC_TRIM_THRESHOLD_ and profiler for the workers (WORKER_CONFIG),
+        # and the parent's environment as it was once they run
+        with children_ignore_sigint(), dask.config.set(WORKER_CONFIG):
             # (a Ctrl-C reaches the process group: the parent decides)
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    host="127.0.0.1", dashboard_address=None,
@@ -116,6 +116,16 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
 #: (the renderer's workers, for one) too: measured, a 60-frame render 26 s -> 95 s after one
 #: chunked run in the same process. None unsets it (Dask's own rule); the thread counts stay.
 _NANNY_ENV = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+
+#: the Dask config of emse3's LocalCluster workers: :data:`_NANNY_ENV`, and no statistical
+#: profiler. A Dask worker samples the stack of its running task every 10 ms and keeps each
+#: second's call tree for ``distributed.admin.low-level-log-length`` (1000) cycles, so a worker
+#: running emse3 tasks grows by ~0.2 MB per second of work for ~17 minutes: measured, peak RSS
+#: per 6-frame --fast clip 106.9 -> 116.7 MB over 16 clips on one worker (+0.4 MB a clip),
+#: against 104.3 -> 106.4 MB without it (the RSS between clips 95.6 -> 95.7 MB). Nothing of
+#: emse3 reads the profile (no dashboard). Workers a user starts (``--scheduler``) take it from
+#: their environment: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False dask worker ...``.
+WORKER_CONFIG = {**_NANNY_ENV, "distributed.worker.profile.enabled": False}
 
 
 def _restore_environ(before: dict) -> None:

@@ -127,6 +127,20 @@ def _segments(seq, poses) -> dict | None:
     return {k: np.asarray(v).tolist() for k, v in seg.items()}
 
 
+def _peak_rss_mb(reset: bool = False) -> float | None:
+    """This process's peak resident memory (MB) since the last reset (Linux: ``VmHWM``, reset
+    by writing 5 to ``/proc/self/clear_refs``); None where the kernel does not tell."""
+    try:
+        if reset:
+            with open("/proc/self/clear_refs", "w") as fh:
+                fh.write("5")
+        with open("/proc/self/status") as fh:
+            kb = next(int(ln.split()[1]) for ln in fh if ln.startswith("VmHWM:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        return None
+    return kb / 1024.0
+
+
 def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
              chunks: int = 1) -> dict:
     """Run one item into ``run_dir`` (a Dask task; also callable in-process).
@@ -139,13 +153,20 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
     dict   ``name``; ``status``: ``complete`` (run now), ``skipped`` (an earlier complete
         folder of the same config was kept) or ``failed``; ``error`` (one line, failed only);
         ``report`` (report.json's content, None when failed); ``segments`` (the devkit's
-        per-segment errors and speeds, None without ground truth); ``wall_s`` of the task.
+        per-segment errors and speeds, None without ground truth); ``wall_s`` of the task;
+        ``worker`` (host:pid of the process that ran it) and ``peak_rss_mb`` (that process's
+        peak resident memory during the task, MB; None off Linux): batch.json shows both.
     """
+    import os
+    import socket
+
     from ..allocator import configure_worker_process
     configure_worker_process()   # one task per worker process and a worker per core
     t0 = time.perf_counter()
+    _peak_rss_mb(reset=True)
     row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
-                           "segments": None, "wall_s": 0.0}
+                           "segments": None, "wall_s": 0.0,
+                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         from ..io.open import open_sequence
         from .run import execute_run
@@ -185,6 +206,7 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
         row["error"] = known[0] if known is not None else (
             f"{type(e).__name__}: {shown(str(e))[:300]}: this is a bug in emse3, please report it")
     row["wall_s"] = time.perf_counter() - t0
+    row["peak_rss_mb"] = _peak_rss_mb()
     return row
 
 
@@ -213,7 +235,9 @@ README_TEXT = """# emse3 batch results
   plots (mean translation and rotation error against segment length and against speed, every
   segment of every sequence pooled; a point needs 3 segments).
 - `batch.json`: status (partial while running or after an interrupt, complete), how the batch
-  was started (`emse3 batch --resume DIR` reads it) and each sequence's status and error.
+  was started (`emse3 batch --resume DIR` reads it) and each sequence's status and error, and
+  for a sequence a worker ran: `worker` (host:pid), `wall_s`, `peak_rss_mb` (the worker
+  process's peak resident memory while it ran the sequence, MB; null where unknown).
 - `.emse3.json`: the manifest of the files and folders emse3 wrote.
 """
 
@@ -221,7 +245,9 @@ README_TEXT = """# emse3 batch results
 def _write_status(od, launch: dict, status: str, rows: dict, items) -> None:
     seqs = [{"name": it.name, "path": it.path,
              "status": rows[it.name]["status"] if it.name in rows else "pending",
-             "error": rows.get(it.name, {}).get("error", "")} for it in items]
+             "error": rows.get(it.name, {}).get("error", ""),
+             **{k: rows[it.name][k] for k in ("worker", "peak_rss_mb", "wall_s")
+                if k in rows.get(it.name, {})}} for it in items]
     write_status(od, STATUS_NAME, {"command": "batch", "status": status,
                                    "emse3_version": __version__, "launch": launch,
                                    "sequences": seqs})
