@@ -309,6 +309,14 @@ def prepare_output_dir(path: str | os.PathLike, command: str,
         raise UserError(f"{shown(out)}: cannot create the output folder ({e.strerror}; pass a "
                         "writable folder)") from None
     present = {p.name for p in out.iterdir()}
+    # emse3's own temporary files (``.NAME.emse3-tmp-*``) of a write a kill cut short, before
+    # any manifest: a folder holding only those is empty, and --overwrite deletes them
+    leftovers = {n for n in present if n.startswith(".") and _TMP_TAG in n
+                 and (out / n).is_file() and not (out / n).is_symlink()}
+    if leftovers and (overwrite or present == leftovers):
+        for n in leftovers:
+            (out / n).unlink(missing_ok=True)
+        present -= leftovers
     if not present:
         return OutputDir(out, command)
     manifest = read_manifest(out)
