@@ -251,6 +251,7 @@ def test_sigkill_at_any_moment_leaves_whole_files_or_none(clip, reference, tmp_p
                 proc.communicate()
         assert proc.returncode == -signal.SIGKILL, name
         seen[name] = assert_whole_files(out, reference)
+    print("\n" + "\n".join(f"killed at {k}: {sorted(v)}" for k, v in seen.items()))
     assert "poses.txt" in seen["final poses"]
     # a killed folder is emse3's to replace: --overwrite clears it, temporary files included
     out = tmp_path / "final_covariances"
