@@ -33,9 +33,15 @@ from conftest import render_demo_clip
 BIN = Path(sys.executable).parent
 
 
-def _stop(procs) -> None:
+def _stop(procs, group: bool = False) -> None:
+    """SIGKILL ``procs`` (with ``group``: each one's process group, which it leads) and reap."""
     for p in procs:
-        if p.poll() is None:
+        if group:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        elif p.poll() is None:
             p.kill()
     for p in procs:
         try:
@@ -82,9 +88,18 @@ def _manifest(path: Path, clip: Path, names) -> Path:
     return path
 
 
-def _batch(*args):
-    return subprocess.Popen([str(BIN / "emse3"), "batch", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _batch(*args, log: Path):
+    """`emse3 batch ARGS` in the background, its stderr into ``log`` (a pipe nobody reads
+    while the test polls could fill up and stall the batch)."""
+    with log.open("w") as fh:
+        return subprocess.Popen([str(BIN / "emse3"), "batch", *map(str, args)],
+                                stdout=subprocess.DEVNULL, stderr=fh, text=True,
+                                start_new_session=True)     # its LocalCluster in its group
+
+
+def _wait(proc, log: Path, timeout: float) -> str:
+    proc.wait(timeout=timeout)
+    return log.read_text()
 
 
 def _reference(clip: Path, out: Path) -> Path:
@@ -169,12 +184,14 @@ def test_a_worker_killed_mid_sequence_the_batch_completes_with_every_sequence_ex
     clip, ref = clip12, ref12
     names = [f"s{i}" for i in range(4)]
     out = tmp_path / "out"
-    proc = _batch(_manifest(tmp_path / "m.yaml", clip, names), "--out", out, "--scheduler", addr)
+    log = tmp_path / "batch.log"
+    proc = _batch(_manifest(tmp_path / "m.yaml", clip, names), "--out", out, "--scheduler", addr,
+                  log=log)
     killed = None
     try:
         t0 = time.monotonic()
         while killed is None:        # the first sequence with rows written, and its writer
-            assert proc.poll() is None, proc.communicate()[1]
+            assert proc.poll() is None, log.read_text()
             assert time.monotonic() - t0 < 240, "no sequence got to its third frame"
             for n in names:
                 csv_path = (out / n / "frames.csv").resolve()
@@ -190,9 +207,9 @@ def test_a_worker_killed_mid_sequence_the_batch_completes_with_every_sequence_ex
                     assert status == "partial", killed          # mid-sequence
                     break
             time.sleep(0.005)
-        _, err = proc.communicate(timeout=300)
+        err = _wait(proc, log, 300)
     finally:
-        _stop([proc])
+        _stop([proc], group=True)
     name, pid, rows = killed
     print(f"\nkilled worker pid {pid} at row {rows} of {name}")
     assert proc.returncode == 0, err
@@ -212,11 +229,13 @@ def test_24_short_clips_nothing_lost_and_worker_memory_flat(tmp_path_factory, tm
     ref = _reference(clip, tmp_path / "ref")
     names = [f"clip{i:02d}" for i in range(24)]
     out = tmp_path / "out"
-    proc = _batch(_manifest(tmp_path / "m.yaml", clip, names), "--out", out, "--workers", "2")
+    log = tmp_path / "batch.log"
+    proc = _batch(_manifest(tmp_path / "m.yaml", clip, names), "--out", out, "--workers", "2",
+                  log=log)
     try:
-        _, err = proc.communicate(timeout=900)
+        err = _wait(proc, log, 900)
     finally:
-        _stop([proc])
+        _stop([proc], group=True)
     assert proc.returncode == 0, err
     seqs = assert_batch_equals_plain_runs(out, names, ref)
     per_worker: dict[str, list[float]] = {}
