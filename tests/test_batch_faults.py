@@ -218,6 +218,10 @@ def test_a_worker_killed_mid_sequence_the_batch_completes_with_every_sequence_ex
     by_name = {s["name"]: s for s in seqs}
     survivor = next(w.pid for w in workers if w.pid != pid)
     assert by_name[name]["worker"].endswith(f":{survivor}"), (killed, by_name[name])
+    lost = by_name[name]["lost_workers"]                 # said in batch.json and on stderr
+    assert len(lost) == 1 and lost[0].endswith(f":{pid}"), by_name[name]
+    assert f"{name}: its worker {lost[0]} was lost mid-sequence" in " ".join(err.split()), err
+    assert not any("lost_workers" in s for s in seqs if s["name"] != name), seqs
     assert [w.poll() is None for w in workers] == [w.pid != pid for w in workers]
 
 

@@ -107,7 +107,8 @@ def _progress_sender(name: str, total: int):
             return
         last[0] = now
         try:
-            worker.log_event(PROGRESS_TOPIC, {"name": name, "frames": done, "total": total})
+            worker.log_event(PROGRESS_TOPIC, {"name": name, "frames": done, "total": total,
+                                              "process": _worker_id()})
         except Exception:     # progress is cosmetic: never fail a run over it
             pass
     return send
@@ -125,6 +126,13 @@ def _segments(seq, poses) -> dict | None:
     dt = float(np.median(np.diff(seq.timestamps))) if len(seq) > 1 else 0.1
     seg["speed_mps"] = segment_speeds(seg, dt)
     return {k: np.asarray(v).tolist() for k, v in seg.items()}
+
+
+def _worker_id() -> str:
+    """host:pid of this process (batch.json's ``worker``)."""
+    import os
+    import socket
+    return f"{socket.gethostname()}:{os.getpid()}"
 
 
 def _peak_rss_mb(reset: bool = False) -> float | None:
@@ -157,16 +165,13 @@ def run_item(item: BatchItem, run_dir: str, allow_bridged: bool = False,
         ``worker`` (host:pid of the process that ran it) and ``peak_rss_mb`` (that process's
         peak resident memory during the task, MB; None off Linux): batch.json shows both.
     """
-    import os
-    import socket
-
     from ..allocator import configure_worker_process
     configure_worker_process()   # one task per worker process and a worker per core
     t0 = time.perf_counter()
     _peak_rss_mb(reset=True)
     row: dict[str, Any] = {"name": item.name, "status": "failed", "error": "", "report": None,
                            "segments": None, "wall_s": 0.0,
-                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+                           "worker": _worker_id()}
     try:
         from ..io.open import open_sequence
         from .run import execute_run
@@ -237,7 +242,8 @@ README_TEXT = """# emse3 batch results
 - `batch.json`: status (partial while running or after an interrupt, complete), how the batch
   was started (`emse3 batch --resume DIR` reads it) and each sequence's status and error, and
   for a sequence a worker ran: `worker` (host:pid), `wall_s`, `peak_rss_mb` (the worker
-  process's peak resident memory while it ran the sequence, MB; null where unknown).
+  process's peak resident memory while it ran the sequence, MB; null where unknown) and
+  `lost_workers` (workers that died while running it; Dask ran it again from the start).
 - `.emse3.json`: the manifest of the files and folders emse3 wrote.
 """
 
@@ -246,7 +252,7 @@ def _write_status(od, launch: dict, status: str, rows: dict, items) -> None:
     seqs = [{"name": it.name, "path": it.path,
              "status": rows[it.name]["status"] if it.name in rows else "pending",
              "error": rows.get(it.name, {}).get("error", ""),
-             **{k: rows[it.name][k] for k in ("worker", "peak_rss_mb", "wall_s")
+             **{k: rows[it.name][k] for k in ("worker", "peak_rss_mb", "wall_s", "lost_workers")
                 if k in rows.get(it.name, {})}} for it in items]
     write_status(od, STATUS_NAME, {"command": "batch", "status": status,
                                    "emse3_version": __version__, "launch": launch,
@@ -305,6 +311,7 @@ def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutc
     rows: dict[str, dict] = {}
     _write_status(od, launch, "partial", rows, items)
     live: dict[str, int] = {}          # name -> frames done (running sequences)
+    ran_on: dict[str, set] = {}        # name -> the workers its progress came from
     lock = threading.Lock()
 
     def on_event(event) -> None:
@@ -313,6 +320,7 @@ def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutc
             with lock:
                 if msg["name"] not in rows:
                     live[msg["name"]] = int(msg.get("frames", 0))
+                    ran_on.setdefault(msg["name"], set()).add(msg.get("process"))
 
     for it in items:       # a bad config or override fails its sequence here, not on a worker
         try:
@@ -360,6 +368,12 @@ def run_batch(od, items, launch: dict, reporter: Reporter = SILENT) -> BatchOutc
                         with lock:
                             rows[name] = row
                             live.pop(name, None)
+                            lost = sorted(ran_on.get(name, set()) - {row.get("worker"), None})
+                        if lost:      # Dask gave the task of a dead worker to another one
+                            row["lost_workers"] = lost
+                            reporter.warning(f"{name}: its worker {', '.join(lost)} was lost "
+                                             f"mid-sequence; Dask ran it again on "
+                                             f"{row.get('worker')} (the folder from the start)")
                         if row["status"] == "complete":
                             frames_done += int(row["report"]["frames"])
                         _write_status(od, launch, "partial", rows, items)
