@@ -138,8 +138,9 @@ def assert_batch_equals_plain_runs(out: Path, names, ref: Path) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def clip12(tmp_path_factory) -> Path:
-    return render_demo_clip(tmp_path_factory, 12)
+def clip12(demo_clip12) -> Path:
+    """The session's 12 rendered frames (conftest's demo_clip12, shared with the batch tests)."""
+    return demo_clip12
 
 
 @pytest.fixture(scope="module")

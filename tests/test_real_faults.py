@@ -24,15 +24,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import render_demo_clip
+from conftest import SHARED_CLIP_FRAMES
 from mounts import mounted, read_only_view, root_mounts  # noqa: F401  (the fixture)
 
 N_FRAMES = 8
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    return render_demo_clip(tmp_path_factory, N_FRAMES)
+def clip(clip8) -> Path:
+    """The session's 8 rendered frames (conftest's clip8, rendered once for every test)."""
+    assert N_FRAMES == SHARED_CLIP_FRAMES
+    return clip8
 
 
 def _popen(*args, env_extra=None):
