@@ -35,7 +35,7 @@ from .. import __version__
 from ..errors import UserError, shown
 
 __all__ = ["MANIFEST_NAME", "OutputDir", "prepare_output_dir", "check_no_overlap",
-           "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
+           "named_errors", "atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_save_npz",
            "atomic_savefig", "shown", "read_manifest", "reopen_output_dir"]
 
 #: The manifest file that marks a folder as an emse3 result.
@@ -74,6 +74,19 @@ def check_no_overlap(outputs: Iterable[str | os.PathLike],
                 continue
             raise UserError(f"{shown(o)}: the output {why} {shown(i)} (write the results to a "
                             "separate folder, outside the inputs)")
+
+
+@contextmanager
+def named_errors(path: str | os.PathLike) -> Iterator[None]:
+    """Re-raise an OSError that names no file (a ``write``, ``flush`` or ``close`` of a file
+    already open: a full disk shows there) as the same error naming ``path``, so the one-line
+    message says which file, in which folder, could not be written."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
 
 
 @contextmanager
@@ -296,6 +309,14 @@ def prepare_output_dir(path: str | os.PathLike, command: str,
         raise UserError(f"{shown(out)}: cannot create the output folder ({e.strerror}; pass a "
                         "writable folder)") from None
     present = {p.name for p in out.iterdir()}
+    # emse3's own temporary files (``.NAME.emse3-tmp-*``) of a write a kill cut short, before
+    # any manifest: a folder holding only those is empty, and --overwrite deletes them
+    leftovers = {n for n in present if n.startswith(".") and _TMP_TAG in n
+                 and (out / n).is_file() and not (out / n).is_symlink()}
+    if leftovers and (overwrite or present == leftovers):
+        for n in leftovers:
+            (out / n).unlink(missing_ok=True)
+        present -= leftovers
     if not present:
         return OutputDir(out, command)
     manifest = read_manifest(out)
