@@ -27,6 +27,10 @@ from .types import Matches
 __all__ = ["OffsetEstimator", "apply_disparity_offset", "add_disparity_variance"]
 
 _CHI2_3_99 = 11.345   # χ²(3) 99 % quantile: landmark residual gate of the offset estimator
+#: Student's t 97.5 % quantiles, 1 .. 30 degrees of freedom (the last stands for more)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 
 
 def apply_disparity_offset(m: Matches, offset_px: float, min_disparity_px: float) -> Matches:
@@ -82,8 +86,17 @@ class OffsetEstimator:
     divided by their effective number, ``n_eff = n_w (1 - ρ) / (1 + ρ)`` with ρ their lag-1
     correlation and n_w the Kish count of the weights (AR(1) variance of a mean), times
     :attr:`SMALL_SAMPLE`; before 3 frames, the curvature variance times ``block``, a guess on
-    the safe side. :attr:`converged` is set once sigma is below ``converged_sigma_px`` (and at
-    least ``3 block`` frames informed it).
+    the safe side. That is the statistical variance of the pooled constant (:attr:`stat_sigma`).
+    On a real rig one constant also absorbs what varies over the clip (rectification residuals,
+    lens distortion left over, a disparity error that varies over the image): with
+    ``segment_frames`` > 0 the frames are cut into consecutive segments of that many and the
+    between-segment variance τ² of the segments' estimates (DerSimonian-Laird, each segment's
+    own variance the statistical one scaled by its share of the curvature) is added,
+    ``σ² = σ_stat² + τ²``: the spread a constant for the next segment of the clip can have, not
+    divided by the number of segments (:meth:`between_segments`). Where the segments agree (the
+    rendered world) τ² is 0. :attr:`converged` is set once the statistical sigma is below
+    ``converged_sigma_px`` (and at least ``3 block`` frames informed it): the pooled estimate
+    has settled, whatever the rig's spread.
 
     Frames add nothing when the adjustment fails or its δ has no finite variance, and when
     the cost per degree of freedom at the parabola's minimum, J_min / (3 n - 7), exceeds
@@ -103,7 +116,10 @@ class OffsetEstimator:
     max_chi2_dof : float   the noise-model check above
     block : int   frames: before 3 frames the variance is the curvature bound times this, and
         at least 3 x this many frames must inform the estimate before it counts as converged
-    converged_sigma_px : float   sigma below which the estimate counts as converged, px
+    converged_sigma_px : float   statistical sigma below which the estimate counts as
+        converged, px
+    segment_frames : int   frames per segment of the between-segment term (0: none, the
+        statistical variance alone); it counts once three segments informed the estimate
     """
 
     HUBER_C = 2.0
@@ -114,19 +130,21 @@ class OffsetEstimator:
 
     def __init__(self, start_px: float, step_px: float, prior_sigma_px: float, max_px: float,
                  min_disparity_px: float = 0.0, max_chi2_dof: float = 1.0, block: int = 10,
-                 converged_sigma_px: float = 0.02):
+                 converged_sigma_px: float = 0.02, segment_frames: int = 0):
         self.d0, self.h, self.w0, self.max = start_px, step_px, 1.0 / prior_sigma_px ** 2, max_px
         self.dmin = min_disparity_px
         self.max_chi2_dof = max_chi2_dof
         self.block = int(block)
         self.converged_sigma = float(converged_sigma_px)
+        self.segment = int(segment_frames)
+        self._v_stat = 0.0
         self.skipped = 0
         self.a_k: list[float] = []   # per-frame curvature a_k, 1/px^2
         self.d_k: list[float] = []   # per-frame minimum δ_k, px
         self.n_updates = 0           # update calls (estimated frames) so far
         self.value = start_px
         self.converged_at: int | None = None   # update count at which sigma fell below the bound
-        self._variance = self._variance_of(np.ones(0))   # changes only with the evidence
+        self._variance = self._total_variance(np.ones(0))   # changes only with the evidence
 
     @property
     def frames(self) -> int:
@@ -153,19 +171,72 @@ class OffsetEstimator:
         d = np.asarray(self.d_k)
         v_curv = 1.0 / (self.w0 + float(np.sum(w * a)))
         W = w * a / np.sum(w * a)
-        r = d - float(np.sum(W * d))
+        v_ar = self._ar_variance(W, d - float(np.sum(W * d)))
+        v_ar = 1.0 / (1.0 / max(v_ar, 1e-300) + self.w0)    # the prior's information counts
+        return max(v_curv, v_ar)
+
+    def _ar_variance(self, W: np.ndarray, r: np.ndarray) -> float:
+        """Variance, px^2, of the weighted mean (weights ``W``, summing to 1) of frames whose
+        residuals about it are ``r`` (px): the spread over the AR(1) effective count, times
+        :attr:`SMALL_SAMPLE` (class docstring)."""
         rho = float(np.clip(np.sum(r[1:] * r[:-1]) / max(np.sum(r * r), 1e-300), 0.0, 0.99))
         n_kish = 1.0 / float(np.sum(W ** 2))        # effective count of the weighted frames
         n_eff = max(n_kish * (1.0 - rho) / (1.0 + rho), 1.0)
         spread = float(np.sum(W * r * r)) * n_kish / max(n_kish - 1.0, 1.0)
-        v_ar = self.SMALL_SAMPLE * spread / n_eff
-        v_ar = 1.0 / (1.0 / max(v_ar, 1e-300) + self.w0)    # the prior's information counts
-        return max(v_curv, v_ar)
+        return self.SMALL_SAMPLE * spread / n_eff
+
+    def between_segments(self, w: np.ndarray, v_stat: float) -> float:
+        """τ², px^2: the between-segment variance of the offset (class docstring).
+
+        The informing frames are cut into ``m = n // segment_frames`` consecutive segments (the
+        last takes the remainder); segment j's estimate is ``y_j = Σ w a δ / Σ w a`` over its
+        frames (Huber weights ``w`` of the pooled fit) and its variance
+        ``v_j = v_within Σ_all w a / Σ_j w a``: the within-segment variance of the pooled mean
+        (the larger of the curvature bound and the correlation-corrected spread of the frames
+        about their own segment's estimate, :meth:`_ar_variance`) scaled by the segment's share
+        of the curvature; the pooled ``v_stat`` would hold the wander itself. DerSimonian-Laird:
+        ``Q = Σ (y_j - ȳ)^2 / v_j`` about the inverse-variance mean ȳ and
+        ``τ² = max(0, (Q - (m - 1)) / (S1 - S2 / S1))``, ``S1 = Σ 1/v_j``, ``S2 = Σ 1/v_j^2``,
+        times ``(t_{0.975, m-1} / 1.96)^2`` (τ² from a few segments is itself uncertain).
+        0 with fewer than three segments or ``segment_frames`` 0."""
+        n = len(self.a_k)
+        m = n // self.segment if self.segment > 0 else 0
+        if m < 3 or not v_stat > 0:
+            return 0.0
+        wa = w * np.asarray(self.a_k)
+        wd = wa * np.asarray(self.d_k)
+        seg = np.minimum(np.arange(n) // self.segment, m - 1)
+        s_a = np.bincount(seg, wa, m)
+        if not np.all(s_a > 0):
+            return 0.0
+        y = np.bincount(seg, wd, m) / s_a
+        tot = float(np.sum(wa))
+        r = np.asarray(self.d_k) - y[seg]                # about the frame's own segment
+        v_within = max(1.0 / (self.w0 + tot), self._ar_variance(wa / tot, r))
+        u = s_a / (v_within * tot)                       # 1 / v_j
+        ybar = float(np.sum(u * y) / np.sum(u))
+        q = float(np.sum(u * (y - ybar) ** 2))
+        s1, s2 = float(np.sum(u)), float(np.sum(u * u))
+        tau2 = max(0.0, (q - (m - 1)) / (s1 - s2 / s1))
+        # τ² from m segments is itself uncertain: its 95 % t-quantile with m - 1 degrees of
+        # freedom against the normal's (a prediction interval, Higgins et al. 2009)
+        return tau2 * (_T975[min(m - 1, len(_T975)) - 1] / 1.96) ** 2
+
+    def _total_variance(self, w: np.ndarray) -> float:
+        """σ_stat² (kept as ``_v_stat``) plus the between-segment τ², px^2."""
+        self._v_stat = self._variance_of(w)
+        return self._v_stat + self.between_segments(w, self._v_stat)
 
     @property
     def variance(self) -> float:
-        """The estimate's variance, px^2 (:meth:`_variance_of` at the current estimate)."""
+        """The estimate's variance, px^2: :meth:`_variance_of` at the current estimate plus the
+        between-segment term (:meth:`between_segments`)."""
         return self._variance
+
+    @property
+    def stat_sigma(self) -> float:
+        """The statistical sigma of the pooled constant alone, px (no between-segment term)."""
+        return float(np.sqrt(self._v_stat))
 
     def add(self, d_k: float, a_k: float) -> float:
         """Add one frame's parabola (minimum ``d_k`` px, curvature ``a_k`` 1/px^2) and update
@@ -174,9 +245,9 @@ class OffsetEstimator:
         self.d_k.append(float(d_k))
         est, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
         self.value = float(np.clip(est, -self.max, self.max))
-        self._variance = self._variance_of(w)
+        self._variance = self._total_variance(w)
         if self.converged_at is None and len(self.a_k) >= 3 * self.block \
-                and self.sigma < self.converged_sigma:
+                and self.stat_sigma < self.converged_sigma:
             self.converged_at = self.n_updates
         return self.value
 
@@ -203,7 +274,7 @@ class OffsetEstimator:
             v = state[k]
             setattr(self, k, list(v) if isinstance(v, list) else v)
         _, w = self._combine(np.asarray(self.a_k), np.asarray(self.d_k), self.value)
-        self._variance = self._variance_of(w)
+        self._variance = self._total_variance(w)
 
     def update(self, matches: Matches, inliers: np.ndarray, motion: SE3, calib,
                bias_correction: bool, min_disparity_px: float) -> float:

@@ -57,3 +57,31 @@ def test_offset_estimate_is_not_pulled_by_the_image_noise(offset):
     assert abs(est.value - offset) < min(2 * est.sigma, 0.035), (est.value, est.sigma)
     # the same frames' first-order (HEIV cost) minima: the bias this removes is there to see
     assert np.mean([d for d in first if d is not None]) < offset - 0.04, first
+
+
+def _wandering(rng, segment_frames, tau, frames=60, stretch=10, noise=0.03, base=0.3):
+    """One clip's per-frame minima: a constant plus an effective offset that changes every
+    ``stretch`` frames (N(0, tau^2), what a real rig's one constant cannot hold) plus independent
+    frame noise. Returns (z of the estimate against the next, unseen stretch's offset, sigma)."""
+    u = rng.normal(0.0, tau, frames // stretch + 1)
+    est = OffsetEstimator(0.0, 0.2, 0.5, 5.0, segment_frames=segment_frames)
+    for k in range(frames):
+        est.add(base + u[k // stretch] + rng.normal(0.0, noise), 1.0 / noise ** 2)
+    return (est.value - base - u[-1]) / est.sigma, est.sigma, est.stat_sigma
+
+
+def test_the_between_segment_term_covers_an_offset_that_wanders_and_is_nil_where_it_does_not():
+    """The generative truth is known: where the effective offset wanders by 0.1 px between
+    stretches of the clip, the pooled statistical sigma (segment_frames 0) covers the next
+    stretch's offset in about half the clips; with the between-segment term (DerSimonian-Laird
+    τ², t-inflated) in most (2-sigma coverage >= 0.85 here, 0.91 measured). Where nothing
+    wanders the term adds (almost) nothing: the sigma stays the statistical one within 10 %."""
+    cover = {}
+    for seg in (0, 10):
+        rng = np.random.default_rng(1)
+        z = np.array([_wandering(rng, seg, 0.1)[0] for _ in range(200)])
+        cover[seg] = float(np.mean(np.abs(z) <= 2.0))
+    assert cover[0] < 0.6 and cover[10] >= 0.85, cover
+    rng = np.random.default_rng(2)
+    r = np.array([_wandering(rng, 10, 0.0)[1:] for _ in range(100)])
+    assert np.median(r[:, 0] / r[:, 1]) < 1.1 and np.all(r[:, 0] >= r[:, 1])
