@@ -15,7 +15,7 @@ translation directions, est - gt, :func:`emse3_cli.metrics.trajectory.translatio
 as a diagnostic, the end point with that offset turned out. Nothing is tuned here: the same
 variants run on every clip.
 
-Clips: the KITTI 06 clip, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
+Clips: the KITTI 06 clip, KITTI 00 frames 0-99, KITTI raw 0001 and EuRoC V1_01 (``--data``, skipped when absent), the
 rendered demo loop (``--demo``, 311 frames), the rendered long loop (``--long``, 1321 frames) and
 rendered 60-frame clips with injected disparity offsets (``--offsets -1,0,0.5,1.5``). Renders
 are cached in ``--cache``.
@@ -47,8 +47,8 @@ from emse3_cli.trajectory import chain
 REPO = Path(__file__).resolve().parents[1]
 
 
-def variant_config(over: dict) -> RunConfig:
-    base = to_dict(from_dict(RunConfig, read_yaml_mapping(REPO / "configs" / "run.yaml")))
+def variant_config(over: dict, base_yaml: str = "run.yaml") -> RunConfig:
+    base = to_dict(from_dict(RunConfig, read_yaml_mapping(REPO / "configs" / base_yaml)))
     return from_dict(RunConfig, merge_mapping(base, over), where="variant")
 
 
@@ -56,6 +56,7 @@ def clips(args) -> list[tuple[str, Path]]:
     out = []
     d = Path(args.data)
     for name, rel in (("kitti06", "kitti_odometry/sequences/06"),
+                      ("kitti00", "kitti_odometry/sequences/00"),
                       ("kitti_raw_0001", "kitti_raw/2011_09_26/2011_09_26_drive_0001_sync"),
                       ("euroc_v101", "euroc/V1_01_easy_first95")):
         if (d / rel).exists() and (not args.only or name in args.only):
@@ -125,6 +126,7 @@ def figures(seq, res, k0: int = 0) -> dict:
             "loop_pct": lc_pct, "rot_drift_deg_100m": rdrift,
             "offset_px": res.frames[-1].disparity_offset_px,
             "offset_sigma_px": res.frames[-1].disparity_offset_sigma_px, "bridged": res.n_bridged,
+            "offset_frames_1_20_px": [f.disparity_offset_px for f in res.frames[1:21]],
             "dist_m": dist, "along_pct": along, "across_pct": across, "scale_pct": scale,
             "tdir_yaw_deg": ev["t_dir_offset_yaw_deg"],
             "tdir_pitch_deg": ev["t_dir_offset_pitch_deg"],
@@ -161,11 +163,17 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--eval-from", type=int, default=0,
                     help="also evaluate every clip from this frame on (its own row, '@K')")
+    ap.add_argument("--fast", action="store_true",
+                    help="variants of configs/run_fast.yaml (the --fast mode) instead of run.yaml")
+    ap.add_argument("--eval-from-clip", nargs="*", default=[],
+                    help="CLIP=K: evaluate that clip from frame K on too (e.g. kitti06=12 "
+                         "kitti00=14, where their ground truth stops being an interpolation)")
     args = ap.parse_args()
     variants = []
     for v in args.variants:
         name, _, js = v.partition("=")
-        variants.append((name, variant_config(json.loads(js or "{}"))))
+        variants.append((name, variant_config(json.loads(js or "{}"),
+                                              "run_fast.yaml" if args.fast else "run.yaml")))
     results = {}
     for clip, path in clips(args):
         seq = open_sequence(path)
@@ -174,13 +182,13 @@ def main() -> None:
         wall = time.perf_counter() - t0
         for (name, _), r in zip(variants, res):
             results[(clip, name)] = figures(seq, r)
-            if args.eval_from and seq.gt_poses is not None:
-                results[(clip, f"{name}@{args.eval_from}")] = figures(seq, r, args.eval_from)
+            k0 = dict(x.split("=") for x in args.eval_from_clip).get(clip, args.eval_from)
+            if int(k0) and seq.gt_poses is not None:
+                results[(clip, f"{name}@{k0}")] = figures(seq, r, int(k0))
         print(f"# {clip}: {len(seq)} frames, {results[(clip, variants[0][0])]['dist_m']:.1f} m, "
               f"{wall:.0f} s", flush=True)
         names = [n for n, _ in variants]
-        names += [f"{n}@{args.eval_from}" for n in names if (clip, f"{n}@{args.eval_from}")
-                  in results]
+        names += [k for c, k in results if c == clip and "@" in k]
         for name in names:
             f = results[(clip, name)]
 
@@ -192,6 +200,9 @@ def main() -> None:
                   f"rdrift {g('rot_drift_deg_100m', '.3f')} deg/100m  offset "
                   f"{g('offset_px', '+.3f')} ± {g('offset_sigma_px', '.3f')} px  "
                   f"bridged {f['bridged']}  dist {f['dist_m']:.2f} m"
+                  + (f"  offset frames 1-20 {min(f['offset_frames_1_20_px']):+.3f} .. "
+                     f"{max(f['offset_frames_1_20_px']):+.3f} px" if f.get('offset_frames_1_20_px')
+                     else "")
                   + (f"  along {f['along_pct']:+.3f} % across {f['across_pct']:.3f} % "
                      f"length {f['scale_pct']:+.3f} %" if f.get("along_pct") is not None else "")
                   + (f"  t-dir yaw {f['tdir_yaw_deg']:+.3f} pitch {f['tdir_pitch_deg']:+.3f} deg"

@@ -365,7 +365,8 @@ def test_klt_tracks_start_from_the_previous_estimated_motion(clip8, monkeypatch)
 
     monkeypatch.setattr(frontend, "match_frames", spy)
     seq = open_sequence(clip8)
-    cfg = RunConfig(matcher=MatcherConfig(detector="klt"))
+    # the main pass only: no look-ahead pass over the first frames, whose matches the spy sees too
+    cfg = RunConfig(matcher=MatcherConfig(detector="klt"), disparity_offset_lookahead_frames=0)
     res = P.run_sequence(seq, cfg)
     motions = [np.linalg.inv(res.poses[k - 1]) @ res.poses[k] for k in range(1, len(seq))]
     assert seen[0] is None and len(seen) == len(seq) - 1

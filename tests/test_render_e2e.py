@@ -96,13 +96,40 @@ def test_compare_gives_every_selector_the_same_landmarks_and_hypotheses(clip):
         assert np.array_equal(r.poses, run_sequence(seq, cfg).poses), cfg.selector
 
 
+def test_an_offset_learned_late_is_applied_to_the_early_frames(tmp_path):
+    """A 1 px disparity bias in the images, the look-ahead 8 frames here: frames 0 .. 7 are
+    chained with the offset the online estimate reaches only at frame 8 (the same evidence: the
+    online run's offset in use at frame 8), exactly as a run with the offset fixed at that value
+    chains them (the weights' offset variance off in both, so the offset is all that could
+    differ), and from frame 8 on it learns on. Online alone, frame 1 uses the prior's 0 px."""
+    from emse3_cli.io.open import open_sequence
+    out = tmp_path / "biased"
+    cfg = replace(preset("demo"), frames=14)
+    render_sequence(replace(cfg, camera=replace(cfg.camera, disparity_bias_px=1.0)), out,
+                    workers=2)
+    seq = open_sequence(out)
+    ahead = RunConfig(disparity_offset_lookahead_frames=8, disparity_sigma_from_offset=False)
+    r = run_sequence(seq, ahead)
+    online = run_sequence(seq, replace(ahead, disparity_offset_lookahead_frames=0))
+    early = [f.disparity_offset_px for f in r.frames[:8]]
+    assert early == [online.frames[8].disparity_offset_px] * 8      # learned late, used early
+    assert online.frames[1].disparity_offset_px == 0.0
+    # 7 frames from the demo's slow start: 0.81 px measured (1 px injected), 0.0 online
+    assert abs(early[0] - 1.0) < 0.25
+    assert len({f.disparity_offset_px for f in r.frames[8:]}) > 1     # learning goes on
+    fixed = run_sequence(seq, replace(ahead, estimate_disparity_offset=False,
+                                      disparity_offset_px=early[0]))
+    assert np.array_equal(r.poses[:8], fixed.poses[:8])
+
+
 @pytest.mark.parametrize("bias", [pytest.param(-1.0, marks=pytest.mark.slow),
                                   pytest.param(0.0, marks=pytest.mark.slow),
                                   pytest.param(0.5, marks=pytest.mark.slow), 1.5])
 def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
-    online estimate, without ground truth, ends within 0.05 px of it (issue 8's target), and
-    its reported sigma is honest (|z| < 2). CI runs 1.5 px (beyond the old clamp); -1, 0 and
+    online estimate, without ground truth, ends within 0.05 px of it (issue 8's target), its
+    reported sigma is honest (|z| < 2), and every frame from 1 to 20 used an offset within
+    0.1 px of it (issue 30's target: the look-ahead's 20 frames set it before chaining). CI runs 1.5 px (beyond the old clamp); -1, 0 and
     +0.5 px are slow (`-m slow`; each renders and runs 60 frames with SIFT, ~40 s here),
     and `scripts/accuracy_table.py --offsets=-1,0,0.5,1.5` measures all four in both modes."""
     out = tmp_path / "biased"
@@ -114,6 +141,9 @@ def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     rep = json.loads((tmp_path / "run" / "report.json").read_text())
     err = rep["disparity_offset_px"] - bias
     assert abs(err) < 0.05, rep["disparity_offset_px"]
+    rows = list(csv.DictReader((tmp_path / "run" / "frames.csv").open()))
+    used = [float(x["disparity_offset_px"]) for x in rows]   # the offset each frame used
+    assert max(abs(d - bias) for d in used[1:21]) < 0.1, used[:21]   # by frame 20: from frame 1
     assert 0 < rep["disparity_offset_sigma_px"] < 0.15
     assert abs(err / rep["disparity_offset_sigma_px"]) < 2.0
 

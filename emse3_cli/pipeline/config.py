@@ -74,6 +74,15 @@ class RunConfig:
     #                                   inform the offset estimate (None: no depth limit)
     disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
     #                                   cost per degree of freedom do not inform the estimate
+    disparity_offset_lookahead_frames: int = 20  # frames: before chaining, a first pass over
+    #                                   frames 0 .. this-1 estimates the offset; those frames are
+    #                                   then chained with it (their evidence counted once) and the
+    #                                   estimate goes on learning from frame this on (0: online
+    #                                   only, frame k uses what frames < k gave)
+    disparity_offset_segment_frames: int = 10  # frames per segment of the offset sigma's
+    #                                   between-segment variance (the spread a constant cannot
+    #                                   know on a real rig, OffsetEstimator.between_segments);
+    #                                   0: the pooled statistical sigma alone
     disparity_sigma_px: float = 0.5   # px, σ of a systematic disparity error the per-feature
     #                                   noise does not hold (calibration, rectification; eq. 16
     #                                   gets it as extra x_r variance): a far point's covariance
@@ -121,7 +130,11 @@ class RunConfig:
         require(isinstance(self.adaptive_hypotheses, bool), "adaptive_hypotheses",
                 self.adaptive_hypotheses, "true or false")
         at_least(self, 3, "hypothesis_k", "min_inliers")
-        at_least(self, 0, "seed")
+        at_least(self, 0, "seed", "disparity_offset_lookahead_frames",
+                 "disparity_offset_segment_frames")
+        require(self.disparity_offset_segment_frames == 0
+                or self.disparity_offset_segment_frames >= 3, "disparity_offset_segment_frames",
+                self.disparity_offset_segment_frames, "0 (off) or at least 3 frames")
         if self.min_landmarks < self.hypothesis_k:
             raise ValueError(f"min_landmarks must be >= hypothesis_k ({self.hypothesis_k})")
         positive(self, "process_noise_trans_m", "process_noise_rot_rad", "bridge_cov_inflation",

@@ -1,4 +1,5 @@
-"""The pass: one walk over a sequence for one or several trackers sharing the front end.
+"""The pass: one walk over a sequence for one or several trackers sharing the front end
+(after a look-ahead over the first frames that sets the disparity offset, :func:`_look_ahead`).
 
 :func:`run_trackers` loads, extracts and matches each frame once (:mod:`.frontend`; frame k+1
 is prefetched in a worker thread while frame k is estimated), then every :class:`~.tracker.Tracker`
@@ -46,7 +47,8 @@ class PassState:
 _OFFSET_KEYS = ("estimate_disparity_offset", "disparity_offset_px", "disparity_offset_step_px",
                 "disparity_offset_prior_sigma_px", "disparity_offset_max_px",
                 "disparity_offset_min_disparity_px", "disparity_offset_max_depth_baselines",
-                "disparity_offset_max_chi2_dof")
+                "disparity_offset_max_chi2_dof", "disparity_offset_lookahead_frames",
+                "disparity_offset_segment_frames")
 
 
 def _same_offset_settings(a: RunConfig, b: RunConfig) -> bool:
@@ -67,6 +69,11 @@ def run_trackers(seq, configs: list[RunConfig],
     records equal those of ``run_sequence`` with its config alone, but for one thing: a matcher
     that starts its temporal tracks from a prediction (KLT, ``predict_tracks``) takes it from the
     first tracker's motion, so the others' records can differ slightly from their runs alone.
+
+    Before frame 0, a tracker with ``disparity_offset_lookahead_frames`` N > 0 (and its own
+    offset estimate) gets the offset its first N frames settle at (:func:`_look_ahead`, a first
+    pass), so those frames are chained with it; a resumed pass does not look ahead again (its
+    trackers' states hold the look-ahead).
 
     Parameters
     ----------
@@ -105,10 +112,11 @@ def run_trackers(seq, configs: list[RunConfig],
                         (lambda *a, i=i: on_estimate(i, *a))) for i, c in enumerate(configs)]
     follows = [shared_offset and i > 0 and _same_offset_settings(c, configs[0])
                for i, c in enumerate(configs)]
-    prefetch = configs[0].prefetch
     prev_feat: FrameFeatures | None = None
     front_ms = 0.0
     start, wall0 = 0, 0.0
+    run_t0 = time.perf_counter()
+    ahead: dict = {}
     if resume is not None:
         if len(resume.trackers) != len(trackers):
             raise ValueError(f"checkpoint of {len(resume.trackers)} trackers, {len(trackers)} given")
@@ -116,30 +124,54 @@ def run_trackers(seq, configs: list[RunConfig],
             tr.restore(st)
         start, prev_feat = resume.next_frame, resume.prev_feat
         front_ms, wall0 = resume.front_ms, resume.wall_s
+    else:
+        ahead, front_ms = _look_ahead(seq, trackers, follows, mc)
+
+    def boundary(k: int, feat: FrameFeatures, front: float) -> None:
+        if on_boundary is not None:
+            on_boundary(k, lambda: PassState(k + 1, feat, [tr.state() for tr in trackers],
+                                             front_ms + front,
+                                             wall0 + time.perf_counter() - run_t0))
+
+    walked = _walk(seq, trackers, follows, mc, start, n, prev_feat, on_frame, boundary, ahead)
+    front_ms += walked
+    return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+
+
+def _walk(seq, trackers: list, follows: list, mc, start: int, stop: int,
+          prev_feat: FrameFeatures | None, on_frame: Callable | None,
+          boundary: Callable | None, ahead: dict | None = None,
+          keep: dict | None = None) -> float:
+    """Frames ``start`` .. ``stop``-1 through the front end and every tracker; returns the front
+    end's time, ms. ``ahead``: frame -> (features, raw matches, epipolar count, load, extract,
+    match ms) of a look-ahead whose front end did not depend on its trackers (descriptor
+    kinds), used instead of doing it again; ``keep`` receives them. ``boundary(k, prev_feat,
+    front ms so far)`` after every frame (checkpoints)."""
+    ahead = ahead or {}
+    prefetch = trackers[0].cfg.prefetch
+    front_ms = 0.0
 
     def front(i: int):
         """Load and extract frame i: (features, load ms, extract ms)."""
         return load_and_extract(seq, i, mc)
 
+    todo = [i for i in range(start, stop) if i not in ahead]
     # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
     # releases the GIL); results are identical to the sequential order
-    pool = ThreadPoolExecutor(max_workers=1) if prefetch and n - start > 1 else None
-    nxt = pool.submit(front, start) if pool is not None and start < n else None
-    run_t0 = time.perf_counter()
-    tk = run_t0
-
-    def boundary(k: int, feat: FrameFeatures) -> None:
-        if on_boundary is not None:
-            on_boundary(k, lambda: PassState(k + 1, feat, [tr.state() for tr in trackers],
-                                             front_ms, wall0 + time.perf_counter() - run_t0))
-
+    pool = ThreadPoolExecutor(max_workers=1) if prefetch and len(todo) > 1 else None
+    nxt = pool.submit(front, todo[0]) if pool is not None else None
+    tk = time.perf_counter()
     try:
-        for k in range(start, n):  # a loop over frames
+        for k in range(start, stop):  # a loop over frames
             t: dict[str, float] = {}
-            if pool is not None:
+            cached = ahead.get(k)
+            if cached is not None:
+                feat, t["load"], t["extract"] = cached[0], cached[3], cached[4]
+            elif pool is not None:
                 feat, t["load"], t["extract"] = nxt.result()
-                if k + 1 < n:
-                    nxt = pool.submit(front, k + 1)
+                later = [i for i in todo if i > k]
+                if later:
+                    nxt = pool.submit(front, later[0])
             else:
                 feat, t["load"], t["extract"] = front(k)
             counts = frame_counts(feat)
@@ -154,16 +186,26 @@ def run_trackers(seq, configs: list[RunConfig],
                     if on_frame is not None:
                         on_frame(i, rec)
                 prev_feat = feat
-                boundary(k, feat)
+                if keep is not None:
+                    keep[k] = (feat, None, None, t["load"], t["extract"], 0.0)
+                if boundary is not None:
+                    boundary(k, feat, front_ms)
                 continue
             t2 = time.perf_counter()
-            # the matcher's prediction is the first tracker's (predict_tracks)
-            raw_matches, n_off_row = match_pair(prev_feat, feat, mc,
-                                                trackers[0].matcher_prediction())
+            if cached is not None:
+                raw_matches, n_off_row, t["match"] = cached[1], cached[2], cached[5]
+            else:
+                # the matcher's prediction is the first tracker's (predict_tracks)
+                raw_matches, n_off_row = match_pair(prev_feat, feat, mc,
+                                                    trackers[0].matcher_prediction())
+            if keep is not None:
+                keep[k] = (feat, raw_matches, n_off_row, t["load"], t["extract"],
+                           (time.perf_counter() - t2) * 1e3)
             if n_off_row is not None:
                 counts["n_epipolar_rejected"] = n_off_row
             now = time.perf_counter()
-            t["match"] = (now - t2) * 1e3
+            if cached is None:
+                t["match"] = (now - t2) * 1e3
             t["front"] = (now - tk) * 1e3        # wall time since the previous frame's end
             front_ms += t["front"]
             cache: dict = {}                     # landmarks and hypotheses of this frame
@@ -176,11 +218,45 @@ def run_trackers(seq, configs: list[RunConfig],
                     on_frame(i, rec)
             tk = time.perf_counter()
             prev_feat = carry_forward(feat, raw_matches, mc)   # feat, or tracks going on
-            boundary(k, prev_feat)
+            if boundary is not None:
+                boundary(k, prev_feat, front_ms)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    return _results(trackers, seq.timestamps, wall0 + time.perf_counter() - run_t0, front_ms)
+    return front_ms
+
+
+def _look_ahead(seq, trackers: list, follows: list, mc) -> tuple[dict, float]:
+    """The disparity offset from the first frames, before chaining
+    (``disparity_offset_lookahead_frames`` N > 0, with ``estimate_disparity_offset``, for each
+    tracker with its own estimate): a first pass of fresh trackers over frames 0 .. N-1 learns
+    the offset online, then each tracker starts from that evidence (:meth:`Tracker.hold_offset`):
+    its frames 0 .. N-1 are chained with the offset settled at N (the early frames are solved
+    again with it, their evidence counted once) and it learns on from frame N.
+
+    Returns the first pass's front end per frame (for :func:`_walk`'s ``ahead``) when it does
+    not depend on the trackers (descriptor kinds; KLT's tracks start from a tracker's motion
+    prediction and are made again), and its front-end time, ms."""
+    need = [i for i, tr in enumerate(trackers) if not follows[i]
+            and tr.cfg.estimate_disparity_offset and tr.cfg.disparity_offset_lookahead_frames > 0]
+    if not need:
+        return {}, 0.0
+    n = len(seq)
+    until = {i: min(trackers[i].cfg.disparity_offset_lookahead_frames, n) for i in need}
+    first = [Tracker(trackers[i].cfg, seq.calib, n) for i in need]
+    settled: dict = {}
+
+    def snapshot(k: int, feat, front: float) -> None:
+        for j, i in enumerate(need):
+            if until[i] == k + 1:
+                settled[i] = first[j].offset.state()
+
+    keep = {} if mc.detector != "klt" else None
+    front_ms = _walk(seq, first, [False] * len(first), mc, 0, max(until.values()), None, None,
+                     snapshot, None, keep)
+    for i in need:
+        trackers[i].hold_offset(settled[i], until[i])
+    return keep or {}, front_ms
 
 
 def _results(trackers: list, timestamps, wall_s: float, front_ms: float) -> list[RunResult]:

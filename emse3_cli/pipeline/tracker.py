@@ -22,7 +22,8 @@ One :class:`Tracker` per selector config. Per frame k >= 1, from the front end's
 6. ``_chain``: ``T_world_cam[k] = T_world_cam[k-1] @ T_prev_curr[k]`` and the covariance
    propagation of :mod:`emse3_cli.trajectory`.
 7. ``_accept``: an estimated frame becomes the next prediction and informs the disparity-offset
-   estimate (:class:`emse3_cli.offset.OffsetEstimator`).
+   estimate (:class:`emse3_cli.offset.OffsetEstimator`), unless a look-ahead over the first
+   frames (``disparity_offset_lookahead_frames``, :meth:`Tracker.hold_offset`) holds it.
 
 The tracker's output is its :class:`~.report.FrameRecord` list and chained poses
 (:meth:`Tracker.result`); whatever runs after the tracker (a window smoother) takes those.
@@ -181,7 +182,9 @@ class Tracker:
         self.offset = OffsetEstimator(cfg.disparity_offset_px, cfg.disparity_offset_step_px,
                                       cfg.disparity_offset_prior_sigma_px,
                                       cfg.disparity_offset_max_px, d_min,
-                                      cfg.disparity_offset_max_chi2_dof)
+                                      cfg.disparity_offset_max_chi2_dof,
+                                      segment_frames=cfg.disparity_offset_segment_frames)
+        self.hold_until = 0            # frames before this use the look-ahead's offset, fixed
         self.last_motion = np.eye(4)   # T_prev_curr of the previous frame (constant velocity)
         self.last_cov = None           # its covariance, rotvec_left; None before the first one
         self.own_ms = 0.0              # ms spent in this tracker's own stages
@@ -242,7 +245,7 @@ class Tracker:
         if status == "ok":   # a bridged frame keeps the last estimated motion as the prediction
             if self.on_estimate is not None:
                 self.on_estimate(k, est, keep.get("hypotheses"), lms, prior)
-            self._accept(est, motion, cov, matches, d_used, offset, t)
+            self._accept(k, est, motion, cov, matches, d_used, offset, t)
         own = (time.perf_counter() - t0) * 1e3
         self.own_ms += own
         t["total"] = t.get("front", 0.0) + own
@@ -330,13 +333,15 @@ class Tracker:
         self.poses[k], self.pose_covs[k], self.motion_covs[k] = pose, pcov, cov
         return pose, pcov
 
-    def _accept(self, est: MotionEstimate, motion: np.ndarray, cov: np.ndarray,
+    def _accept(self, k: int, est: MotionEstimate, motion: np.ndarray, cov: np.ndarray,
                 matches: Matches, d_used: float, offset: tuple | None, t: dict) -> None:
         """An estimated frame: the next prediction, and (with its own offset estimate) the
-        offset update from the offset-0 disparities of the quads used (timed into select)."""
+        offset update from the offset-0 disparities of the quads used (timed into select).
+        Frames k < :attr:`hold_until` informed the look-ahead already (:meth:`hold_offset`):
+        they use its offset and add nothing."""
         cfg = self.cfg
         self.last_motion, self.last_cov = motion, cov
-        if cfg.estimate_disparity_offset and offset is None:
+        if cfg.estimate_disparity_offset and offset is None and k >= self.hold_until:
             t5 = time.perf_counter()
             # the offset-0 disparities of the quads used (same rows as the inlier mask)
             shift = np.array([0.0, 0.0, d_used, 0.0])
@@ -390,6 +395,14 @@ class Tracker:
         """σ of the offset in use, px (0 when it is fixed by the config)."""
         return self.offset.sigma if self.cfg.estimate_disparity_offset else 0.0
 
+    def hold_offset(self, offset_state: dict, until: int) -> None:
+        """Start from a look-ahead's offset evidence (:meth:`OffsetEstimator.state` after frames
+        0 .. ``until``-1 of a first pass, :func:`.passes.run_trackers`): frames before ``until``
+        are chained with that settled offset and do not add their evidence again; from frame
+        ``until`` on the estimate goes on learning as usual."""
+        self.offset.restore(offset_state)
+        self.hold_until = int(until)
+
     def offset_in_use(self) -> tuple[float, float, bool]:
         """(value, sigma, converged) of this tracker's own offset estimate as it stands."""
         return self.offset.value, self._offset_sigma(), self.offset.converged
@@ -403,7 +416,8 @@ class Tracker:
                 "rng_hyp": self.rng_hyp.bit_generator.state,
                 "last_motion": self.last_motion.copy(),
                 "last_cov": None if self.last_cov is None else self.last_cov.copy(),
-                "offset": self.offset.state(), "own_ms": self.own_ms}
+                "offset": self.offset.state(), "own_ms": self.own_ms,
+                "hold_until": self.hold_until}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` (of a tracker with the same config and sequence)."""
@@ -418,6 +432,7 @@ class Tracker:
         self.last_motion = np.array(state["last_motion"], float)
         self.last_cov = None if state["last_cov"] is None else np.array(state["last_cov"], float)
         self.offset.restore(state["offset"])
+        self.hold_until = int(state.get("hold_until", 0))
         self.own_ms = float(state["own_ms"])
 
     def result(self, timestamps: np.ndarray, wall_s: float) -> RunResult:
