@@ -153,7 +153,7 @@ def test_a_rerun_cleans_what_a_kill_at_the_first_write_left(clip12, ref12, tmp_p
     """A worker killed inside the first write of a run folder (its manifest's temporary file,
     no manifest yet) leaves a folder of emse3's temporary files only: the rerun task starts it
     cleanly (they were kept as a user's files before, forever, beside the new result)."""
-    from emse3_cli.jobs.batch import run_item
+    from emse3_cli.jobs.batch_task import run_item
     from emse3_cli.jobs.manifest import discover
     item = discover(str(_manifest(tmp_path / "m.yaml", clip12, ["s0"])), None, False, None)[0]
     d = tmp_path / "out" / "s0"

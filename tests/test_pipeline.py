@@ -9,7 +9,7 @@ import pytest
 
 from emse3_cli import pipeline as P
 from emse3_cli.offset import OffsetEstimator, apply_disparity_offset
-from emse3_cli.pipeline import frontend, tracker
+from emse3_cli.pipeline import estimate, frontend
 from emse3_cli.stereo import landmarks_from_matches
 from emse3_cli.io.open import open_sequence
 from emse3_cli.pipeline.config import RunConfig
@@ -116,7 +116,7 @@ def test_estimator_failure_is_bridged(clip, monkeypatch):
     from emse3_cli.geometry import SE3
     from emse3_cli.types import MotionEstimate
 
-    real = tracker.run_selector
+    real = estimate.run_selector
 
     def nan_selector(name, ev, **kw):    # every hypothesis selector fails, pnp works
         if name == "pnp":
@@ -125,7 +125,7 @@ def test_estimator_failure_is_bridged(clip, monkeypatch):
                               np.zeros(len(ev.hypotheses)), np.ones(len(ev.landmarks), bool), 1,
                               False, "nan")
 
-    monkeypatch.setattr(tracker, "run_selector", nan_selector)
+    monkeypatch.setattr(estimate, "run_selector", nan_selector)
     res = P.run_sequence(SubSequence(clip, 3), RunConfig(fallback_selector=None))
     assert [f.status for f in res.frames] == ["first", "bridged", "bridged"]
     assert "non-finite" in res.frames[1].reason
