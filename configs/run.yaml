@@ -27,10 +27,12 @@ disparity_offset_max_depth_baselines: null  # baselines, only landmarks nearer t
                              # baselines (disparity > f / this) inform the offset; null: all
 disparity_offset_max_chi2_dof: 1.0  # 1, frames whose inlier refit cost per degree of freedom
                              # is larger (noise model violated) do not inform it
-disparity_offset_lookahead_frames: 20  # frames: a first pass over frames 0 .. this-1 estimates
-                             # the offset before chaining; they are chained with it (0: online)
-disparity_offset_segment_frames: 10  # frames per segment of the offset sigma's between-segment
-                             # variance (what one constant cannot know); 0: statistical sigma only
+disparity_offset_lookahead_frames: 0  # frames: a first pass over frames 0 .. this-1 estimates
+                             # the offset before chaining; they are chained with it (0: online;
+                             # 20 meets 0.1 px by frame 20 on rendered clips, off: docs/choices.md)
+disparity_offset_segment_frames: 0  # frames per segment of the offset sigma's between-segment
+                             # variance (what one constant cannot know; 10 on real rigs);
+                             # 0: statistical sigma only
 disparity_sigma_px: 0.5      # px, sigma of a systematic disparity error beyond the per-feature
                              # noise (calibration, rectification), added to eq. 16 as x_r variance:
                              # a far point's covariance grows along its ray by z^2 sigma / (f b), so

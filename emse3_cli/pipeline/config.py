@@ -110,12 +110,14 @@ class RunConfig:
     #                                   inform the offset estimate (None: no depth limit)
     disparity_offset_max_chi2_dof: float = 1.0  # 1, frames whose inlier refit has a larger HEIV
     #                                   cost per degree of freedom do not inform the estimate
-    disparity_offset_lookahead_frames: int = 20  # frames: before chaining, a first pass over
+    disparity_offset_lookahead_frames: int = field(default=0, metadata={"omit_when_default": True})
+    #                                   frames: before chaining, a first pass over
     #                                   frames 0 .. this-1 estimates the offset; those frames are
     #                                   then chained with it (their evidence counted once) and the
     #                                   estimate goes on learning from frame this on (0: online
     #                                   only, frame k uses what frames < k gave)
-    disparity_offset_segment_frames: int = 10  # frames per segment of the offset sigma's
+    disparity_offset_segment_frames: int = field(default=0, metadata={"omit_when_default": True})
+    #                                   frames per segment of the offset sigma's
     #                                   between-segment variance (the spread a constant cannot
     #                                   know on a real rig, OffsetEstimator.between_segments);
     #                                   0: the pooled statistical sigma alone
