@@ -128,15 +128,20 @@ def test_an_offset_learned_late_is_applied_to_the_early_frames(tmp_path):
 def test_injected_disparity_bias_is_self_calibrated(tmp_path, bias):
     """Disparity bias in the images (not in calib.yaml), beyond the old 1 px clamp too: the
     online estimate, without ground truth, ends within 0.05 px of it (issue 8's target), its
-    reported sigma is honest (|z| < 2), and every frame from 1 to 20 used an offset within
-    0.1 px of it (issue 30's target: the look-ahead's 20 frames set it before chaining). CI runs 1.5 px (beyond the old clamp); -1, 0 and
-    +0.5 px are slow (`-m slow`; each renders and runs 60 frames with SIFT, ~40 s here),
-    and `scripts/accuracy_table.py --offsets=-1,0,0.5,1.5` measures all four in both modes."""
+    reported sigma is honest (|z| < 2), and, with the look-ahead and the between-segment sigma
+    on (off by default, docs/choices.md), every frame from 1 to 20 used an offset within 0.1 px
+    of it (issue 30's target: the look-ahead's 20 frames set it before chaining). CI runs
+    1.5 px (beyond the old clamp); -1, 0 and +0.5 px are slow (`-m slow`; each renders and runs
+    60 frames with SIFT, ~40 s here), and `scripts/accuracy_table.py --offsets=-1,0,0.5,1.5`
+    measures all four in both modes."""
     out = tmp_path / "biased"
     cfg = replace(preset("demo"), frames=60)
     cfg = replace(cfg, camera=replace(cfg.camera, disparity_bias_px=bias))
     render_sequence(cfg, out, workers=2)
-    res = CliRunner().invoke(main, ["run", str(out), "--out", str(tmp_path / "run")])
+    ahead = tmp_path / "ahead.yaml"
+    ahead.write_text("disparity_offset_lookahead_frames: 20\ndisparity_offset_segment_frames: 10\n")
+    res = CliRunner().invoke(main, ["run", str(out), "--config", str(ahead), "--out",
+                                    str(tmp_path / "run")])
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "run" / "report.json").read_text())
     err = rep["disparity_offset_px"] - bias
