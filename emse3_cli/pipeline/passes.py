@@ -183,7 +183,8 @@ def _walk(seq, trackers: list, follows: list, mc, start: int, stop: int,
         except FrameUnreadable as e:
             return e, (time.perf_counter() - a) * 1e3, 0.0
 
-    todo = [i for i in range(start, stop) if i not in ahead]
+    todo = [i for i in range(start, stop) if i not in ahead]   # ascending
+    queued = 0                                                 # todo[queued]: in the worker
     # frame k+1 is loaded and extracted in a worker thread while frame k is estimated (OpenCV
     # releases the GIL); results are identical to the sequential order
     pool = ThreadPoolExecutor(max_workers=1) if prefetch and len(todo) > 1 else None
@@ -196,10 +197,10 @@ def _walk(seq, trackers: list, follows: list, mc, start: int, stop: int,
             if cached is not None:
                 feat, t["load"], t["extract"] = cached[0], cached[3], cached[4]
             elif pool is not None:
-                feat, t["load"], t["extract"] = nxt.result()
-                later = [i for i in todo if i > k]
-                if later:
-                    nxt = pool.submit(front, later[0])
+                feat, t["load"], t["extract"] = nxt.result()     # frame todo[queued] == k
+                queued += 1
+                if queued < len(todo):
+                    nxt = pool.submit(front, todo[queued])
             else:
                 feat, t["load"], t["extract"] = front(k)
             ts = float(seq.timestamps[k])

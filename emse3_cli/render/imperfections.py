@@ -23,15 +23,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from ..checks import non_negative
+
 __all__ = ["StreetConfig", "ExposureConfig", "RigErrorConfig", "HARD_CAMERA", "HARD_CITY",
            "HARD_PHOTOMETRY"]
-
-
-def _check_nonneg(obj, names) -> None:
-    for k in names:
-        v = getattr(obj, k)
-        if not v >= 0:
-            raise ValueError(f"{k} is {v}; set it to a value >= 0 (0 turns it off)")
 
 
 @dataclass(frozen=True)
@@ -65,8 +60,8 @@ class StreetConfig:
     repeated_windows: bool = False
 
     def __post_init__(self) -> None:
-        _check_nonneg(self, ("parked_cars_per_100m", "trees_per_100m", "shadow_width_m",
-                             "texture_contrast"))
+        non_negative(self, "parked_cars_per_100m", "trees_per_100m", "shadow_width_m",
+                     "texture_contrast")
         if not 0 <= self.shadow_darkness < 1:
             raise ValueError(f"shadow_darkness is {self.shadow_darkness}; set it to a value "
                              "in [0, 1) (0: no shadows)")
@@ -108,7 +103,7 @@ class ExposureConfig:
     trigger_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_nonneg(self, ("exposure_s", "readout_s"))
+        non_negative(self, "exposure_s", "readout_s")
         if not 2 <= self.blur_samples <= 16:
             raise ValueError(f"blur_samples is {self.blur_samples}; set it to 2-16")
         if not abs(self.trigger_offset_s) <= 0.05:
