@@ -19,7 +19,7 @@ from .console import RichReporter, stdout_console
 from .options import (ALLOW_BRIDGED_OPTION, CALIB_OPTION, GT_OPTION, OVERWRITE_OPTION,
                       THREADS_OPTION, WINDOW_OPTION, cli_names, resume_alone, source_dict,
                       source_options)
-from .tables import compare_table, table_std_table
+from .tables import compare_table, sweeps_table, table_std_table
 
 if TYPE_CHECKING:        # annotations only: imported where they are used (start-up time)
     from rich.console import Console
@@ -91,7 +91,7 @@ def compare_cmd(sources: tuple, selectors: str | None, calib, config_path, gt, o
                  if v is not None] + (["--fast"] if fast else []) + [
                      "--" + k.replace("_", "-") for k in cli_names(source_dict(**source))]
         res = compare_sweeps(paths, out, overwrite, rp, sequence_options=given)
-        stdout_console(160).print(res.table)
+        stdout_console(160).print(sweeps_table(res))
         rp.line(f"wrote {res.out}")
         return
     if len(paths) > 1:

@@ -179,3 +179,19 @@ def batch_table(rows, avg) -> Table:
     t.add_row(*table_cells(avg), style="bold")
     t.caption = f"average: {avg.error} (devkit-weighted; leaderboard.md says how)"
     return t
+
+
+def sweeps_table(res) -> Table:
+    """The overlaid synth sweeps (:class:`emse3_cli.jobs.sweep.SweepsCompared`), a section per
+    sweep and selector; the first two columns (sweep, selector) left-aligned."""
+    from rich.table import Table
+    t = Table(title=res.title)
+    for i, c in enumerate(res.columns):
+        t.add_column(c, justify="left" if i < 2 else "right")
+    prev = None
+    for key, cells in res.cells:
+        if prev is not None and key != prev:
+            t.add_section()
+        prev = key
+        t.add_row(*cells)
+    return t

@@ -94,11 +94,11 @@ def _tags(folders: list[dict]) -> list[str]:
     return tags
 
 
-def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, err) -> dict:
+def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool) -> dict:
     """Overlay the synth folders ``paths`` into ``out`` (module docstring); returns ``out``,
-    ``rows`` (the table's dicts), ``files`` and ``table`` (a rich Table for the terminal)."""
-    from rich.table import Table
-
+    ``rows`` (the table's dicts), ``files``, ``notes`` (what is missing and why), ``title``,
+    ``columns`` and ``cells`` (the table's headers and formatted rows, the row's key for its
+    section: what a terminal table shows)."""
     from ..io.output import atomic_write_text, prepare_output_dir
     from ..plots import synth_overlay as PS
     folders = [read_synth_folder(p) for p in paths]
@@ -150,18 +150,10 @@ def execute_compare_synth(paths: list[Path], out: str | None, overwrite: bool, e
         md += ["## Notes", "", *[f"- {n}" for n in notes], ""]
     atomic_write_text(od.file("synth_summary.md"), "\n".join(md))
     files.append("synth_summary.md")
-    for n in notes:
-        err.print(f"note: {n}", markup=False, highlight=False)
-    t = Table(title=f"emse3 compare: {title}")
-    for c in _TABLE_COLUMNS:
-        t.add_column(_TABLE_HEAD.get(c, c), justify="left" if c in ("source", "selector")
-                     else "right")
-    prev = None
-    for r in rows:
-        if prev is not None and (r["source"], r["selector"]) != prev:
-            t.add_section()
-        prev = (r["source"], r["selector"])
-        t.add_row(*[r[c] if isinstance(r[c], str) else
-                    ("n/a" if not np.isfinite(r[c]) else format(r[c], fmts.get(c, ".3g")))
-                    for c in _TABLE_COLUMNS])
-    return {"out": str(outdir), "rows": rows, "files": files, "table": t, "notes": notes}
+    cells = [((r["source"], r["selector"]),
+              [r[c] if isinstance(r[c], str) else
+               ("n/a" if not np.isfinite(r[c]) else format(r[c], fmts.get(c, ".3g")))
+               for c in _TABLE_COLUMNS]) for r in rows]
+    return {"out": str(outdir), "rows": rows, "files": files, "notes": notes,
+            "title": f"emse3 compare: {title}",
+            "columns": [_TABLE_HEAD.get(c, c) for c in _TABLE_COLUMNS], "cells": cells}

@@ -350,25 +350,18 @@ class SweepsCompared:
     rows : list of dict   the table's rows
     files : list of str   the files written
     notes : list of str   what is missing and why
-    table : rich Table   the table for a terminal, as compare.synth builds it
+    title : str   the table's title
+    columns : list of str   the table's headers
+    cells : list of (section key, list of str)   its rows, formatted; a new key starts a section
     """
 
     out: str
     rows: list
     files: list
     notes: list
-    table: object
-
-
-class _Lines:
-    """An ``err.print`` for :func:`~emse3_cli.compare.synth.execute_compare_synth`: each line
-    to a Reporter."""
-
-    def __init__(self, reporter: Reporter) -> None:
-        self.reporter = reporter
-
-    def print(self, text, **_style) -> None:
-        self.reporter.line(str(text))
+    title: str
+    columns: list
+    cells: list
 
 
 def compare_sweeps(paths: list[Path], out: str | None, overwrite: bool = False,
@@ -384,5 +377,8 @@ def compare_sweeps(paths: list[Path], out: str | None, overwrite: bool = False,
     if sequence_options:
         raise UserError(f"{sequence_options[0]}: applies to a sequence, not to synth folders "
                         "(drop it)")
-    res = execute_compare_synth(list(paths), out, overwrite, _Lines(reporter))
-    return SweepsCompared(res["out"], res["rows"], res["files"], res["notes"], res["table"])
+    res = execute_compare_synth(list(paths), out, overwrite)
+    for n in res["notes"]:
+        reporter.line(f"note: {n}")
+    return SweepsCompared(res["out"], res["rows"], res["files"], res["notes"], res["title"],
+                          res["columns"], res["cells"])
